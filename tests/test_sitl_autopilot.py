@@ -172,7 +172,7 @@ def test_message_intervals_and_requests() -> None:
     assert ack_result(command(sim, a.MAV_CMD_SET_MESSAGE_INTERVAL, 105, 2000)) == a.MAV_RESULT_ACCEPTED
     assert (
         ack_result(command(sim, a.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 100)) == a.MAV_RESULT_ACCEPTED
-    )  # → 1 kHz cap
+    )  # → the physics-step cap (2 kHz)
     assert ack_result(command(sim, a.MAV_CMD_SET_MESSAGE_INTERVAL, 32, -1)) == a.MAV_RESULT_ACCEPTED
     assert ack_result(command(sim, a.MAV_CMD_SET_MESSAGE_INTERVAL, 11030, 20000)) == a.MAV_RESULT_ACCEPTED
     assert ack_result(command(sim, a.MAV_CMD_SET_MESSAGE_INTERVAL, 1, 0)) == a.MAV_RESULT_ACCEPTED
@@ -180,12 +180,12 @@ def test_message_intervals_and_requests() -> None:
     assert ack_result(command(sim, a.MAV_CMD_SET_MESSAGE_INTERVAL, 105, -7)) == a.MAV_RESULT_DENIED
     assert ack_result(command(sim, a.MAV_CMD_SET_MESSAGE_INTERVAL, 105, math.nan)) == a.MAV_RESULT_DENIED
     iv = sim.autopilot.stream_intervals_us()
-    assert iv[105] == 2000 and iv[30] == 1000 and 32 not in iv and iv[11030] == 20000 and iv[1] == 1_000_000
+    assert iv[105] == 2000 and iv[30] == 500 and 32 not in iv and iv[11030] == 20000 and iv[1] == 1_000_000
     out = run(sim, 2.0)
     imu_t = np.array([m.time_usec for m in out if m.get_type() == "HIGHRES_IMU"])
     att_t = np.array([m.time_boot_ms for m in out if m.get_type() == "ATTITUDE"])
     assert set(np.diff(imu_t)[1:]) == {2000} and len(imu_t) in (1000, 1001)
-    assert set(np.diff(att_t)[1:]) == {1} and len(att_t) in (2000, 2001)
+    assert set(np.diff(att_t)[1:]) == {0, 1} and len(att_t) in (4000, 4001)  # 2 kHz, ms stamps
     assert sum(m.get_type() == "ESC_TELEMETRY_1_TO_4" for m in out) in (100, 101)
     assert not [m for m in out if m.get_type() == "LOCAL_POSITION_NED"]
     replies = command(sim, a.MAV_CMD_REQUEST_MESSAGE, 32)

@@ -47,7 +47,6 @@ STREAM_ORDER = (
     MSG_ATTITUDE,
     MSG_HIGHRES_IMU,
 )
-MIN_INTERVAL_US = 1000  # every stream at most 1 kHz
 ATTITUDE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE  # 128
 THRUST_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE  # 64
 RATE_IGNORE = (1, 2, 4)  # body roll / pitch / yaw rate ignore bits
@@ -144,6 +143,7 @@ class Autopilot:
         self._failsafe_since_us: int | None = None
         self._ground_since_us: int | None = None
         self._rotors_off = True
+        self._min_interval_us = plant.dt_us  # every stream at most once per physics step
         self._intervals: dict[int, int] = {}
         self._next_due: dict[int, int] = {}
         self._default_intervals = self._defaults()
@@ -185,7 +185,7 @@ class Autopilot:
         s = self.cfg.streams
 
         def iv(hz: float) -> int:
-            return 0 if hz <= 0 else max(MIN_INTERVAL_US, round(1e6 / hz))
+            return 0 if hz <= 0 else max(self._min_interval_us, round(1e6 / hz))
 
         return {
             MSG_HEARTBEAT: iv(s.heartbeat_hz),
@@ -433,7 +433,11 @@ class Autopilot:
             self._intervals.pop(mid, None)
             self._next_due.pop(mid, None)
         elif interval == 0.0 or interval > 0.0:
-            iv = self._default_intervals[mid] if interval == 0.0 else max(MIN_INTERVAL_US, round(interval))
+            iv = (
+                self._default_intervals[mid]
+                if interval == 0.0
+                else max(self._min_interval_us, round(interval))
+            )
             if iv <= 0:
                 self._intervals.pop(mid, None)
                 self._next_due.pop(mid, None)
