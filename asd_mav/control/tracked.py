@@ -28,7 +28,13 @@ from asd_mav.design.tracked import TrackedAxisDesign, TrackedAxisParams, design_
 from asd_mav.design.tracking import ResonatorState, RotorSpeedTracker
 from asd_mav.errors import ConfigError
 
-__all__ = ["TrackedAttitudeController", "TrackedOptions", "build_tracked", "tracked_from_config"]
+__all__ = [
+    "TrackedAttitudeController",
+    "TrackedOptions",
+    "build_tracked",
+    "tracked_axis_params",
+    "tracked_from_config",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -262,48 +268,52 @@ def build_tracked(
     return TrackedAttitudeController((designs[0], designs[1], designs[2]), limits, options)
 
 
+def tracked_axis_params(cfg: ControllerConfig) -> TrackedAxisParams:
+    """Roll/pitch design parameters of a config (roll inertia; see :func:`tracked_from_config`)."""
+    ad = cfg.actuator_design
+    tc = cfg.tracked
+    base = TrackedAxisParams(
+        inertia_kg_m2=cfg.airframe.inertia_kg_m2[0],
+        delay_samples=tc.delay_samples,
+        harmonics=tuple(cfg.filter.harmonics),
+        spread_rad_s=tc.spread_rad_s,
+        q=tc.q,
+        epsilon_s=tc.epsilon_s,
+    )
+    if ad.model is AxisModel.ACTUATOR_LAG and ad.bandwidth_rad_s is not None:
+        return replace(base, lag_s=1.0 / ad.bandwidth_rad_s)
+    if ad.model is AxisModel.RIGID:
+        d = axis_design(ad, "actuator_design")
+        k = (-float(d.K[0, 0]), -float(d.K[1, 0]))
+        c = (float(d.C[0, 0]), float(d.C[1, 0]))
+        return replace(base, lag_s=tc.rigid_lag_s, k_state_feedback=k, c_output=c)
+    raise ConfigError("actuator_design.model", "the tracked controller needs 'actuator_lag' or 'rigid'")
+
+
 def tracked_from_config(
     cfg: ControllerConfig,
     *,
     output: OutputMode,
     loop_period_s: float,
     limits: ControlLimits,
-    delay_samples: int = 1,
-    rigid_lag_s: float = 0.01,
-    spread_rad_s: float = 0.0,
-    rotor_filter_s: float | None = None,
 ) -> TrackedAttitudeController:
     """The tracked controller for a ``ControllerConfig`` (what ``build_controller(kind="tracked")`` calls).
 
-    J0 from ``[airframe]``; ω0 and harmonics from ``[filter]``. With ``actuator_design.model =
+    J0 from ``[airframe]``; ω0 and harmonics from ``[filter]``; delay, q, ε, spread and the rotor-speed
+    filter from ``[tracked]`` (:class:`~asd_mav.design.config.TrackedConfig`). With ``actuator_design.model =
     "actuator_lag"`` (Qball) the model lag is 1/bandwidth and the inner loop the Qball defaults of
     :class:`TrackedAxisParams`; with ``"rigid"`` (vibration paper) the inner k and output c come from the
-    configured design (``k = −K``) and the model lag is ``rigid_lag_s`` (the paper's propeller t_p, which
-    its design model leaves out). q and ε are the tracked design's own (20, 0.5 s). ``spread_rad_s`` > 0 puts
-    the band-passes at ϖ ± spread; ``rotor_filter_s`` overrides the rotor-speed low-pass time constant.
+    configured design (``k = −K``) and the model lag is ``tracked.rigid_lag_s`` (the paper's propeller t_p,
+    which its design model leaves out).
     """
-    ad = cfg.actuator_design
-    base = TrackedAxisParams(
-        delay_samples=delay_samples, harmonics=tuple(cfg.filter.harmonics), spread_rad_s=spread_rad_s
-    )
-    if ad.model is AxisModel.ACTUATOR_LAG and ad.bandwidth_rad_s is not None:
-        params = replace(base, lag_s=1.0 / ad.bandwidth_rad_s)
-    elif ad.model is AxisModel.RIGID:
-        d = axis_design(ad, "actuator_design")
-        k = (-float(d.K[0, 0]), -float(d.K[1, 0]))
-        c = (float(d.C[0, 0]), float(d.C[1, 0]))
-        params = replace(base, lag_s=rigid_lag_s, k_state_feedback=k, c_output=c)
-    else:
-        raise ConfigError("actuator_design.model", "the tracked controller needs 'actuator_lag' or 'rigid'")
     w0 = cfg.filter.omega0_rad_s
     opts = TrackedOptions(
-        roll_pitch=params,
+        roll_pitch=tracked_axis_params(cfg),
         omega0_rad_s=w0,
+        rotor_filter_s=cfg.tracked.rotor_filter_s,
         omega_min_rad_s=min(150.0, w0),
         omega_max_rad_s=max(1200.0, w0),
     )
-    if rotor_filter_s is not None:
-        opts = replace(opts, rotor_filter_s=rotor_filter_s)
     return build_tracked(
         cfg.airframe.inertia_kg_m2, output=output, loop_period_s=loop_period_s, limits=limits, options=opts
     )

@@ -14,6 +14,8 @@ Layout shared by every controller file::
                        rate' = ω_i (rate_cmd − rate), bandwidth_rad_s = ω_i (required), gains or eigenvalues
     [filter]           epsilon_s, omega0_rad_s, q, harmonics, bandpass_on_yaw
     [discrete]         loop_period_s, analysis_periods_s, method ("tustin" | "zoh"), prewarp
+    [tracked]          (optional) --controller tracked: delay_samples, q, epsilon_s, rigid_lag_s,
+                       rotor_filter_s, spread_rad_s (see TrackedConfig)
 
 This module is pure data and validation; reading the file is :func:`load_controller_config`.
 """
@@ -150,6 +152,41 @@ class DiscreteConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class TrackedConfig:
+    """``[tracked]``: the rotor-tracking controller's own design (``--controller tracked``).
+
+    ``delay_samples``: loop periods between the sample a command is computed from and the plant applying it,
+    beyond the hold (0: the lockstep SITL applies the setpoint stamped t from t; a real autopilot's mixer
+    adds its own cycle, measure it). ``q`` and ``epsilon_s``: band-pass quality and low-pass ε (s).
+    ``rigid_lag_s``: the actuator lag (s) the model adds to a ``rigid`` design (the paper's propeller t_p).
+    ``rotor_filter_s``: time constant (s) of the low-pass on the mean ESC rotor speed (the centre ϖ).
+    ``spread_rad_s``: 0 puts one band-pass per harmonic at hϖ; > 0 a pair at h(ϖ ± spread), a notch that
+    stays deep over the split between the rotors of an axis while they hold a torque τ: the two rotors of a
+    plus-frame axis turn ≈ 2 τ ϖ / (r m g) apart (r arm, m g the hover thrust); choose about half the
+    largest split expected in flight.
+    """
+
+    delay_samples: int = 0
+    q: float = 20.0
+    epsilon_s: float = 0.5
+    rigid_lag_s: float = 0.01
+    rotor_filter_s: float = 0.02
+    spread_rad_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.delay_samples <= 3:
+            raise ConfigError("delay_samples", f"must be 0..3, got {self.delay_samples}")
+        if not (math.isfinite(self.q) and self.q > 0.5):
+            raise ConfigError("q", f"must be > 0.5, got {self.q}")
+        _positive("epsilon_s", self.epsilon_s)
+        _positive("rotor_filter_s", self.rotor_filter_s)
+        for name in ("rigid_lag_s", "spread_rad_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ConfigError(name, f"must be >= 0, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
 class ControllerConfig:
     """Everything needed to design and build the runtime attitude controller."""
 
@@ -162,6 +199,7 @@ class ControllerConfig:
         )
     )
     discrete: DiscreteConfig = field(default_factory=DiscreteConfig)
+    tracked: TrackedConfig = field(default_factory=TrackedConfig)
 
     def __post_init__(self) -> None:
         if self.rates_design.model is not AxisModel.RATE_LOOP:

@@ -62,9 +62,9 @@ class TrackedAxisParams:
     ``lag_s`` and ``delay_samples`` are the model's actuator lag and computation delay. ``harmonics`` lists
     the multiples of ϖ to cancel ((1,) or (1, 2)); an empty tuple gives the plain low-pass controller on the
     exact primary system (used for yaw).
-    ``spread_rad_s`` > 0 cancels at hϖ ± spread instead of hϖ alone: a notch that stays deep when the two
-    rotors of an axis turn a few rad/s apart (they do while they hold a steady torque), at the cost of a
-    second band-pass per harmonic.
+    ``spread_rad_s`` > 0 cancels at h(ϖ ± spread) instead of hϖ alone: a notch that stays deep when the
+    two rotors of an axis turn a few rad/s apart (they do while they hold a steady torque), at the cost of a
+    second band-pass per harmonic (the runtime sets the half-width from the measured rotor pair).
     """
 
     inertia_kg_m2: float = 0.03
@@ -159,27 +159,35 @@ class TrackedAxisDesign:
         zi = cmath.exp(-1j * omega_rad_s * self.dt_s)
         return (self.f1_num[0] + self.f1_num[1] * zi) / (1.0 + self.f1_d1 * zi)
 
-    def cancel_frequencies(self, omega0_rad_s: float) -> tuple[float, ...]:
-        """Frequencies (rad/s) where ``1 − M F = 0``: each harmonic hϖ, or hϖ ± spread when spread > 0.
+    def cancel_frequencies(
+        self, omega0_rad_s: float, half_width_rad_s: float | None = None
+    ) -> tuple[float, ...]:
+        """Frequencies (rad/s) where ``1 − M F = 0``: each harmonic hϖ, or h(ϖ ± w) for a half-width w > 0.
 
-        Frequencies at or above 0.95 of Nyquist are dropped (that harmonic is not cancelled).
+        ``half_width_rad_s`` defaults to ``params.spread_rad_s`` (the runtime passes the measured half-width
+        of an axis's rotor pair). Frequencies at or above 0.95 of Nyquist are dropped (that harmonic is not
+        cancelled).
         """
-        s = self.params.spread_rad_s
+        s = self.params.spread_rad_s if half_width_rad_s is None else half_width_rad_s
         out: list[float] = []
         for h in self.params.harmonics:
-            pts = (h * omega0_rad_s,) if s == 0.0 else (h * omega0_rad_s - s, h * omega0_rad_s + s)
-            if all(0.0 < w * self.dt_s < 0.95 * math.pi for w in pts):
+            w = h * omega0_rad_s
+            pts = (w,) if s == 0.0 else (w - h * s, w + h * s)
+            if all(0.0 < v * self.dt_s < 0.95 * math.pi for v in pts):
                 out.extend(pts)
         return tuple(out)
 
     def resonator_gains(
-        self, omega0_rad_s: float, target_scale: complex | None = None
+        self,
+        omega0_rad_s: float,
+        target_scale: complex | None = None,
+        half_width_rad_s: float | None = None,
     ) -> tuple[tuple[float, float], ...]:
         """(α_i, β_i) of the band-pass centred on each cancel frequency so that ``1 − M F = 0`` there.
 
         Each target is multiplied by the hold correction κ(ω) (or by ``target_scale`` when given).
         """
-        ws = self.cancel_frequencies(omega0_rad_s)
+        ws = self.cancel_frequencies(omega0_rad_s, half_width_rad_s)
         if not ws:
             return ()
         t = self.dt_s
@@ -213,8 +221,14 @@ class TrackedAxisDesign:
         sol = np.linalg.solve(mat, rhs)
         return tuple((float(sol[2 * j]), float(sol[2 * j + 1])) for j in range(n))
 
-    def lti(self, omega0_rad_s: float, target_scale: complex | None = None) -> DiscreteLti:
-        """The controller frozen at ϖ: m = [φ, p] → τ N·m, for :func:`asd_mav.design.sampled.analyse_loop`.
+    def lti(
+        self,
+        omega0_rad_s: float,
+        target_scale: complex | None = None,
+        half_width_rad_s: float | None = None,
+    ) -> DiscreteLti:
+        """The controller frozen at ϖ (and notch half-width): m = [φ, p] → τ N·m, for
+        :func:`asd_mav.design.sampled.analyse_loop`.
 
         State: [model (n_m), F1 (1), per harmonic (s1, s2, yq_prev)].
         """
@@ -223,8 +237,8 @@ class TrackedAxisDesign:
         bm = np.array(self.model_b).reshape(-1, 1)
         cm = np.array(self.model_c).reshape(1, -1)
         nm = am.shape[0]
-        ws = self.cancel_frequencies(omega0_rad_s)
-        gains = self.resonator_gains(omega0_rad_s, target_scale)
+        ws = self.cancel_frequencies(omega0_rad_s, half_width_rad_s)
+        gains = self.resonator_gains(omega0_rad_s, target_scale, half_width_rad_s)
         n = nm + 1 + 3 * len(ws)
         cvec = np.array([[p.c_output[0], p.c_output[1]]])
         # d_l = y − y_p = cvec m − cm xm  → as a row over [state | m]

@@ -60,8 +60,8 @@ class Job:
 
 
 ALL = ("pi", "bandpass", "tracked", "px4pid")
-#: the registered kinds plus the evaluation variant tracked_spread (asd_mav.evaluate.variants)
-WITH_SPREAD = ("pi", "bandpass", "tracked", "tracked_spread", "px4pid")
+#: the registered kinds plus the evaluation variant tracked_single (asd_mav.evaluate.variants)
+WITH_SINGLE = ("pi", "bandpass", "tracked", "tracked_single", "px4pid")
 
 
 def full_grid() -> tuple[Case, ...]:
@@ -69,13 +69,13 @@ def full_grid() -> tuple[Case, ...]:
     (60 s for the paper's band-pass, which grows), 12 s at the other speeds, 10 s Qball roll steps."""
     vib = VIBRATION_CONFIG
     cases = [
-        Case("vib_w500", vib, 500.0, ("pi", "tracked", "tracked_spread", "px4pid"), 120.0),
+        Case("vib_w500", vib, 500.0, ("pi", "tracked", "tracked_single", "px4pid"), 120.0),
         Case("vib_w500", vib, 500.0, ("bandpass",), 60.0),
-        Case("vib_w470", vib, 470.0, WITH_SPREAD, 12.0),
-        Case("vib_w500_payload", vib, 500.0 * (1.545 / 1.4) ** 0.5, WITH_SPREAD, 12.0),
+        Case("vib_w470", vib, 470.0, WITH_SINGLE, 12.0),
+        Case("vib_w500_payload", vib, 500.0 * (1.545 / 1.4) ** 0.5, WITH_SINGLE, 12.0),
     ]
     cases += [
-        Case(f"vib_w{w}", vib, float(w), ("pi", "bandpass", "tracked", "tracked_spread"), 12.0)
+        Case(f"vib_w{w}", vib, float(w), ("pi", "bandpass", "tracked", "tracked_single"), 12.0)
         for w in SWEEP_RAD_S
         if w != DESIGN_RAD_S
     ]

@@ -22,7 +22,7 @@ simulated time), not over take-off and landing:
   body motion near ϖ that gyro noise drives (a tracked band-pass passes gyro noise near ϖ into the body:
   its complementary sensitivity is 1 there). A late amplitude within ≈ 2× the floor is floor-limited.
 - stable: completed flight, |roll|, |pitch| < 30°, and no growth of the ϖ line above the floor: not
-  (late/early > +3 dB and late > 3× floor).
+  (late/early > +3 dB and late > 3× floor); the line clause only where the airframe has lift harmonics.
 """
 
 from __future__ import annotations
@@ -82,13 +82,21 @@ class RunMetrics:
     extra: dict[str, float] = field(default_factory=dict)
 
     @property
+    def has_lift_line(self) -> bool:
+        """Whether the airframe has lift harmonics (the ``vib_*`` scenarios): only then is there a line at ϖ
+        to measure; elsewhere the rotor-angle fit reads noise and step transients near ϖ."""
+        return self.scenario.startswith("vib_")
+
+    @property
     def stable(self) -> bool:
         return (
             self.outcome == "completed"
             and not self.lockstep_timeouts
             and self.max_tilt_deg < TILT_BOUND_DEG
             and not (
-                self.growth_db > GROWTH_DB_LIMIT and self.vib_late_rad_s > FLOOR_FACTOR * self.vib_floor_rad_s
+                self.has_lift_line
+                and self.growth_db > GROWTH_DB_LIMIT
+                and self.vib_late_rad_s > FLOOR_FACTOR * self.vib_floor_rad_s
             )
         )
 

@@ -1,15 +1,24 @@
 """Sampled-loop poles of the controllers the evaluation flies (``asd_mav.design.sampled.analyse_loop`` via
-``asd_mav.reproduce.vibration.loop_analysis``): one axis, ZOH at 2 ms, one sample of delay, the real lag."""
+``asd_mav.reproduce.vibration.loop_analysis``): one axis, ZOH at 2 ms, the real lag, and the loop delay the
+lockstep SITL has (none beyond the hold: it applies the setpoint stamped t from t on). The tracked rows are
+designed from the controller configs' ``[tracked]`` sections, as flown; ``tracked_d1`` is the same design
+with one sample of model delay the plant does not have (a wrong delay)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
 
-from asd_mav.design.sampled import analyse_loop
+from asd_mav.control import load_controller_config
+from asd_mav.control.tracked import tracked_axis_params
+from asd_mav.design.sampled import SampledLoopResult, analyse_loop
 from asd_mav.design.tracked import design_tracked_axis
-from asd_mav.evaluate.grid import QBALL_CONFIG
-from asd_mav.evaluate.variants import SPREAD_RAD_S
+from asd_mav.evaluate.grid import QBALL_CONFIG, VIBRATION_CONFIG
+from asd_mav.evaluate.variants import VARIANTS, with_tracked
 from asd_mav.reproduce.vibration import VibrationSetup, loop_analysis
+
+#: loop delay of the lockstep SITL beyond the hold, samples
+SITL_DELAY_SAMPLES = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -27,35 +36,43 @@ class PoleRow:
 
 
 def vibration_setup() -> VibrationSetup:
-    """The SITL vibration airframes' axis: J = 0.02, t_p = 0.01, 2 ms, one sample of delay."""
-    return VibrationSetup()
+    """The SITL vibration airframes' axis: J = 0.02, t_p = 0.01, 2 ms, the SITL's loop delay."""
+    return replace(VibrationSetup(), delay_samples=SITL_DELAY_SAMPLES)
 
 
 def qball_setup() -> VibrationSetup:
-    """The SITL Qball axis (J = 0.03, 1/15 s motor) with the Qball controller config and tracked defaults."""
+    """The SITL Qball axis (J = 0.03, 1/15 s motor) with the Qball controller config."""
     return replace(
-        VibrationSetup(),
+        vibration_setup(),
         inertia_kg_m2=0.03,
         lag_s=1.0 / 15.0,
         controller_config=QBALL_CONFIG,
-        tracked_k=(15.0, 8.0),
-        tracked_c=(5.0, 1.0),
     )
 
 
+#: the tracked rows: the configured design and the evaluation variants' [tracked] overrides
+TRACKED_ROWS: dict[str, dict[str, float | int]] = {"tracked": {}, **{k: v[1] for k, v in VARIANTS.items()}}
+
+
+def _tracked_row(
+    config: Path, overrides: dict[str, float | int], setup: VibrationSetup, w: float
+) -> SampledLoopResult:
+    params = tracked_axis_params(with_tracked(load_controller_config(config), overrides))
+    lti = design_tracked_axis(params, setup.dt_s).lti(w)
+    return analyse_loop(setup.plant, lti, setup.delay_samples, focus_rad_s=(w,))
+
+
 def pole_rows(omegas_rad_s: tuple[float, ...] = (500.0,)) -> list[PoleRow]:
-    """Every kind (and tracked_spread) on both plants at each ϖ."""
+    """Every kind and the tracked variants on both plants at each ϖ."""
     rows = []
-    for plant, setup in (
-        ("vibration (t_p = 0.01, J = 0.02)", vibration_setup()),
-        ("Qball (1/15 s, J = 0.03)", qball_setup()),
+    for plant, setup, config in (
+        ("vibration (t_p = 0.01, J = 0.02)", vibration_setup(), VIBRATION_CONFIG),
+        ("Qball (1/15 s, J = 0.03)", qball_setup(), QBALL_CONFIG),
     ):
         for w in omegas_rad_s:
-            for kind in ("pi", "bandpass", "tracked", "tracked_spread", "px4pid"):
-                if kind == "tracked_spread":
-                    params = replace(setup.tracked_params(), spread_rad_s=SPREAD_RAD_S)
-                    lti = design_tracked_axis(params, setup.dt_s).lti(w)
-                    res = analyse_loop(setup.plant, lti, setup.delay_samples, focus_rad_s=(w,))
+            for kind in ("pi", "bandpass", *TRACKED_ROWS, "px4pid"):
+                if kind in TRACKED_ROWS:
+                    res = _tracked_row(config, TRACKED_ROWS[kind], setup, w)
                 else:
                     res = loop_analysis(kind, w, setup)
                 m = res.margins

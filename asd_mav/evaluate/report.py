@@ -15,7 +15,7 @@ import numpy as np
 from asd_mav.evaluate.grid import DESIGN_RAD_S, SWEEP_RAD_S
 from asd_mav.evaluate.metrics import Envelope, RunMetrics
 
-ORDER = ("pi", "bandpass", "tracked", "tracked_spread", "px4pid")
+ORDER = ("pi", "bandpass", "tracked", "tracked_single", "tracked_d1", "px4pid")
 
 
 def db(a: float, ref: float) -> float:
@@ -44,7 +44,7 @@ def _f(v: float, fmt: str) -> str:
 
 def _sorted(results: Sequence[RunMetrics]) -> list[RunMetrics]:
     def key(r: RunMetrics) -> tuple[int, str, int]:
-        group = 0 if r.scenario.startswith("vib_") else 1
+        group = 0 if r.has_lift_line else 1
         o = ORDER.index(r.controller) if r.controller in ORDER else len(ORDER)
         return (group, r.scenario, o)
 
@@ -60,7 +60,7 @@ def markdown_table(results: Sequence[RunMetrics]) -> str:
     )
     rows = [head, "|" + " --- |" * 17]
     for r in _sorted(results):
-        vib = r.scenario.startswith("vib_")
+        vib = r.has_lift_line
         rows.append(
             "| "
             + " | ".join(
@@ -116,7 +116,7 @@ def goals(results: Sequence[RunMetrics]) -> list[Goal]:
                 not bad,
             )
         )
-    for kind in ("tracked", "tracked_spread"):
+    for kind in ("tracked", "tracked_single"):
         r = idx.get((design, kind))
         if r is not None:
             d = rel_db(results, r)
@@ -150,7 +150,7 @@ def goals(results: Sequence[RunMetrics]) -> list[Goal]:
                 None,
             )
         )
-    for kind in ("tracked", "tracked_spread"):
+    for kind in ("tracked", "tracked_single"):
         vals = []
         for w in SWEEP_RAD_S:
             r = idx.get((f"vib_w{w}", kind))
@@ -182,7 +182,7 @@ def goals(results: Sequence[RunMetrics]) -> list[Goal]:
                 )
             )
     px = idx.get((design, "px4pid"))
-    for kind in ("tracked", "tracked_spread"):
+    for kind in ("tracked", "tracked_single"):
         tr = idx.get((design, kind))
         if px is None or tr is None:
             continue
@@ -253,7 +253,7 @@ def plots(results: Sequence[RunMetrics], out: Path) -> list[Path]:
     written: list[Path] = []
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
-    for kind, style in (("bandpass", "s-"), ("tracked", "o-"), ("tracked_spread", "^-"), ("px4pid", "x-")):
+    for kind, style in (("bandpass", "s-"), ("tracked", "o-"), ("tracked_single", "^-"), ("px4pid", "x-")):
         pts = [
             (w, rel_db(results, idx[(f"vib_w{w}", kind)])) for w in SWEEP_RAD_S if (f"vib_w{w}", kind) in idx
         ]

@@ -76,9 +76,9 @@ def run_job(
 def _fly(job: Job, log_dir: Path, *, keep_logs: bool, analyze_logs: bool, start: float) -> RunMetrics:
     from asd_mav.companion.setup import make_plan
     from asd_mav.companion.sim import SimOptions, run_sim
-    from asd_mav.evaluate.variants import VARIANTS, variant_plan
+    from asd_mav.evaluate.variants import VARIANTS, base_kind, variant_plan
 
-    kind = VARIANTS.get(job.controller, job.controller)
+    kind = base_kind(job.controller)
     plan = make_plan(controller=kind, scenario=job.case.scenario_path, duration_s=job.duration_s)
     plan = dataclasses.replace(plan, controller_path=job.case.controller_config)
     if job.controller in VARIANTS:
