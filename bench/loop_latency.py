@@ -13,6 +13,8 @@ HIGHRES_IMU left the socket, to right after the answering ``sendto``. A deadline
 loop period. Goal: companion p99 within 1.3× the echo's p99.
 
     .venv/bin/python bench/loop_latency.py [--rates 250 500 1000] [--duration-s 5] [--json]
+
+The highest rate each keeps up with: ``bench/max_rate.py`` (uses :func:`echo_run` and :func:`companion_run`).
 """
 
 from __future__ import annotations
@@ -25,16 +27,47 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from asd_mav.companion.app import latency_stats
+from asd_mav.companion.app import LatencyStats, latency_stats
 from asd_mav.companion.setup import make_plan, set_realtime_priority
 from asd_mav.companion.sim import SimOptions, run_sim, stop_process
 from asd_mav.mav import mavlink
 
 
-def echo_run(rate_hz: float, duration_s: float, out: Path) -> dict[str, float]:
-    """The bare pymavlink echo against a real-time SITL with the companion's streams and the SITL's log."""
+@dataclass(frozen=True, slots=True)
+class LoopRun:
+    """One measured run: the responder's latency statistics (µs) and the SITL's log of the same run."""
+
+    rate_hz: float
+    latency: LatencyStats
+    sitl_log: Path
+    outcome: str | None = None  # the companion's flight outcome; None for the echo
+
+    def as_dict(self) -> dict[str, Any]:
+        """n, p50_us, p99_us, max_us, misses (and the companion's outcome)."""
+        s = self.latency
+        d: dict[str, Any] = {
+            "n": s.count,
+            "p50_us": s.p50_us,
+            "p99_us": s.p99_us,
+            "max_us": s.max_us,
+            "misses": s.deadline_misses,
+        }
+        if self.outcome is not None:
+            d["outcome"] = self.outcome
+        return d
+
+
+def echo_run(rate_hz: float, duration_s: float, out: Path, sitl_args: Sequence[str] = ()) -> LoopRun:
+    """The bare pymavlink echo against a real-time SITL with the companion's streams and the SITL's log.
+
+    ``sitl_args``: extra SITL options (e.g. ``--physics-hz``), as for the companion's run.
+    """
+    log = out / f"echo-{rate_hz:g}.mcap"
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
@@ -46,7 +79,8 @@ def echo_run(rate_hz: float, duration_s: float, out: Path) -> dict[str, float]:
             "--udp",
             str(port),
             "--log",
-            str(out / f"echo-{rate_hz:g}.mcap"),
+            str(log),
+            *sitl_args,
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -80,29 +114,15 @@ def echo_run(rate_hz: float, duration_s: float, out: Path) -> dict[str, float]:
     finally:
         sock.close()
         stop_process(proc)
-    s = latency_stats(lat, round(1e9 / rate_hz))
-    return {
-        "n": s.count,
-        "p50_us": s.p50_us,
-        "p99_us": s.p99_us,
-        "max_us": s.max_us,
-        "misses": s.deadline_misses,
-    }
+    return LoopRun(rate_hz, latency_stats(lat, round(1e9 / rate_hz)), log)
 
 
-def companion_run(rate_hz: float, duration_s: float, out: Path) -> dict[str, float]:
-    """The companion's full flight against a real-time SITL at ``rate_hz``."""
+def companion_run(rate_hz: float, duration_s: float, out: Path, sitl_args: Sequence[str] = ()) -> LoopRun:
+    """The companion's hover flight (``duration_s`` simulated) against a real-time SITL at ``rate_hz``."""
     plan = make_plan(scenario="hover", duration_s=duration_s, loop_rate_hz=rate_hz)
-    res = run_sim(plan, SimOptions(out, lockstep=False, max_wall_s=60.0 + duration_s))
-    s = res.companion.latency
-    return {
-        "n": s.count,
-        "p50_us": s.p50_us,
-        "p99_us": s.p99_us,
-        "max_us": s.max_us,
-        "misses": s.deadline_misses,
-        "outcome": res.companion.outcome.value,  # type: ignore[dict-item]
-    }
+    opts = SimOptions(out, lockstep=False, max_wall_s=60.0 + duration_s, sitl_args=tuple(sitl_args))
+    res = run_sim(plan, opts)
+    return LoopRun(rate_hz, res.companion.latency, res.sitl_log, res.companion.outcome.value)
 
 
 def main() -> int:
@@ -124,8 +144,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out) if args.out else Path(tmp)
         for rate in args.rates:
-            echo = echo_run(rate, args.duration_s, out)
-            comp = companion_run(rate, args.duration_s, out)
+            echo = echo_run(rate, args.duration_s, out).as_dict()
+            comp = companion_run(rate, args.duration_s, out).as_dict()
             rows.append(
                 {
                     "rate_hz": rate,
