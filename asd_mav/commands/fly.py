@@ -31,6 +31,12 @@ def add_companion_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rt-priority", type=int, metavar="N", help="run the loop under SCHED_FIFO priority N (Linux, root)"
     )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing key (32 raw bytes or 64 hex characters): sign everything sent, drop unsigned "
+        "or wrongly signed input (counted; asd_mav/signing.py); asd-mav sim: the SITL signs with it too",
+    )
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,12 +49,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--target-system", type=int, help="fly only this autopilot system id (default: first heard)"
     )
     p.add_argument("--log", metavar="PATH", help="MCAP log path (default logs/<timestamp>-companion.mcap)")
-    p.add_argument(
-        "--signing-key",
-        metavar="FILE",
-        help="MAVLink 2 signing key (32 raw bytes or 64 hex characters): sign everything sent, drop unsigned "
-        "or wrongly signed input (counted; asd_mav/signing.py)",
-    )
     p.add_argument("--quiet", action="store_true", help="print only the outcome")
     add_companion_options(p)
 

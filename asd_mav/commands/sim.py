@@ -46,6 +46,9 @@ def summarize(res: SimResult) -> dict[str, Any]:
         "companion_log": str(res.companion_log),
         "sitl_log": str(res.sitl_log),
         "sitl_returncode": res.sitl_returncode,
+        "signing": None
+        if res.signing_fingerprint is None
+        else {"key_fingerprint": res.signing_fingerprint, "companion": res.signing_counts},
     }
 
 
@@ -66,11 +69,17 @@ def run(args: argparse.Namespace) -> int:
     if not args.json:
         print(
             f"asd-mav sim: {plan.controller_kind}/{plan.output.value}, scenario {plan.scenario.name!r} "
-            f"({plan.scenario.duration_s:g} s), SITL in lockstep, seed {args.seed}",
+            f"({plan.scenario.duration_s:g} s), SITL in lockstep, seed {args.seed}"
+            + (", MAVLink 2 signing" if args.signing_key else ""),
             file=sys.stderr,
             flush=True,
         )
-    opts = SimOptions(Path(args.out), seed=args.seed, payload_kg=args.payload_kg)
+    opts = SimOptions(
+        Path(args.out),
+        seed=args.seed,
+        payload_kg=args.payload_kg,
+        signing_key=Path(args.signing_key) if args.signing_key else None,
+    )
     with StopOnSignal() as stop:  # SIGINT/SIGTERM: land and disarm, then stop the SITL
         res = run_sim(plan, opts, notify=notify, on_companion=stop.attach)
     s = summarize(res)
@@ -95,6 +104,12 @@ def run(args: argparse.Namespace) -> int:
             f"loop latency   p50 {lat['p50']:.0f} µs, p99 {lat['p99']:.0f} µs, max {lat['max']:.0f} µs; "
             f"{s['deadline_misses']} deadline misses"
         )
+        if s["signing"] is not None:
+            c = s["signing"]["companion"]
+            print(
+                f"signing        key {s['signing']['key_fingerprint']}: companion accepted {c['accepted']} "
+                f"signed frames, rejected {c['rejected']}, signed {c['signed_out']}"
+            )
         print(f"logs           {s['companion_log']}\n               {s['sitl_log']}")
     if res.sitl_returncode != 0:
         print(f"asd-mav sim: the SITL ended with status {res.sitl_returncode}", file=sys.stderr)

@@ -4,6 +4,10 @@ The companion binds 127.0.0.1 on a free UDP port first, then starts ``python -m 
 --lockstep ...`` (the SITL sends there and answers whoever replies), flies the scenario over UDP, stops the
 SITL with SIGTERM and waits for it. Both logs go to ``OUT/<timestamp>-companion.mcap`` and
 ``OUT/<timestamp>-sitl.mcap``.
+
+With ``SimOptions.signing_key`` (a key file, as for ``asd-mav --signing-key``) both sides sign with that key:
+the SITL gets ``--signing-key FILE`` and the companion's transport a ``SigningGuard`` (link id 1, as
+``asd-mav``). Logs and metadata carry the key's fingerprint and the file's path, never the key.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from asd_mav.companion.setup import CompanionPlan
 from asd_mav.errors import AsdMavError, ConfigError
 from asd_mav.link.transport import UdpTransport
 from asd_mav.mcaplog.writer import SessionLog
+from asd_mav.signing import SigningGuard, load_signing_key
 from asd_mav.timebase import Clock, SystemClock
 
 Notify = Callable[[str, str], None]
@@ -39,6 +44,7 @@ class SimOptions:
     lockstep: bool = True
     max_wall_s: float = 120.0
     sitl_args: tuple[str, ...] = ()  # extra SITL options (e.g. for benchmarks)
+    signing_key: Path | None = None  # MAVLink 2 signing key file for both sides (32 raw bytes or 64 hex)
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +55,8 @@ class SimResult:
     sitl_returncode: int | None
     sitl_stderr: str
     wall_s: float
+    signing_fingerprint: str | None = None  # the key's fingerprint when signed (safe to show)
+    signing_counts: dict[str, int] | None = None  # the companion's SigningCounts.as_dict() when signed
 
 
 def sitl_command(port: int, plan: CompanionPlan, opts: SimOptions, log: Path) -> list[str]:
@@ -74,6 +82,8 @@ def sitl_command(port: int, plan: CompanionPlan, opts: SimOptions, log: Path) ->
         cmd += ["--payload-kg", repr(float(payload))]
     if plant.airframe:
         cmd += ["--airframe", str((plan.scenario_path.parent / plant.airframe).resolve())]
+    if opts.signing_key is not None:
+        cmd += ["--signing-key", str(opts.signing_key)]
     return [*cmd, *opts.sitl_args]
 
 
@@ -89,6 +99,12 @@ def run_sim(
     if opts.payload_kg is not None and not 0.0 <= opts.payload_kg <= 1.0:
         raise ConfigError("--payload-kg", f"must be in [0, 1], got {opts.payload_kg}")
     clk = clock or SystemClock()
+    # the key is read (and checked: errors name the file) before anything starts
+    guard = (
+        SigningGuard(load_signing_key(opts.signing_key), link_id=1, clock=clk)
+        if opts.signing_key is not None
+        else None
+    )
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(clk.wall_ns() / 1e9))
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     comp_log = opts.out_dir / f"{stamp}-companion.mcap"
@@ -100,11 +116,19 @@ def run_sim(
         sitl_log = opts.out_dir / f"{stamp}-{n}-sitl.mcap"
     controller = plan.build_controller()
     transport = UdpTransport(listen=("127.0.0.1", 0), clock=clk)
+    if guard is not None:
+        transport.enable_signing(guard)
     port = transport.local_address[1]
     cmd = sitl_command(port, plan, opts, sitl_log)
     stderr_path = opts.out_dir / f".{stamp}-sitl.stderr"
     start = clk.monotonic_ns()
-    meta = {**plan.metadata(), "seed": opts.seed, "sitl_command": cmd, "sitl_log": str(sitl_log)}
+    meta = {
+        **plan.metadata(),
+        "seed": opts.seed,
+        "sitl_command": cmd,
+        "sitl_log": str(sitl_log),
+        "signing_key_fingerprint": guard.fingerprint if guard is not None else None,
+    }
     with open(stderr_path, "wb") as err, SessionLog(comp_log, metadata=meta, clock=clk) as log:
         try:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
@@ -128,10 +152,14 @@ def run_sim(
         finally:
             transport.close()
             rc = stop_process(proc)
+            if guard is not None:
+                log.event("signing", "MAVLink 2 signing counters", **guard.counts.as_dict())
     text = stderr_path.read_text(errors="replace")
     stderr_path.unlink(missing_ok=True)
     wall = (clk.monotonic_ns() - start) / 1e9
-    return SimResult(result, comp_log, sitl_log, rc, text, wall)
+    if guard is None:
+        return SimResult(result, comp_log, sitl_log, rc, text, wall)
+    return SimResult(result, comp_log, sitl_log, rc, text, wall, guard.fingerprint, guard.counts.as_dict())
 
 
 def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> int | None:
