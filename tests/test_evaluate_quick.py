@@ -19,7 +19,7 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], Run
     out = tmp_path_factory.mktemp("evaluate")
     jobs = jobs_for(quick_grid(), quick=True)
     results = run_jobs(jobs, out / "logs", workers=2, keep_logs=False, analyze_logs=False, progress=False)
-    write_report(results, out / "report")
+    write_report(results, out / "report", poles=False)  # the pole claims: tests/test_tracked_config.py
     assert (out / "report" / "evaluation.md").is_file()
     return index(results)
 

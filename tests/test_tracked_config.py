@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+from asd_mav.companion.setup import make_plan
 from asd_mav.control import build_controller, load_controller_config
 from asd_mav.control.tracked import TrackedAttitudeController, tracked_axis_params
 from asd_mav.control.types import ControlLimits, OutputMode
 from asd_mav.design.sampled import AxisPlant, analyse_loop, asd_reference_controller, harmonic_response
 from asd_mav.design.tracked import design_tracked_axis
 from asd_mav.errors import ConfigError
+from asd_mav.evaluate.variants import base_kind, variant_plan
 from asd_mav.paths import CONFIG_DIR
 
 T = 0.002
@@ -95,3 +98,19 @@ def test_bad_tracked_section_names_the_field(tmp_path: Path, line: str, field: s
     path.write_text(text)
     with pytest.raises(ConfigError, match=field):
         load_controller_config(path)
+
+
+def test_evaluation_variants_override_one_tracked_field() -> None:
+    """``tracked_single`` and ``tracked_d1`` fly the configured design with one [tracked] field changed."""
+    plan = dataclasses.replace(make_plan(controller="tracked"), controller_path=VIB)
+    got = {}
+    for name in ("tracked_single", "tracked_d1"):
+        assert base_kind(name) == "tracked"
+        ctl = variant_plan(plan, name).build_controller()
+        assert isinstance(ctl, TrackedAttitudeController)
+        got[name] = ctl.designs[0].params
+    configured = tracked_axis_params(load_controller_config(VIB))
+    assert got["tracked_single"] == replace(configured, spread_rad_s=0.0)
+    assert got["tracked_d1"] == replace(configured, delay_samples=1)
+    with pytest.raises(ConfigError, match="controllers"):
+        variant_plan(plan, "tracked_nope")

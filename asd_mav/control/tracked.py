@@ -195,6 +195,11 @@ class TrackedAttitudeController:
         return self._period_s
 
     @property
+    def designs(self) -> tuple[TrackedAxisDesign, ...]:
+        """The (roll, pitch, yaw) designs, for analysis (``design.lti(ϖ)``)."""
+        return tuple(a.des for a in self._axes)
+
+    @property
     def omega0_rad_s(self) -> float:
         """The centre the band-passes are tuned to now (rad/s)."""
         return self._tracker.centre_rad_s

@@ -11,14 +11,21 @@ from pathlib import Path
 
 from asd_mav.control import load_controller_config
 from asd_mav.control.tracked import tracked_axis_params
-from asd_mav.design.sampled import SampledLoopResult, analyse_loop
-from asd_mav.design.tracked import design_tracked_axis
+from asd_mav.design.sampled import analyse_loop
+from asd_mav.design.tracked import TrackedAxisDesign, design_tracked_axis
 from asd_mav.evaluate.grid import QBALL_CONFIG, VIBRATION_CONFIG
 from asd_mav.evaluate.variants import VARIANTS, with_tracked
 from asd_mav.reproduce.vibration import VibrationSetup, loop_analysis
 
 #: loop delay of the lockstep SITL beyond the hold, samples
 SITL_DELAY_SAMPLES = 0
+
+POLES_NOTE = (
+    "`asd_mav.evaluate.poles.pole_rows`: one axis, ZOH at 2 ms, the real lag, no delay beyond the hold (the "
+    "lockstep SITL applies the setpoint stamped t from t on); slowest closed-loop mode and the margins of "
+    "the loop broken at the torque command. tracked rows from the configs' `[tracked]` sections as flown; "
+    "`tracked_d1` assumes one sample of delay the plant does not have."
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,12 +61,11 @@ def qball_setup() -> VibrationSetup:
 TRACKED_ROWS: dict[str, dict[str, float | int]] = {"tracked": {}, **{k: v[1] for k, v in VARIANTS.items()}}
 
 
-def _tracked_row(
-    config: Path, overrides: dict[str, float | int], setup: VibrationSetup, w: float
-) -> SampledLoopResult:
+def _tracked_design(
+    config: Path, overrides: dict[str, float | int], setup: VibrationSetup
+) -> TrackedAxisDesign:
     params = tracked_axis_params(with_tracked(load_controller_config(config), overrides))
-    lti = design_tracked_axis(params, setup.dt_s).lti(w)
-    return analyse_loop(setup.plant, lti, setup.delay_samples, focus_rad_s=(w,))
+    return design_tracked_axis(params, setup.dt_s)
 
 
 def pole_rows(omegas_rad_s: tuple[float, ...] = (500.0,)) -> list[PoleRow]:
@@ -69,10 +75,12 @@ def pole_rows(omegas_rad_s: tuple[float, ...] = (500.0,)) -> list[PoleRow]:
         ("vibration (t_p = 0.01, J = 0.02)", vibration_setup(), VIBRATION_CONFIG),
         ("Qball (1/15 s, J = 0.03)", qball_setup(), QBALL_CONFIG),
     ):
+        designs = {k: _tracked_design(config, v, setup) for k, v in TRACKED_ROWS.items()}
         for w in omegas_rad_s:
             for kind in ("pi", "bandpass", *TRACKED_ROWS, "px4pid"):
-                if kind in TRACKED_ROWS:
-                    res = _tracked_row(config, TRACKED_ROWS[kind], setup, w)
+                if kind in designs:
+                    lti = designs[kind].lti(w)
+                    res = analyse_loop(setup.plant, lti, setup.delay_samples, focus_rad_s=(w,))
                 else:
                     res = loop_analysis(kind, w, setup)
                 m = res.margins

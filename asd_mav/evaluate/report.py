@@ -318,8 +318,12 @@ def plots(results: Sequence[RunMetrics], out: Path) -> list[Path]:
     return written
 
 
-def write_report(results: Sequence[RunMetrics], out: Path, *, command: str = "") -> Path:
-    """``out/evaluation.md`` (goals + table), ``out/results.json`` and the PNGs."""
+#: rotor speeds of the report's pole table, rad/s
+POLE_SPEEDS_RAD_S = (350.0, 500.0, 650.0)
+
+
+def write_report(results: Sequence[RunMetrics], out: Path, *, command: str = "", poles: bool = True) -> Path:
+    """``out/evaluation.md`` (goals, table of flights, sampled-loop poles), ``out/results.json``, the PNGs."""
     out.mkdir(parents=True, exist_ok=True)
     write_json(results, out / "results.json")
     pngs = plots(results, out)
@@ -336,6 +340,17 @@ def write_report(results: Sequence[RunMetrics], out: Path, *, command: str = "")
         markdown_table(results),
         "",
     ]
+    if poles:
+        from asd_mav.evaluate.poles import POLES_NOTE, pole_rows, poles_markdown
+
+        lines += [
+            "## Sampled-loop poles of the flown controllers",
+            "",
+            POLES_NOTE,
+            "",
+            poles_markdown(pole_rows(POLE_SPEEDS_RAD_S)),
+            "",
+        ]
     lines += [f"![{p.stem}]({p.name})" for p in pngs]
     md = out / "evaluation.md"
     md.write_text("\n".join(lines) + "\n")
