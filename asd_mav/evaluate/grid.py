@@ -66,7 +66,8 @@ WITH_SINGLE = ("pi", "bandpass", "tracked", "tracked_single", "px4pid")
 
 def full_grid() -> tuple[Case, ...]:
     """The full evaluation (docs/evaluation.md): 120 s at the design speed for every controller that is to fly
-    (60 s for the paper's band-pass, which grows), 12 s at the other speeds, 10 s Qball roll steps."""
+    (60 s for the paper's band-pass, which grows), 12 s at the other speeds (there also the wrong-delay
+    variant tracked_d1), 10 s Qball roll steps."""
     vib = VIBRATION_CONFIG
     cases = [
         Case("vib_w500", vib, 500.0, ("pi", "tracked", "tracked_single", "px4pid"), 120.0),
@@ -75,7 +76,7 @@ def full_grid() -> tuple[Case, ...]:
         Case("vib_w500_payload", vib, 500.0 * (1.545 / 1.4) ** 0.5, WITH_SINGLE, 12.0),
     ]
     cases += [
-        Case(f"vib_w{w}", vib, float(w), ("pi", "bandpass", "tracked", "tracked_single"), 12.0)
+        Case(f"vib_w{w}", vib, float(w), ("pi", "bandpass", "tracked", "tracked_single", "tracked_d1"), 12.0)
         for w in SWEEP_RAD_S
         if w != DESIGN_RAD_S
     ]

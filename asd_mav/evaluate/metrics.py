@@ -21,8 +21,9 @@ simulated time), not over take-off and landing:
 - floor: the same lock-in over the late half at references 3 % of ϖ off (θ_i ∓ 0.03 ϖ t; mean of the two): the
   body motion near ϖ that gyro noise drives (a tracked band-pass passes gyro noise near ϖ into the body:
   its complementary sensitivity is 1 there). A late amplitude within ≈ 2× the floor is floor-limited.
-- stable: completed flight, |roll|, |pitch| < 30°, and no growth of the ϖ line above the floor: not
-  (late/early > +3 dB and late > 3× floor); the line clause only where the airframe has lift harmonics.
+- stable: completed flight, |roll|, |pitch| < 30°, torque saturated in ≤ 5 % of the steps, and no growth of
+  the ϖ line above the floor: not (late/early > +3 dB and late > 3× floor); the line clause only where the
+  airframe has lift harmonics.
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ from asd_mav.mcaplog.reader import load_topics
 TILT_BOUND_DEG = 30.0
 GROWTH_DB_LIMIT = 3.0
 FLOOR_FACTOR = 3.0
+#: a loop whose roll or pitch torque sits at its limit for more of the steps than this is not called stable
+SATURATION_LIMIT = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +96,7 @@ class RunMetrics:
             self.outcome == "completed"
             and not self.lockstep_timeouts
             and self.max_tilt_deg < TILT_BOUND_DEG
+            and self.saturation_share <= SATURATION_LIMIT
             and not (
                 self.has_lift_line
                 and self.growth_db > GROWTH_DB_LIMIT

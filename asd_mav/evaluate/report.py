@@ -16,6 +16,9 @@ from asd_mav.evaluate.grid import DESIGN_RAD_S, SWEEP_RAD_S
 from asd_mav.evaluate.metrics import Envelope, RunMetrics
 
 ORDER = ("pi", "bandpass", "tracked", "tracked_single", "tracked_d1", "px4pid")
+#: controllers that are evaluated but not meant to fly: the paper's band-pass (it grows) and the wrong-delay
+#: diagnosis variant
+NOT_TO_FLY = ("bandpass", "tracked_d1")
 
 
 def db(a: float, ref: float) -> float:
@@ -105,7 +108,7 @@ def goals(results: Sequence[RunMetrics]) -> list[Goal]:
     out: list[Goal] = []
     design = f"vib_w{DESIGN_RAD_S}"
 
-    flying = [r for r in results if r.controller != "bandpass"]
+    flying = [r for r in results if r.controller not in NOT_TO_FLY]
     if flying:
         bad = [f"{r.scenario}/{r.controller}" for r in flying if not r.stable]
         longest = max(r.duration_s for r in flying)
@@ -253,7 +256,8 @@ def plots(results: Sequence[RunMetrics], out: Path) -> list[Path]:
     written: list[Path] = []
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
-    for kind, style in (("bandpass", "s-"), ("tracked", "o-"), ("tracked_single", "^-"), ("px4pid", "x-")):
+    for kind, style in (("bandpass", "s-"), ("tracked", "o-"), ("tracked_single", "^-"), ("tracked_d1", "v:"),
+                        ("px4pid", "x-")):  # fmt: skip
         pts = [
             (w, rel_db(results, idx[(f"vib_w{w}", kind)])) for w in SWEEP_RAD_S if (f"vib_w{w}", kind) in idx
         ]
