@@ -196,3 +196,37 @@ def test_bad_options_name_the_field(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["--udp", "99999"]) == 2
     assert "UDP port 99999 out of range" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []  # nothing started, nothing written
+
+
+def test_a_companion_slower_than_the_stream_says_falling_behind(rig: Rig) -> None:
+    """Two samples arrive per period and the companion reads one: after ``backlog_limit_s`` (1 s of its clock)
+    with a queue that never emptied it fails FALLING_BEHIND (not "heartbeat lost"), sends a neutral setpoint
+    with hover thrust and stops. Reading at the stream's pace never trips it (the rest of this file)."""
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    f = rig.fake
+    limit_steps = int(rig.comp.cfg.backlog_limit_s / 0.002)
+    steps = 0
+    while steps < limit_steps + 50:
+        steps += 1
+        for _ in range(2):
+            f.time_us += 1000
+            f.imu()
+        if f.time_us % 1_000_000 < 2000:
+            f.heartbeat()
+        if not rig.comp.poll(0.0):
+            break
+        f.pump()
+        rig.clock.advance_ns(2_000_000)
+    res = rig.comp.result()
+    assert res.fault is LinkFault.FALLING_BEHIND and res.exit_code == 1, res.text
+    assert "falling behind" in res.text and "500 Hz" in res.text
+    assert limit_steps - 5 <= steps <= limit_steps + 5  # tripped at the limit, not before
+    f.pump()
+    last = rig.setpoints()[-1]
+    assert last[1] == (0.0, 0.0, 0.0) and 0.0 < last[2] < 1.0  # neutral torques, hover thrust
+    n = len(rig.setpoints())
+    for _ in range(5):
+        f.imu()
+        rig.comp.poll(0.0)
+    f.pump()
+    assert len(rig.setpoints()) == n  # nothing more sent

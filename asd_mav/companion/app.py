@@ -279,6 +279,8 @@ class Companion:
         except LinkClosedError as exc:
             self.link.fail(LinkFault.LINK_CLOSED, str(exc))
             rx = None
+        if isinstance(self._transport, UdpTransport):
+            self._check_backlog(self._transport)
         if rx is not None:
             for msg in self.link.handle(rx):
                 if answered is not None and msg.get_type() == "HIGHRES_IMU" and msg.time_usec == answered:
@@ -289,6 +291,19 @@ class Companion:
         self._advance()
         self._flush_logs()
         return self._outcome is None
+
+    def _check_backlog(self, transport: UdpTransport) -> None:
+        """Fail when the receive queue has not emptied for ``backlog_limit_s``: the loop is slower than the
+        stream, every sample is older than the last and the kernel drops the rest (say so, not
+        "heartbeat lost")."""
+        behind_ns = self._clock.monotonic_ns() - transport.last_empty_mono_ns
+        if behind_ns > self.cfg.backlog_limit_s * 1e9 and self.link.state is not LinkState.FAILED:
+            self.link.fail(
+                LinkFault.FALLING_BEHIND,
+                f"falling behind: the receive queue has not emptied for {behind_ns / 1e9:.1f} s — this "
+                f"companion is slower than the {self.cfg.loop_rate_hz:g} Hz stream (lower the loop rate, "
+                "the logging or the machine's load); stopped commanding",
+            )
 
     def result(self) -> CompanionResult:
         """The outcome and loop statistics so far (the outcome is FAULT if the flight is unfinished)."""
@@ -675,7 +690,11 @@ class Companion:
     def _on_link_failed(self) -> None:
         link = self.link
         fault = link.fault
-        if fault is LinkFault.HEARTBEAT_LOST and self._last_sp is not None and link.target is not None:
+        if (
+            fault in (LinkFault.HEARTBEAT_LOST, LinkFault.FALLING_BEHIND)
+            and self._last_sp is not None
+            and link.target is not None
+        ):
             # neutral setpoint (zero torque/rate, hover thrust if flying), then stop: the failsafe takes over
             flying = self.phase in (Phase.TAKEOFF, Phase.SETTLE, Phase.SCENARIO, Phase.LAND)
             sp = neutral_setpoint(self.kind, self._last_sp.time_usec, self._hover() if flying else 0.0)

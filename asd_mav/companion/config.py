@@ -117,6 +117,7 @@ class CompanionConfig:
     scenario: str = "scenarios/hover.toml"  # relative to this file's folder
     late_sample_periods: float = 3.0
     clock_back_samples: int = 5  # IMU samples in a row this far back in time: the autopilot restarted
+    backlog_limit_s: float = 1.0  # receive queue not empty for this long (wall s): slower than the stream
     link: LinkConfig = field(default_factory=LinkConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     hold: HoldConfig = field(default_factory=HoldConfig)
@@ -133,6 +134,7 @@ class CompanionConfig:
             raise ConfigError("late_sample_periods", f"must be ≥ 1.5, got {self.late_sample_periods}")
         if self.clock_back_samples < 2:
             raise ConfigError("clock_back_samples", f"must be ≥ 2, got {self.clock_back_samples}")
+        _pos("backlog_limit_s", self.backlog_limit_s)
 
     @property
     def loop_period_s(self) -> float:

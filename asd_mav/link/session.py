@@ -67,6 +67,7 @@ class LinkFault(enum.Enum):
     DISARMED = "disarmed"
     HEARTBEAT_LOST = "heartbeat_lost"
     LINK_CLOSED = "link_closed"
+    FALLING_BEHIND = "falling_behind"
 
 
 @dataclass(frozen=True, slots=True)

@@ -106,6 +106,11 @@ class UdpTransport:
         self._parser.robust_parsing = True
         self._packer = mavlink.MAVLink(None, source_system, source_component)
         self.signed = False
+        self._poller = select.poll()
+        self._poller.register(self._sock, select.POLLIN)
+        #: monotonic ns at which a receive last found the socket's queue empty (before or after a datagram):
+        #: a queue that does not empty for long means the reader is slower than the stream
+        self.last_empty_mono_ns = self._clock.monotonic_ns()
 
     def enable_signing(self, guard: SigningGuard) -> None:
         """MAVLink 2 signing (``asd_mav.signing``): sign what we send, drop unsigned or bad input."""
@@ -139,6 +144,7 @@ class UdpTransport:
         try:
             data, addr = self._sock.recvfrom(65535)
         except BlockingIOError:
+            self.last_empty_mono_ns = self._clock.monotonic_ns()
             if timeout_s <= 0:
                 return None
             ready, _, _ = select.select([self._sock], [], [], timeout_s)
@@ -154,6 +160,8 @@ class UdpTransport:
             raise LinkClosedError(f"{self.description}: connection refused (autopilot gone)") from None
         mono = self._clock.monotonic_ns()
         wall = self._clock.wall_ns()
+        if not self._poller.poll(0):
+            self.last_empty_mono_ns = mono
         if not self._connected and self._peer is None:
             self._peer = addr
         return RawDatagram(data, addr, mono, wall)
