@@ -3,6 +3,7 @@ editable install the README uses)."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -37,10 +38,13 @@ def test_every_source_package_is_listed_and_importable() -> None:
 
 @pytest.mark.slow
 def test_installed_wheel_finds_its_configs(tmp_path: Path) -> None:
+    src = tmp_path / "src"  # a copy: building in place would leave build/ and *.egg-info in the tree
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        ".*", "logs", "build", "*.egg-info", "__pycache__", "out", "*.mcap"))  # fmt: skip
     wheels = tmp_path / "wheels"
     subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(wheels),
-         str(ROOT)],
+         str(src)],
         check=True, capture_output=True, timeout=300,
     )  # fmt: skip
     (wheel,) = wheels.glob("asd_mav-*.whl")
