@@ -28,7 +28,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="scenario file stems in configs/scenarios (default: the grid)",
     )
     parser.add_argument("--duration-s", type=float, default=None, help="scenario seconds of every flight")
-    parser.add_argument("--workers", type=int, default=2, help="parallel flights (1 or 2)")
+    parser.add_argument(
+        "--workers", type=int, default=None, help="parallel flights (1 or 2; default 2, 1 with --realtime)"
+    )
+    parser.add_argument(
+        "--realtime",
+        action="store_true",
+        help="fly the SITL in real time, not lockstep (a real link's timing; one flight at a time)",
+    )
     parser.add_argument("--seed", type=int, default=1, help="SITL seed")
     parser.add_argument(
         "--no-logs", action="store_true", help="delete each flight's MCAP logs after measuring"
@@ -58,15 +65,18 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.duration_s is not None and not args.duration_s > 0:
         raise ConfigError("--duration-s", f"must be > 0, got {args.duration_s}")
-    if not 1 <= args.workers <= 2:
-        raise ConfigError("--workers", f"must be 1 or 2, got {args.workers}")
+    workers = args.workers if args.workers is not None else (1 if args.realtime else 2)
+    if not 1 <= workers <= 2:
+        raise ConfigError("--workers", f"must be 1 or 2, got {workers}")
+    if args.realtime and workers != 1:
+        raise ConfigError("--workers", "real-time flights run one at a time (two would share the cores)")
     if args.scenarios:
         kinds = tuple(args.controllers) or ALL
         cases = tuple(case_for(s, kinds, args.duration_s or 12.0) for s in args.scenarios)
     else:
         cases = quick_grid() if args.quick else full_grid()
     jobs = jobs_for(cases, controllers=tuple(args.controllers), duration_s=args.duration_s, quick=args.quick,
-                    seed=args.seed)  # fmt: skip
+                    seed=args.seed, realtime=args.realtime)  # fmt: skip
     if not jobs:
         raise ConfigError("--controllers", "no flight left to run")
 
@@ -81,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     results = run_jobs(
         jobs,
         args.out / "logs",
-        workers=args.workers,
+        workers=workers,
         keep_logs=not args.no_logs,
         resume=args.resume,
         on_result=progress,

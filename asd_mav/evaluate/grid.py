@@ -46,13 +46,16 @@ class Case:
 
 @dataclass(frozen=True, slots=True)
 class Job:
-    """One flight: a controller on a case (scenario duration in s; ``quick`` shortens take-off and settle)."""
+    """One flight: a controller on a case (scenario duration in s; ``quick`` shortens take-off and settle;
+    ``realtime`` flies the SITL in real time instead of lockstep: the setpoint lands a fraction of a period
+    after its sample, as on a real link)."""
 
     case: Case
     controller: str
     duration_s: float
     seed: int = 1
     quick: bool = False
+    realtime: bool = False
 
     @property
     def name(self) -> str:
@@ -119,6 +122,7 @@ def jobs_for(
     duration_s: float | None = None,
     quick: bool = False,
     seed: int = 1,
+    realtime: bool = False,
 ) -> list[Job]:
     """The flights of ``cases`` (optionally only ``controllers``; ``duration_s`` overrides every case's)."""
     out = []
@@ -126,7 +130,8 @@ def jobs_for(
         for k in c.controllers:
             if controllers and k not in controllers:
                 continue
-            out.append(Job(c, k, duration_s if duration_s is not None else c.duration_s, seed, quick))
+            dur = duration_s if duration_s is not None else c.duration_s
+            out.append(Job(c, k, dur, seed, quick, realtime))
     # longest first, so that the parallel workers finish together
     out.sort(key=lambda j: -j.duration_s)
     return out

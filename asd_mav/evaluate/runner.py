@@ -94,7 +94,8 @@ def _fly(job: Job, log_dir: Path, *, keep_logs: bool, analyze_logs: bool, start:
         out_dir=out,
         seed=job.seed,
         max_wall_s=wall_limit,
-        sitl_args=("--lockstep-timeout-ms", repr(LOCKSTEP_TIMEOUT_MS)),
+        lockstep=not job.realtime,
+        sitl_args=() if job.realtime else ("--lockstep-timeout-ms", repr(LOCKSTEP_TIMEOUT_MS)),
     )
     res = run_sim(plan, opts)
     try:
