@@ -46,6 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--payload-kg", type=float, help="payload mass, kg (offset/inertia from the config)")
     p.add_argument(
+        "--actuator-delay-s",
+        type=float,
+        help="apply an actuator setpoint answering the sample stamped t at t + this (the autopilot's own "
+        "output delay, jitter-free; default 0 = on arrival)",
+    )
+    p.add_argument(
         "--harmonic-amplitude-n",
         type=float,
         help="first-harmonic lift fluctuation A, N, on every rotor (phases 0, π/2, π, 3π/2), replacing "
@@ -69,6 +75,11 @@ def apply_overrides(cfg: SitlConfig, args: argparse.Namespace) -> SitlConfig:
         cfg = dataclasses.replace(
             cfg, sim=dataclasses.replace(cfg.sim, lockstep_timeout_ms=args.lockstep_timeout_ms)
         )
+    if args.actuator_delay_s is not None:
+        d = args.actuator_delay_s
+        if not (math.isfinite(d) and 0.0 <= d <= 0.1):
+            raise ConfigError("--actuator-delay-s", f"must be in [0, 0.1] s, got {d}")
+        cfg = dataclasses.replace(cfg, autopilot=dataclasses.replace(cfg.autopilot, actuator_delay_s=d))
     if args.payload_kg is not None:
         if not math.isfinite(args.payload_kg):
             raise ConfigError("--payload-kg", "must be finite")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any, TypeAlias
 
 import numpy as np
@@ -385,14 +386,16 @@ def test_attitude_estimate_error_is_bounded_and_correlated() -> None:
     assert_allclose(lag1, math.exp(-0.005 / cfg.attitude_error_time_constant_s), atol=0.01)
 
 
-@pytest.mark.parametrize("kind", ["actuator", "rates"])
+@pytest.mark.parametrize("kind", ["actuator", "actuator_delayed", "rates"])
 def test_batched_advance_is_bit_identical_to_single_steps(kind: str) -> None:
     cfg = SitlConfig(harmonics=tuple(RotorHarmonic(i, 1, 0.1, i * 0.7) for i in (1, 2, 3, 4)))
+    if kind == "actuator_delayed":  # held setpoints must end a batch at their application time
+        cfg = replace(cfg, autopilot=replace(cfg.autopilot, actuator_delay_s=0.0023))
 
     def fly(batched: bool) -> tuple[list[tuple[str, Any]], object]:
         sim = Simulation(cfg, 4, initial=hover_initial(cfg))
         command(sim, INTERVAL, 105, 2000)
-        if kind == "actuator":
+        if kind != "rates":
             offboard_hover(sim)
         else:
             rates(sim, (0.0, 0.0, 0.0), HOVER)
@@ -407,7 +410,7 @@ def test_batched_advance_is_bit_identical_to_single_steps(kind: str) -> None:
                 log.append((m.get_type(), m.to_dict()))
                 if m.get_type() == "HIGHRES_IMU" and m.time_usec < 400_000:
                     u = [0.1 * math.sin(m.time_usec * 1e-4), 0.0, 0.0, HOVER]
-                    if kind == "actuator":
+                    if kind != "rates":
                         actuator(sim, u, stamp=m.time_usec)
                     else:
                         rates(sim, (u[0], 0.0, 0.0), HOVER)
@@ -457,3 +460,32 @@ def test_x_configuration_holds_level_in_rates_mode_with_a_payload() -> None:
     # the offset CoM pitches the vehicle; the rate loop's integral holds the rate at zero
     assert_allclose(sim.plant.state().rate_rad_s, (0.0, 0.0, 0.0), atol=0.02)
     assert abs(sim.plant.vz) < 0.2
+
+
+def test_actuator_delay_applies_each_setpoint_at_its_stamp_plus_the_delay() -> None:
+    """``actuator_delay_s`` = 2 ms: a setpoint answering the sample stamped t reaches the rotors at t + 2 ms
+    exactly (not on arrival), a future stamp waits no longer than the delay, an old one applies at once."""
+    cfg = SitlConfig()
+    cfg = replace(cfg, autopilot=replace(cfg.autopilot, actuator_delay_s=0.002))
+    sim = Simulation(cfg, 0, initial=hover_initial(cfg))
+    offboard_hover(sim)
+    run(sim, 0.1, feed=lambda s: actuator(s, [0, 0, 0, HOVER]))
+    hover = tuple(sim.plant.w_cmd)
+    t0 = sim.plant.t_us
+    actuator(sim, [0.5, 0, 0, HOVER], stamp=t0)
+    changed_at = None
+    while sim.plant.t_us < t0 + 5000:
+        sim.step()
+        if changed_at is None and tuple(sim.plant.w_cmd) != hover:
+            changed_at = sim.plant.t_us - sim.plant.dt_us  # the step that ran with the new command
+    assert changed_at == t0 + 2000
+    rolled = tuple(sim.plant.w_cmd)
+    t1 = sim.plant.t_us
+    actuator(sim, [0, 0, 0, HOVER], stamp=t1 + 10_000_000)  # from the future: held for the delay only
+    while sim.plant.t_us < t1 + 2000:
+        sim.step()
+        assert tuple(sim.plant.w_cmd) == rolled
+    sim.step()  # control() at t1 + 2 ms applies it
+    assert tuple(sim.plant.w_cmd) == hover
+    actuator(sim, [0.5, 0, 0, HOVER], stamp=sim.plant.t_us - 3000)  # older than the delay: at once
+    assert tuple(sim.plant.w_cmd) == rolled

@@ -65,12 +65,14 @@ class Job:
 ALL = ("pi", "bandpass", "tracked", "px4pid")
 #: the registered kinds plus the evaluation variant tracked_single (asd_mav.evaluate.variants)
 WITH_SINGLE = ("pi", "bandpass", "tracked", "tracked_single", "px4pid")
+#: off the design speed also the delay variants: a wrong model delay, and that model on a SITL with that delay
+SWEEP_CONTROLLERS = ("pi", "bandpass", "tracked", "tracked_single", "tracked_d1", "tracked_d1_matched")
 
 
 def full_grid() -> tuple[Case, ...]:
     """The full evaluation (docs/evaluation.md): 120 s at the design speed for every controller that is to fly
-    (60 s for the paper's band-pass, which grows), 12 s at the other speeds (there also the wrong-delay
-    variant tracked_d1), 10 s Qball roll steps."""
+    (60 s for the paper's band-pass, which grows), 12 s at the other speeds (there also the delay variants
+    tracked_d1 and tracked_d1_matched), 10 s Qball roll steps."""
     vib = VIBRATION_CONFIG
     cases = [
         Case("vib_w500", vib, 500.0, ("pi", "tracked", "tracked_single", "px4pid"), 120.0),
@@ -79,9 +81,7 @@ def full_grid() -> tuple[Case, ...]:
         Case("vib_w500_payload", vib, 500.0 * (1.545 / 1.4) ** 0.5, WITH_SINGLE, 12.0),
     ]
     cases += [
-        Case(f"vib_w{w}", vib, float(w), ("pi", "bandpass", "tracked", "tracked_single", "tracked_d1"), 12.0)
-        for w in SWEEP_RAD_S
-        if w != DESIGN_RAD_S
+        Case(f"vib_w{w}", vib, float(w), SWEEP_CONTROLLERS, 12.0) for w in SWEEP_RAD_S if w != DESIGN_RAD_S
     ]
     cases += [
         Case("qball_step", QBALL_CONFIG, None, ALL, 10.0),

@@ -14,7 +14,7 @@ from asd_mav.control.tracked import tracked_axis_params
 from asd_mav.design.sampled import analyse_loop
 from asd_mav.design.tracked import TrackedAxisDesign, design_tracked_axis
 from asd_mav.evaluate.grid import QBALL_CONFIG, VIBRATION_CONFIG
-from asd_mav.evaluate.variants import VARIANTS, with_tracked
+from asd_mav.evaluate.variants import PLANT_DELAY_SAMPLES, VARIANTS, with_tracked
 from asd_mav.reproduce.vibration import VibrationSetup, loop_analysis
 
 #: loop delay of the lockstep SITL beyond the hold, samples
@@ -24,7 +24,8 @@ POLES_NOTE = (
     "`asd_mav.evaluate.poles.pole_rows`: one axis, ZOH at 2 ms, the real lag, no delay beyond the hold (the "
     "lockstep SITL applies the setpoint stamped t from t on); slowest closed-loop mode and the margins of "
     "the loop broken at the torque command. tracked rows from the configs' `[tracked]` sections as flown; "
-    "`tracked_d1` assumes one sample of delay the plant does not have."
+    "`tracked_d1` assumes one sample of delay the plant does not have; `tracked_d1_matched` is that design "
+    "on a plant that has it (the SITL's `--actuator-delay-s`)."
 )
 
 
@@ -80,7 +81,8 @@ def pole_rows(omegas_rad_s: tuple[float, ...] = (500.0,)) -> list[PoleRow]:
             for kind in ("pi", "bandpass", *TRACKED_ROWS, "px4pid"):
                 if kind in designs:
                     lti = designs[kind].lti(w)
-                    res = analyse_loop(setup.plant, lti, setup.delay_samples, focus_rad_s=(w,))
+                    plant_delay = setup.delay_samples + PLANT_DELAY_SAMPLES.get(kind, 0)
+                    res = analyse_loop(setup.plant, lti, plant_delay, focus_rad_s=(w,))
                 else:
                     res = loop_analysis(kind, w, setup)
                 m = res.margins

@@ -15,7 +15,7 @@ import numpy as np
 from asd_mav.evaluate.grid import DESIGN_RAD_S, SWEEP_RAD_S
 from asd_mav.evaluate.metrics import Envelope, RunMetrics
 
-ORDER = ("pi", "bandpass", "tracked", "tracked_single", "tracked_d1", "px4pid")
+ORDER = ("pi", "bandpass", "tracked", "tracked_single", "tracked_d1", "tracked_d1_matched", "px4pid")
 #: controllers that are evaluated but not meant to fly: the paper's band-pass (it grows) and the wrong-delay
 #: diagnosis variant
 NOT_TO_FLY = ("bandpass", "tracked_d1")
@@ -256,8 +256,9 @@ def plots(results: Sequence[RunMetrics], out: Path) -> list[Path]:
     written: list[Path] = []
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
-    for kind, style in (("bandpass", "s-"), ("tracked", "o-"), ("tracked_single", "^-"), ("tracked_d1", "v:"),
-                        ("px4pid", "x-")):  # fmt: skip
+    styles = {"bandpass": "s-", "tracked": "o-", "tracked_single": "^-", "tracked_d1": "v:",
+              "tracked_d1_matched": "d--", "px4pid": "x-"}  # fmt: skip
+    for kind, style in styles.items():
         pts = [
             (w, rel_db(results, idx[(f"vib_w{w}", kind)])) for w in SWEEP_RAD_S if (f"vib_w{w}", kind) in idx
         ]

@@ -76,13 +76,14 @@ def run_job(
 def _fly(job: Job, log_dir: Path, *, keep_logs: bool, analyze_logs: bool, start: float) -> RunMetrics:
     from asd_mav.companion.setup import make_plan
     from asd_mav.companion.sim import SimOptions, run_sim
-    from asd_mav.evaluate.variants import VARIANTS, base_kind, variant_plan
+    from asd_mav.evaluate.variants import PLANT_DELAY_SAMPLES, VARIANTS, base_kind, variant_plan
 
     kind = base_kind(job.controller)
     plan = make_plan(controller=kind, scenario=job.case.scenario_path, duration_s=job.duration_s)
     plan = dataclasses.replace(plan, controller_path=job.case.controller_config)
     if job.controller in VARIANTS:
         plan = variant_plan(plan, job.controller)
+    delay = PLANT_DELAY_SAMPLES.get(job.controller, 0)
     if job.quick:  # a lower, shorter hover before the scenario
         fl = dataclasses.replace(plan.config.flight, takeoff_altitude_m=0.4, settle_s=0.5)
         plan = dataclasses.replace(plan, config=dataclasses.replace(plan.config, flight=fl))
@@ -95,7 +96,8 @@ def _fly(job: Job, log_dir: Path, *, keep_logs: bool, analyze_logs: bool, start:
         seed=job.seed,
         max_wall_s=wall_limit,
         lockstep=not job.realtime,
-        sitl_args=() if job.realtime else ("--lockstep-timeout-ms", repr(LOCKSTEP_TIMEOUT_MS)),
+        sitl_args=(() if job.realtime else ("--lockstep-timeout-ms", repr(LOCKSTEP_TIMEOUT_MS)))
+        + (("--actuator-delay-s", repr(delay * plan.config.loop_period_s)) if delay else ()),
     )
     res = run_sim(plan, opts)
     try:

@@ -4,6 +4,8 @@
 configured notch pair: shows what the pair buys while the two rotors of an axis turn apart.
 ``tracked_d1``: the model assumes one sample of computation delay (``delay_samples = 1``) while the lockstep
 SITL applies each setpoint from its own sample time on: shows what a wrong delay costs.
+``tracked_d1_matched``: the same design on a SITL that does delay every actuator setpoint by one loop period
+(``--actuator-delay-s 0.002``, an autopilot's own output cycle): a known delay, modelled.
 Flown through the same companion and SITL as the registered kinds: the plan's ``build_controller`` is the
 only difference.
 """
@@ -23,7 +25,11 @@ from asd_mav.errors import ConfigError
 VARIANTS: dict[str, tuple[str, dict[str, float | int]]] = {
     "tracked_single": ("tracked", {"spread_rad_s": 0.0}),
     "tracked_d1": ("tracked", {"delay_samples": 1}),
+    "tracked_d1_matched": ("tracked", {"delay_samples": 1}),
 }
+
+#: variant name -> loop periods by which the SITL delays every actuator setpoint (``--actuator-delay-s``)
+PLANT_DELAY_SAMPLES: dict[str, int] = {"tracked_d1_matched": 1}
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, TypeAlias
 
@@ -51,6 +52,7 @@ ATTITUDE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE  # 128
 THRUST_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE  # 64
 RATE_IGNORE = (1, 2, 4)  # body roll / pitch / yaw rate ignore bits
 FORCE_DISARM_MAGIC = 21196
+MAX_DELAYED = 256  # actuator setpoints held for actuator_delay_s at most (a flood drops the oldest)
 PX4_CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
@@ -143,6 +145,9 @@ class Autopilot:
         self._failsafe_since_us: int | None = None
         self._ground_since_us: int | None = None
         self._rotors_off = True
+        self._delay_us = round(cfg.actuator_delay_s * 1e6)
+        #: actuator setpoints waiting for their application time (µs, rotor speed commands), in order
+        self._delayed: deque[tuple[int, tuple[float, float, float, float]]] = deque(maxlen=MAX_DELAYED)
         self._min_interval_us = plant.dt_us  # every stream at most once per physics step
         self._intervals: dict[int, int] = {}
         self._next_due: dict[int, int] = {}
@@ -261,13 +266,23 @@ class Autopilot:
             pitch * s.pitch_torque_max_nm,
             yaw * s.yaw_torque_max_nm,
         )
-        self._sp_rotor = cmd.rotor_speed_rad_s
         self._sp_kind = SetpointKind.ACTUATOR
         self._accept_setpoint()
-        if self.armed and self.mode is FlightMode.OFFBOARD:
-            self.plant.set_rotor_commands(*self._sp_rotor)
-            self._rotors_off = False
+        t = self.t_us
+        if self._delay_us:
+            # at stamp + delay, never later than now + delay (a stamp from the future is not a reason to wait)
+            at = min(int(msg.time_usec) + self._delay_us, t + self._delay_us)
+            if at > t:
+                self._delayed.append((at, cmd.rotor_speed_rad_s))
+                return HandleResult((), SetpointStamp(msg.time_usec, 1))
+        self._apply_actuator(cmd.rotor_speed_rad_s)
         return HandleResult((), SetpointStamp(msg.time_usec, 1))
+
+    def _apply_actuator(self, rotor: tuple[float, float, float, float]) -> None:
+        self._sp_rotor = rotor
+        if self.armed and self.mode is FlightMode.OFFBOARD:
+            self.plant.set_rotor_commands(*rotor)
+            self._rotors_off = False
 
     def _attitude_target(self, msg: Message) -> HandleResult:
         if not self._for_us(msg):
@@ -484,19 +499,23 @@ class Autopilot:
         Disarmed, or in OFFBOARD with an actuator setpoint until the loss deadline: the rotor commands are
         held, so the runner may batch physics steps (``Quadrotor.step_n``) without changing the result.
         """
+        due = self._delayed[0][0] - 1 if self._delayed else 1 << 62  # a held setpoint is applied by control()
         if not self.armed:
-            return 1 << 62
+            return due
         if self.mode is FlightMode.OFFBOARD and self._sp_kind is SetpointKind.ACTUATOR:
             last = self._last_sp_us
-            return -1 if last is None else last + self._timeout_us
+            return -1 if last is None else min(last + self._timeout_us, due)
         return -1
 
     def control(self) -> None:
         """Watchdog, failsafe and the internal loops; sets the plant's rotor commands. Call before step()."""
-        if not self.armed:
-            return
         plant = self.plant
         t = plant.t_us
+        delayed = self._delayed
+        while delayed and delayed[0][0] <= t:
+            self._apply_actuator(delayed.popleft()[1])
+        if not self.armed:
+            return
         mode = self.mode
         if mode is FlightMode.OFFBOARD:
             last = self._last_sp_us

@@ -86,6 +86,9 @@ class AutopilotConfig:
     vertical_integral_1_s2: float = 1.0
     max_body_rate_rad_s: float = 20.0  # |rate setpoint| above this is rejected as absurd
     warning_interval_s: float = 1.0  # STATUSTEXT warnings about rejected input at most this often
+    # an actuator setpoint answering the sample stamped t is applied at t + this (or on arrival if later):
+    # the autopilot's own output delay (mixer cycle), jitter-free; 0 = on arrival (lockstep: at t)
+    actuator_delay_s: float = 0.0
     inner: InnerLoopTuning = InnerLoopTuning()
     streams: StreamRates = StreamRates()
 
@@ -107,6 +110,8 @@ class AutopilotConfig:
         for name in ("failsafe_hold_s", "land_disarm_delay_s", "vertical_gain_1_s", "vertical_integral_1_s2"):
             if getattr(self, name) < 0.0:
                 raise ConfigError(name, "must be >= 0")
+        if not 0.0 <= self.actuator_delay_s <= 0.1:
+            raise ConfigError("actuator_delay_s", f"must be in [0, 0.1] s, got {self.actuator_delay_s!r}")
         for i, (s, c) in enumerate(self.peers):
             if not (0 <= s <= 255 and 0 <= c <= 255):
                 raise ConfigError(f"peers[{i}]", "ids must be 0..255")
