@@ -230,3 +230,21 @@ def test_a_companion_slower_than_the_stream_says_falling_behind(rig: Rig) -> Non
         rig.comp.poll(0.0)
     f.pump()
     assert len(rig.setpoints()) == n  # nothing more sent
+
+
+def test_a_stall_that_drains_is_not_falling_behind(rig: Rig) -> None:
+    """The companion does not read for 1.5 s of its clock while 50 samples queue, then drains them at once:
+    a stall of the process, not a loop slower than the stream — no fault."""
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    f = rig.fake
+    for _ in range(50):
+        f.time_us += 2000
+        f.imu()
+    rig.clock.advance_ns(1_500_000_000)
+    for _ in range(60):
+        rig.comp.poll(0.0)
+        rig.clock.advance_ns(100_000)
+    for _ in range(20):
+        rig.step()
+    assert rig.comp.link.fault is None
+    assert rig.comp.phase in (Phase.TAKEOFF, Phase.SETTLE)

@@ -296,7 +296,10 @@ class Companion:
         """Fail when the receive queue has not emptied for ``backlog_limit_s``: the loop is slower than the
         stream, every sample is older than the last and the kernel drops the rest (say so, not
         "heartbeat lost")."""
-        behind_ns = self._clock.monotonic_ns() - transport.last_empty_mono_ns
+        since = transport.backlog_since_mono_ns
+        if since is None:
+            return
+        behind_ns = self._clock.monotonic_ns() - since
         if behind_ns > self.cfg.backlog_limit_s * 1e9 and self.link.state is not LinkState.FAILED:
             self.link.fail(
                 LinkFault.FALLING_BEHIND,

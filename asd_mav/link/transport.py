@@ -108,9 +108,10 @@ class UdpTransport:
         self.signed = False
         self._poller = select.poll()
         self._poller.register(self._sock, select.POLLIN)
-        #: monotonic ns at which a receive last found the socket's queue empty (before or after a datagram):
-        #: a queue that does not empty for long means the reader is slower than the stream
-        self.last_empty_mono_ns = self._clock.monotonic_ns()
+        #: monotonic ns since which every receive has left more datagrams waiting (None: the queue emptied):
+        #: a queue that does not empty for long means the reader is slower than the stream (a stall of the
+        #: process only starts the count when it resumes, and the backlog then drains at once)
+        self.backlog_since_mono_ns: int | None = None
 
     def enable_signing(self, guard: SigningGuard) -> None:
         """MAVLink 2 signing (``asd_mav.signing``): sign what we send, drop unsigned or bad input."""
@@ -144,7 +145,7 @@ class UdpTransport:
         try:
             data, addr = self._sock.recvfrom(65535)
         except BlockingIOError:
-            self.last_empty_mono_ns = self._clock.monotonic_ns()
+            self.backlog_since_mono_ns = None
             if timeout_s <= 0:
                 return None
             ready, _, _ = select.select([self._sock], [], [], timeout_s)
@@ -161,7 +162,9 @@ class UdpTransport:
         mono = self._clock.monotonic_ns()
         wall = self._clock.wall_ns()
         if not self._poller.poll(0):
-            self.last_empty_mono_ns = mono
+            self.backlog_since_mono_ns = None
+        elif self.backlog_since_mono_ns is None:
+            self.backlog_since_mono_ns = mono
         if not self._connected and self._peer is None:
             self._peer = addr
         return RawDatagram(data, addr, mono, wall)
