@@ -99,4 +99,5 @@ def test_cli_rejects_bad_options(tmp_path: Path) -> None:
     assert main(["evaluate", "--duration-s", "-1", "--out", str(tmp_path)]) == 2
     assert main(["evaluate", "--workers", "3", "--out", str(tmp_path)]) == 2
     assert main(["evaluate", "--realtime", "--workers", "2", "--out", str(tmp_path)]) == 2  # one at a time
+    assert main(["evaluate", "--rt-priority", "50", "--out", str(tmp_path)]) == 2  # only with --realtime
     assert main(["evaluate", "--report-only", "--out", str(tmp_path)]) == 2

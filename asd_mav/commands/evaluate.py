@@ -36,6 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="fly the SITL in real time, not lockstep (a real link's timing; one flight at a time)",
     )
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        metavar="N",
+        help="with --realtime: fly under SCHED_FIFO priority N, the SITL too (Linux, root)",
+    )
     parser.add_argument("--seed", type=int, default=1, help="SITL seed")
     parser.add_argument(
         "--no-logs", action="store_true", help="delete each flight's MCAP logs after measuring"
@@ -70,6 +76,12 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--workers", f"must be 1 or 2, got {workers}")
     if args.realtime and workers != 1:
         raise ConfigError("--workers", "real-time flights run one at a time (two would share the cores)")
+    if args.rt_priority is not None:
+        if not args.realtime:
+            raise ConfigError("--rt-priority", "only with --realtime (lockstep timing does not depend on it)")
+        from asd_mav.companion.setup import set_realtime_priority
+
+        set_realtime_priority(args.rt_priority)  # flights run in this process; the SITL child inherits it
     if args.scenarios:
         kinds = tuple(args.controllers) or ALL
         cases = tuple(case_for(s, kinds, args.duration_s or 12.0) for s in args.scenarios)
