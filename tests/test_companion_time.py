@@ -76,3 +76,19 @@ def test_vehicle_time_going_back_for_good_stops_commanding_and_fails(rig: Rig) -
     assert "went back" in res.text
     assert len(rig.setpoints()) == sent + rig.comp.cfg.clock_back_samples - 1  # then nothing more
     assert not rig.comp.poll(0.0)
+
+
+def test_samples_reordered_by_the_link_are_never_stepped_backwards(rig: Rig) -> None:
+    """Link jitter (±2 ms on 2 ms samples, as `test_hardening_link`) delays three samples so that the next one
+    arrives first (an 8 ms jump: a late sample, stepped); the delayed ones then arrive 2–6 ms behind it: old,
+    answered without a step, not called outliers; the stream goes on. (A sample more than 3 periods behind a
+    late one still marks it an outlier: the spoof tests.)"""
+    flying(rig)
+    t0 = rig.fake.time_us
+    fed = len(rig.ctrl.samples)
+    for dt in (8_000, 2_000, 4_000, 6_000, 10_000, 12_000):
+        imu_at(rig, t0 + dt)
+    stepped = [round(s.t_s * 1e6) for s in rig.ctrl.samples[fed:]]
+    assert stepped == [t0 + 8_000, t0 + 10_000, t0 + 12_000]
+    assert "HIGHRES_IMU:future_time" not in rig.comp.rejected
+    assert rig.comp.late_samples >= 1

@@ -408,7 +408,9 @@ class Companion:
         - far ahead (> ``time_jump_max_s``): held as a candidate, stepped on only if the next sample continues
           from it (a real gap); if the stream goes on at the old times it was an outlier: rejected, counted;
         - a late sample (> ``late_sample_periods``) is stepped at once (controller reset), but if the next
-          sample falls between the previous one and it, it was an outlier: the stream's clock is restored;
+          sample falls between the previous one and it, and more than ``late_sample_periods`` behind it, it
+          was an outlier: the stream's clock is restored (closer behind, it is the link reordering: the
+          delayed sample is old and answered without a step);
         - back by more than ``late_sample_periods`` for ``clock_back_samples`` samples in a row (not going
           back among themselves): the autopilot restarted or its clock is broken → FAULT, stop commanding.
         """
@@ -424,7 +426,7 @@ class Companion:
                 self._outlier(cand, t_us)
         late = self._late_memo
         self._late_memo = None
-        if late is not None and late[0] < t_us < late[1]:
+        if late is not None and late[0] < t_us < late[1] - self._late_us:
             self._outlier(late[1], t_us)
             last = self._last_imu_us = late[0]
         d = t_us - last
