@@ -67,15 +67,18 @@ def test_installed_wheel_finds_its_configs(tmp_path: Path) -> None:
         "plan = make_plan(controller='tracked')\n"
         "cfg = load_controller_config(CONFIG_DIR / 'vibration.toml')\n"
         "air = sc.load_sitl_config(CONFIG_DIR / 'airframes' / 'vibration_paper_w500.toml')\n"
-        "print(asd_mav.__file__, CONFIG_DIR, plan.controller_path, cfg.tracked.spread_rad_s, sep='\\n')\n"
+        "from asd_mav.evaluate.grid import VIBRATION_CONFIG\n"
+        "print(asd_mav.__file__, CONFIG_DIR, plan.controller_path, cfg.tracked.spread_rad_s,"
+        " VIBRATION_CONFIG, sep='\\n')\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", probe],
         cwd=tmp_path, env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"},
         check=True, capture_output=True, text=True, timeout=120,
     ).stdout.split("\n")  # fmt: skip
-    module, config_dir, controller_path, spread = out[:4]
+    module, config_dir, controller_path, spread, evaluate_config = out[:5]
     assert module.startswith(str(target))
     assert config_dir == str(target / "asd_mav" / "configs")
     assert controller_path.startswith(config_dir)
+    assert evaluate_config.startswith(config_dir)  # every module finds the configs through asd_mav.paths
     assert float(spread) == 0.75

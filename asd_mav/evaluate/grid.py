@@ -8,8 +8,9 @@ from pathlib import Path
 from asd_mav.control.factory import KINDS
 from asd_mav.errors import ConfigError
 from asd_mav.evaluate.variants import VARIANTS
+from asd_mav.paths import CONFIG_DIR
 
-_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+_CONFIGS = CONFIG_DIR
 SCENARIOS_DIR = _CONFIGS / "scenarios"
 VIBRATION_CONFIG = _CONFIGS / "vibration.toml"  # the vibration paper's design (J0 = 0.02, k = [80, 18])
 QBALL_CONFIG = _CONFIGS / "qball_x4.toml"  # the PI paper's Qball design (1/15 s actuator)
