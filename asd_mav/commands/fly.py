@@ -2,22 +2,36 @@
 
 Listens on UDP 0.0.0.0:PORT (the ground-station convention) or opens any pymavlink address with
 ``--connect``, performs the handshake, flies the scenario, lands and disarms; SIGINT/SIGTERM land early.
-Exit status: 0 flown (or stopped cleanly), 1 a link fault or no autopilot, 2 bad options.
+SIGHUP lands too. Console output never stops the flight (a closed stderr is ignored). The log is never
+overwritten (``--force`` replaces an existing file); a log write error is reported once, the flight goes on.
+Exit status: 0 flown (or stopped cleanly), 1 a fault, no autopilot or a hard landing, 2 bad options,
+3 flown and landed but the log is incomplete (a write error).
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 from pathlib import Path
 
-from asd_mav.companion.app import Companion
-from asd_mav.companion.setup import CompanionPlan, StopOnSignal, make_plan, set_realtime_priority
+from asd_mav.companion.app import Companion, CompanionResult
+from asd_mav.companion.setup import (
+    CompanionPlan,
+    Console,
+    StopOnSignal,
+    check_new_log,
+    make_plan,
+    open_error,
+    set_realtime_priority,
+    unique_log_path,
+)
 from asd_mav.control import KINDS
+from asd_mav.errors import AsdMavError
 from asd_mav.link.transport import UdpTransport, open_transport, parse_host_port
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.signing import SigningGuard, load_signing_key
+
+#: exit status when the flight ended as planned but its log is incomplete (a write error)
+EXIT_LOG_INCOMPLETE = 3
 
 
 def add_companion_options(p: argparse.ArgumentParser) -> None:
@@ -49,6 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--target-system", type=int, help="fly only this autopilot system id (default: first heard)"
     )
     p.add_argument("--log", metavar="PATH", help="MCAP log path (default logs/<timestamp>-companion.mcap)")
+    p.add_argument("--force", action="store_true", help="replace the --log file if it exists")
     p.add_argument("--quiet", action="store_true", help="print only the outcome")
     add_companion_options(p)
 
@@ -65,9 +80,19 @@ def plan_from_args(args: argparse.Namespace) -> CompanionPlan:
     )
 
 
+def exit_status(result: CompanionResult, log: SessionLog) -> int:
+    """The process's exit status (module docstring)."""
+    code = result.exit_code
+    return EXIT_LOG_INCOMPLETE if code == 0 and log.error is not None else code
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.target_system is not None and not 1 <= args.target_system <= 255:
+        raise AsdMavError(f"--target-system: must be a MAVLink system id 1..255, got {args.target_system}")
     plan = plan_from_args(args)
     controller = plan.build_controller()
+    log_path = Path(args.log) if args.log else unique_log_path(Path("logs"), "companion")
+    check_new_log(log_path, "--log", args.force)
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
     guard = SigningGuard(load_signing_key(args.signing_key), link_id=1) if args.signing_key else None
@@ -75,15 +100,11 @@ def run(args: argparse.Namespace) -> int:
         transport = open_transport(args.connect)
     else:
         transport = UdpTransport(listen=parse_host_port(args.udp or "14550", "0.0.0.0"))
-    log_path = (
-        Path(args.log)
-        if args.log
-        else Path("logs") / time.strftime("%Y%m%d-%H%M%S-companion.mcap", time.gmtime())
-    )
+    console = Console("asd-mav")
 
     def notify(kind: str, text: str) -> None:
         if not args.quiet or kind in ("error", "warning"):
-            print(f"asd-mav: {kind}: {text}", file=sys.stderr, flush=True)
+            console.say(f"{kind}: {text}")
 
     if guard is not None:
         transport.enable_signing(guard)  # type: ignore[attr-defined]
@@ -92,7 +113,19 @@ def run(args: argparse.Namespace) -> int:
         "transport": transport.description,
         "signing_key_fingerprint": guard.fingerprint if guard is not None else None,
     }
-    with SessionLog(log_path, metadata=meta) as log:
+    try:
+        log = SessionLog(
+            log_path, metadata=meta, on_error=lambda t: notify("error", t), exclusive=not args.force
+        )
+    except FileExistsError:
+        transport.close()
+        raise AsdMavError(
+            f"--log {log_path}: exists (a previous flight's log); choose a new name or --force"
+        ) from None
+    except OSError as exc:
+        transport.close()
+        raise open_error("--log", log_path, exc) from None
+    with log:
         comp = Companion(
             transport,
             plan.config,
@@ -104,9 +137,9 @@ def run(args: argparse.Namespace) -> int:
             target_system=args.target_system,
         )
 
-        print(f"asd-mav: waiting for an autopilot on {transport.description}", file=sys.stderr, flush=True)
+        console.say(f"waiting for an autopilot on {transport.description}")
         try:
-            with StopOnSignal() as stop:  # SIGINT/SIGTERM: land and disarm
+            with StopOnSignal() as stop:  # SIGINT/SIGTERM/SIGHUP: land and disarm
                 stop.attach(comp)
                 result = comp.run()
         finally:
@@ -114,10 +147,14 @@ def run(args: argparse.Namespace) -> int:
             if guard is not None:
                 log.event("signing", "MAVLink 2 signing counters", **guard.counts.as_dict())
     lat = result.latency
-    print(
-        f"asd-mav: {result.outcome.value}: {result.text}; {result.steps} steps, "
-        f"latency p50 {lat.p50_us:.0f} µs p99 {lat.p99_us:.0f} µs, {lat.deadline_misses} deadline misses; "
-        f"log {log_path}",
-        file=sys.stderr,
+    latency = (
+        f"latency p50 {lat.p50_us:.0f} µs p99 {lat.p99_us:.0f} µs, {lat.deadline_misses} deadline misses"
+        if lat.count
+        else "no samples answered"
     )
-    return result.exit_code
+    status = exit_status(result, log)
+    incomplete = "; the log is incomplete (write error)" if log.error is not None else ""
+    console.say(
+        f"{result.outcome.value}: {result.text}; {result.steps} steps, {latency}; log {log_path}{incomplete}"
+    )
+    return status

@@ -5,6 +5,12 @@ Every HIGHRES_IMU sample from the target is answered at once by exactly one setp
 offboard, then the attitude controller with the altitude/position hold. Flight timing (take-off, settle,
 scenario, landing) runs on the autopilot's message time; link watchdogs run on the wall clock (LinkSession).
 
+Phases advance on what the vehicle did: take-off ends at the measured altitude (or "never left the ground"
+at its deadline), landing first brakes to a stop over the spot, then descends and ends on the measured
+touchdown (or hands over to the autopilot's LAND mode at its deadline). Touchdown vertical and lateral speed
+and tilt are measured; beyond the configured limits the outcome is a hard landing. A HIGHRES_IMU stream
+slower than the design's rate is re-requested, then flown on a design for the delivered rate (or landed).
+
 Logged per loop step on ``/controller`` (team agreement fields plus ``ref_rad``, ``altitude_m``,
 ``altitude_ref_m``), every MAVLink message in and out, and events (phases, rejected inputs, late samples).
 """
@@ -14,6 +20,7 @@ from __future__ import annotations
 import enum
 import math
 from array import array
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -49,7 +56,11 @@ Notify = Callable[[str, str], None]
 _Pending = tuple[
     int, float, tuple[float, float, float], ImuSample, AttitudeCommand, tuple[float, float, float]
 ]
+ControllerFactory = Callable[[float], AttitudeController]  # loop period (s) → a controller designed for it
 DISARM_DELAY_US = 300_000  # zero thrust this long (simulated) after touch-down before disarming
+TOUCHDOWN_WINDOW_US = 100_000  # touchdown figures: the worst over this much vehicle time before contact
+RATE_SAMPLES = 10  # IMU intervals in a row that decide "the stream is slow" / "the stream is back"
+RATE_WAIT_US = 1_000_000  # vehicle time for a re-requested rate to arrive before flying on what comes
 
 
 class Phase(enum.Enum):
@@ -64,9 +75,33 @@ class Phase(enum.Enum):
 
 class Outcome(enum.Enum):
     COMPLETED = "completed"  # scenario flown, landed, disarmed
-    STOPPED = "stopped"  # SIGINT/SIGTERM: landed and disarmed early (or never armed)
-    FAULT = "fault"  # the autopilot left offboard, disarmed, went silent, refused a request
+    STOPPED = "stopped"  # SIGINT/SIGTERM/SIGHUP: landed and disarmed early (or never armed)
+    HARD_LANDING = "hard_landing"  # landed and disarmed, but touched down beyond the touchdown limits
+    FAULT = "fault"  # the autopilot left offboard, disarmed, went silent, refused a request; never took off
     NO_AUTOPILOT = "no_autopilot"
+
+
+class StreamRate(enum.Enum):
+    OK = "ok"  # HIGHRES_IMU at the design's rate
+    REQUESTED = "requested"  # slower: asked again, waiting
+    ADAPTED = "adapted"  # stayed slower: flying on a design for the delivered rate
+
+
+@dataclass(frozen=True, slots=True)
+class Touchdown:
+    """The measured contact: the worst of the last ``TOUCHDOWN_WINDOW_US`` before it (LOCAL_POSITION_NED
+    velocity, ATTITUDE tilt), and whether any exceeds its configured limit."""
+
+    vertical_speed_m_s: float
+    lateral_speed_m_s: float
+    tilt_deg: float
+    hard: bool
+
+    def text(self) -> str:
+        return (
+            f"touchdown at {self.vertical_speed_m_s:.2f} m/s down, {self.lateral_speed_m_s:.2f} m/s "
+            f"sideways, {self.tilt_deg:.1f}° tilt"
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +127,7 @@ class CompanionResult:
     unsafe_setpoints: int
     latency: LatencyStats
     phases: tuple[tuple[str, float], ...] = field(default=())  # (phase, sim time s entered)
+    touchdown: Touchdown | None = None
 
     @property
     def exit_code(self) -> int:
@@ -181,11 +217,14 @@ class Companion:
         clock: Clock | None = None,
         notify: Notify | None = None,
         target_system: int | None = None,
+        controller_factory: ControllerFactory | None = None,
     ) -> None:
         self.cfg = cfg
         self.scenario = scenario
         self.output = output
         self._ctrl = controller
+        self._ctrl_design = controller  # the controller for the configured rate
+        self._factory = controller_factory
         self._clock: Clock = clock or SystemClock()
         self._log = log
         self._notify = notify
@@ -215,6 +254,12 @@ class Companion:
         self._period_s = cfg.loop_period_s
         self._period_ns = round(cfg.loop_period_s * 1e9)
         self._late_us = cfg.late_sample_periods * cfg.loop_period_s * 1e6
+        self._design_period_us = cfg.loop_period_s * 1e6
+        self._step_late_us = self._late_us  # a longer gap resets the controller (follows the delivered rate)
+        self._rate = StreamRate.OK
+        self._rate_since_us = 0
+        self._slow_run = 0
+        self._fast_run = 0
         self._stale_att_us = 10 * cfg.loop_period_s * 1e6 + 20_000
         self._far_us = cfg.link.time_jump_max_s * 1e6
         self._tilt_abort_rad = math.radians(lim.tilt_abort_deg)
@@ -238,6 +283,14 @@ class Companion:
         self._climb_ref = 0.0
         self._scenario_t0_us = 0
         self._stop_requested = False
+        self._stop_why = ""
+        self._fault_after: str | None = None  # the flight ends as FAULT with this text once landed/disarmed
+        self._braking = False
+        self._target_ne: tuple[float, float] = (0.0, 0.0)  # the position hold's horizontal target (NED)
+        self._land_deadline_us: int | None = None
+        self._handing_over = False
+        self._near_ground: deque[tuple[int, float, float, float]] = deque()  # (t, v_down, v_lat, tilt)
+        self.touchdown: Touchdown | None = None
         self._stop_deadline_ns: int | None = None
         self._done_text = ""
         self._outcome: Outcome | None = None
@@ -250,17 +303,48 @@ class Companion:
 
     # ------------------------------------------------------------------ public
 
-    def request_stop(self) -> None:
-        """Land and disarm (or stop before arming); safe to call from a signal handler."""
+    def request_stop(self, why: str = "") -> None:
+        """Land and disarm (or stop before arming); safe to call from a signal handler. ``why`` (e.g. the
+        signal's name) goes into the outcome's text."""
+        self._stop_requested = True
+        if why and not self._stop_why:
+            self._stop_why = why
+
+    def land_early(self, text: str) -> None:
+        """Land and disarm now because of ``text``; the outcome is FAULT with it (the vehicle still lands)."""
+        if self._fault_after is None:
+            self._fault_after = text
+            self._say("error", f"{text}: landing")
         self._stop_requested = True
 
+    def abort(self, text: str) -> None:
+        """Stop commanding at once (the autopilot's failsafe takes over); the outcome is FAULT, ``text``."""
+        if self._outcome is None:
+            self._say("error", text)
+            self.link.stop()
+            self._finish(Outcome.FAULT, text)
+
     def run(self, max_wall_s: float | None = None) -> CompanionResult:
-        """Fly until done, stopped or failed; returns the outcome and the loop statistics."""
+        """Fly until done, stopped or failed; returns the outcome and the loop statistics.
+
+        Past ``max_wall_s`` (wall) the vehicle lands and the outcome is FAULT. An unexpected error in the loop
+        ends commanding with a one-line message: the autopilot's failsafe takes over."""
         start = self._clock.monotonic_ns()
-        while self.poll(0.01):
+        while self.poll_guarded(0.01):
             if max_wall_s is not None and self._clock.monotonic_ns() - start > max_wall_s * 1e9:
-                self._finish(Outcome.FAULT, f"gave up after {max_wall_s:g} s wall")
+                self.land_early(f"gave up after {max_wall_s:g} s wall")
         return self.result()
+
+    def poll_guarded(self, timeout_s: float) -> bool:
+        """:meth:`poll`, with an unexpected error turned into a hand-over to the autopilot's failsafe."""
+        try:
+            return self.poll(timeout_s)
+        except Exception as exc:  # whatever broke, the vehicle must not be left without a word
+            self.abort(
+                f"internal error ({type(exc).__name__}: {exc}); stopped commanding, the autopilot's failsafe "
+                "takes over"
+            )
+            return False
 
     def poll(self, timeout_s: float) -> bool:
         """One iteration: at most one datagram (waiting ≤ ``timeout_s``), tick, logs; False when done."""
@@ -321,6 +405,7 @@ class Companion:
             unsafe_setpoints=self.unsafe_setpoints,
             latency=self._lat.stats(),
             phases=tuple(self._phases),
+            touchdown=self.touchdown,
         )
 
     # ------------------------------------------------------------------ messages
@@ -488,7 +573,9 @@ class Companion:
             return neutral_setpoint(self.kind, t_us, thrust), None
         if self._outside_envelope(att, t_us):
             return neutral_setpoint(self.kind, t_us, self._hover()), None
-        if dt_us is None or dt_us > self._late_us:
+        if dt_us is not None:
+            self._watch_rate(dt_us, t_us)
+        if dt_us is None or dt_us > self._step_late_us:
             if dt_us is not None:
                 self.late_samples += 1
                 self._event("late_sample", f"no sample for {dt_us / 1000:.1f} ms: controller reset", t_us)
@@ -513,6 +600,64 @@ class Companion:
             cmd,
             (roll_ref, pitch_ref, yaw_ref),
         )
+
+    def _watch_rate(self, dt_us: int, t_us: int) -> None:
+        """Keep the HIGHRES_IMU stream at the design's rate: when ``RATE_SAMPLES`` intervals in a row are
+        longer than 1.5 design periods (a ground station changed the rate, or the link cannot carry it), say
+        so and ask again; if it stays slow for ``RATE_WAIT_US``, fly on a design for the delivered rate (with
+        a controller factory) or land. The reset threshold follows the delivered rate meanwhile: a slower
+        stream is not a late sample on every sample."""
+        if dt_us > 1.5 * self._design_period_us:
+            self._slow_run += 1
+            self._fast_run = 0
+        else:
+            self._fast_run += 1
+            self._slow_run = 0
+        want = self.cfg.loop_rate_hz
+        if self._rate is StreamRate.OK:
+            if self._slow_run >= RATE_SAMPLES and dt_us <= self._far_us:
+                self._say(
+                    "warning",
+                    f"HIGHRES_IMU arrives at {1e6 / dt_us:.0f} Hz, the design needs {want:g} Hz: "
+                    "re-requested",
+                )
+                self.link.request_stream(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, want)
+                self._rate = StreamRate.REQUESTED
+                self._rate_since_us = t_us
+                self._step_late_us = self.cfg.late_sample_periods * dt_us
+            return
+        if self._fast_run >= RATE_SAMPLES:
+            self._say("link", f"HIGHRES_IMU back at {1e6 / dt_us:.0f} Hz")
+            if self._rate is StreamRate.ADAPTED:
+                self._ctrl = self._ctrl_design
+                self._period_s = self.cfg.loop_period_s
+                self._ctrl.reset()
+            self._rate = StreamRate.OK
+            self._step_late_us = self._late_us
+            return
+        if self._slow_run >= RATE_SAMPLES:
+            self._step_late_us = max(self._step_late_us, self.cfg.late_sample_periods * dt_us)
+        if self._rate is StreamRate.REQUESTED and t_us - self._rate_since_us > RATE_WAIT_US:
+            if self._slow_run < RATE_SAMPLES:
+                return
+            got = 1e6 / dt_us
+            self._rate = StreamRate.ADAPTED
+            ctrl = None
+            if self._factory is not None:
+                try:
+                    ctrl = self._factory(dt_us / 1e6)
+                except Exception as exc:  # no design at this rate: land
+                    self._event("design_failed", f"no design for {got:.0f} Hz: {exc}", t_us)
+            if ctrl is None:
+                self.land_early(f"HIGHRES_IMU stayed at {got:.0f} Hz after a re-request (design {want:g} Hz)")
+                return
+            self._ctrl = ctrl
+            self._period_s = dt_us / 1e6
+            self._ctrl.reset()
+            self._say(
+                "warning",
+                f"HIGHRES_IMU stayed at {got:.0f} Hz after a re-request: flying on a design for {got:.0f} Hz",
+            )
 
     def _outside_envelope(self, att: AttitudeMeasurement, t_us: int) -> bool:
         """The flight-envelope guard: True (and the flight ends as FAULT) once the measured |roll| or |pitch|
@@ -560,11 +705,14 @@ class Companion:
         if self.phase is Phase.TAKEOFF:
             climb = f.climb_rate_m_s
             self._alt_target_m = min(self._alt_start_m + climb * ph_t, self._takeoff_alt())
-        elif self.phase is Phase.LAND:
-            climb = -f.land_rate_m_s
-            self._alt_target_m = max(self._alt_start_m + climb * ph_t, -0.5)
+        elif self.phase is Phase.LAND and not self._braking:
+            rate = f.land_rate_m_s if self._alt_target_m > f.land_final_altitude_m else f.land_final_rate_m_s
+            climb = -rate
+            self._alt_target_m = max(self._alt_target_m - rate * dt_s, -0.5)
         o = self._origin
-        target = (o[0], o[1], o[2] - self._alt_target_m)
+        if self._pos is not None:
+            self._free_axes(att.euler_rad[2], t_us)
+        target = (self._target_ne[0], self._target_ne[1], o[2] - self._alt_target_m)
         pos, vel = (self._pos.pos_ned_m, self._pos.vel_ned_m_s) if self._pos else (target, (0.0, 0.0, 0.0))
         h = self._hold.step(
             dt_s=dt_s,
@@ -583,6 +731,26 @@ class Companion:
             pitch_ref = math.radians(p) if p is not None else pitch_ref
             yaw_ref = wrap_pi(self._yaw0 + math.radians(y)) if y is not None else yaw_ref
         return roll_ref, pitch_ref, yaw_ref, h.thrust_norm
+
+    def _free_axes(self, yaw_rad: float, t_us: int) -> None:
+        """Move the position hold's horizontal target along the axes it must not pull back on: both while
+        braking (pure velocity damping: the vehicle stops where it is), and, during the scenario, the axis a
+        roll (right) or pitch (forward) reference drives — the other axis keeps its hold."""
+        assert self._pos is not None
+        n, e = self._pos.pos_ned_m[0], self._pos.pos_ned_m[1]
+        if self.phase is Phase.LAND and self._braking:
+            self._target_ne = (n, e)
+            return
+        if self.phase is not Phase.SCENARIO:
+            return
+        r, p, _ = self.scenario.references_deg((t_us - self._scenario_t0_us) / 1e6)
+        tn, te = self._target_ne
+        cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+        for free, (un, ue) in ((p is not None, (cy, sy)), (r is not None, (-sy, cy))):
+            if free:  # move the target to the vehicle along this unit vector
+                d = (n - tn) * un + (e - te) * ue
+                tn, te = tn + d * un, te + d * ue
+        self._target_ne = (tn, te)
 
     def _record(
         self,
@@ -637,6 +805,7 @@ class Companion:
         if self.phase is Phase.CONNECT:
             if link.state is LinkState.ACTIVE:
                 self._origin = self._pos.pos_ned_m if self._pos else (0.0, 0.0, 0.0)
+                self._target_ne = (self._origin[0], self._origin[1])
                 self._yaw0 = self._att.euler_rad[2] if self._att else 0.0
                 self._alt_start_m = self._alt_target_m = 0.0
                 self._hold.reset()
@@ -645,8 +814,7 @@ class Companion:
             elif link.state is LinkState.DONE:
                 self._finish(Outcome.STOPPED, "stopped before arming")
         elif self.phase is Phase.TAKEOFF:
-            if self._alt_target_m >= self._takeoff_alt() - 1e-9:
-                self._enter(Phase.SETTLE, t_us)
+            self._check_takeoff(t_us)
         elif self.phase is Phase.SETTLE:
             if t_us - self._phase_t_us >= self.cfg.flight.settle_s * 1e6:
                 self._scenario_t0_us = t_us
@@ -655,13 +823,7 @@ class Companion:
             if t_us - self._scenario_t0_us >= self.scenario.duration_s * 1e6:
                 self._begin_landing(t_us)
         elif self.phase is Phase.LAND:
-            height = -(self._pos.pos_ned_m[2] - self._origin[2]) if self._pos else 0.0
-            landed_alt = self.cfg.flight.landed_altitude_m
-            late = self._stop_deadline_ns is not None and self._clock.monotonic_ns() > self._stop_deadline_ns
-            if (height < landed_alt and self._alt_target_m < landed_alt) or late:
-                if late:
-                    self._say("warning", "landing took too long: disarming")
-                self._enter(Phase.DISARM, t_us)
+            self._check_landing(t_us)
         elif self.phase is Phase.DISARM and link.state not in (LinkState.DISARMING, LinkState.DONE):
             # rotors at zero thrust for a moment so the vehicle rests on the ground, then disarm
             late = self._stop_deadline_ns is not None and self._clock.monotonic_ns() > self._stop_deadline_ns
@@ -669,17 +831,134 @@ class Companion:
                 link.begin_disarm()
         elif self.phase is Phase.DISARM and link.state is LinkState.DONE:
             self._enter(Phase.DONE, t_us)
-            if self._stop_requested:
-                self._finish(Outcome.STOPPED, "landed and disarmed on request")
+            td = self.touchdown
+            if self._fault_after is not None:
+                self._finish(Outcome.FAULT, f"{self._fault_after}; disarmed on the ground")
+            elif td is not None and td.hard:
+                self._finish(Outcome.HARD_LANDING, f"hard landing: {td.text()} ({self._touchdown_limits()})")
+            elif self._stop_requested:
+                why = f" ({self._stop_why})" if self._stop_why else ""
+                self._finish(Outcome.STOPPED, f"landed and disarmed on request{why}")
             else:
-                self._finish(Outcome.COMPLETED, f"scenario {self.scenario.name!r} flown, landed and disarmed")
+                landed = f"; {td.text()}" if td is not None else ""
+                self._finish(
+                    Outcome.COMPLETED, f"scenario {self.scenario.name!r} flown, landed and disarmed{landed}"
+                )
+
+    def _height(self) -> float | None:
+        """Measured height above the take-off point (m), None before any LOCAL_POSITION_NED."""
+        return -(self._pos.pos_ned_m[2] - self._origin[2]) if self._pos is not None else None
+
+    def _check_takeoff(self, t_us: int) -> None:
+        """Take-off ends at the measured altitude; past its deadline the vehicle never left the ground
+        (disarm) or did not climb far enough (land); either way the outcome is FAULT."""
+        f = self.cfg.flight
+        goal = self._takeoff_alt()
+        h = self._height()
+        if self._alt_target_m >= goal - 1e-9 and h is not None and h >= goal - f.takeoff_tolerance_m:
+            self._enter(Phase.SETTLE, t_us)
+            return
+        took_s = (t_us - self._phase_t_us) / 1e6
+        if took_s <= goal / f.climb_rate_m_s + f.takeoff_timeout_s:
+            return
+        h = h if h is not None else 0.0
+        if h < f.liftoff_height_m:
+            self._fault_after = (
+                f"never left the ground: measured height {h:.2f} m {took_s:.1f} s after take-off began "
+                f"(hover thrust {self._hover():.3f} of full: too heavy for the configured thrust?)"
+            )
+            self._say("error", self._fault_after)
+            self._enter(Phase.DISARM, t_us)
+        else:
+            self._fault_after = f"take-off to {goal:g} m not reached: measured {h:.2f} m after {took_s:.1f} s"
+            self._say("error", f"{self._fault_after}: landing")
+            self._begin_landing(t_us)
+
+    def _check_landing(self, t_us: int) -> None:
+        """Brake to a stop, then descend; touchdown is the measured height below ``landed_altitude_m``.
+        Past the landing's deadline (or the stop signal's wall deadline) hand over to the autopilot's LAND."""
+        f = self.cfg.flight
+        pos = self._pos
+        late = self._stop_deadline_ns is not None and self._clock.monotonic_ns() > self._stop_deadline_ns
+        if self._handing_over:
+            if self.link.state is LinkState.DONE:
+                self._finish(Outcome.FAULT, f"{self._fault_after}; handed over to the autopilot's LAND mode")
+            return
+        if late or (self._land_deadline_us is not None and t_us > self._land_deadline_us):
+            h = self._height()
+            why = "the stop signal's deadline passed" if late else "the landing's deadline passed"
+            self._fault_after = self._fault_after or (
+                f"landing not finished ({why}; measured height {h if h is not None else float('nan'):.2f} m)"
+            )
+            self._say("error", f"{self._fault_after}: handing over to the autopilot's LAND mode")
+            self._handing_over = True
+            self.link.hand_over_land()
+            return
+        if self._braking:
+            v = math.hypot(*pos.vel_ned_m_s[:2]) if pos is not None else 0.0
+            braked_s = (t_us - self._phase_t_us) / 1e6
+            if v < f.brake_speed_m_s or braked_s > f.brake_timeout_s:
+                if v >= f.brake_speed_m_s:
+                    self._say("warning", f"still at {v:.2f} m/s after {braked_s:.1f} s of braking: landing")
+                self._braking = False
+                h0 = max(self._alt_target_m, 0.0)
+                final = min(h0, f.land_final_altitude_m)
+                descent_s = (h0 - final) / f.land_rate_m_s + final / f.land_final_rate_m_s
+                self._land_deadline_us = t_us + round((descent_s + f.land_timeout_s) * 1e6)
+                self._event("descent", f"braked to {v:.2f} m/s in {braked_s:.2f} s: descending", t_us)
+            return
+        if pos is None or self._att is None:
+            return
+        h = -(pos.pos_ned_m[2] - self._origin[2])
+        if h < f.land_final_altitude_m:
+            roll, pitch = self._att.euler_rad[0], self._att.euler_rad[1]
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
+            vn, ve, vd = pos.vel_ned_m_s
+            self._near_ground.append((t_us, vd, math.hypot(vn, ve), tilt))
+            while self._near_ground and self._near_ground[0][0] < t_us - TOUCHDOWN_WINDOW_US:
+                self._near_ground.popleft()
+        if h < f.landed_altitude_m and self._alt_target_m < f.landed_altitude_m:
+            self._touched_down(t_us)
+            self._enter(Phase.DISARM, t_us)
+
+    def _touched_down(self, t_us: int) -> None:
+        f = self.cfg.flight
+        w = self._near_ground
+        vd = max((x[1] for x in w), default=0.0)
+        lat = max((x[2] for x in w), default=0.0)
+        tilt = max((x[3] for x in w), default=0.0)
+        hard = (
+            vd > f.touchdown_vertical_speed_max_m_s
+            or lat > f.touchdown_lateral_speed_max_m_s
+            or tilt > f.touchdown_tilt_max_deg
+        )
+        self.touchdown = Touchdown(vd, lat, tilt, hard)
+        if self._log is not None:
+            self._log.event(
+                "touchdown",
+                self.touchdown.text(),
+                publish_time_ns=t_us * 1000,
+                vertical_speed_m_s=vd,
+                lateral_speed_m_s=lat,
+                tilt_deg=tilt,
+                hard=hard,
+            )
+        if hard:
+            self._say("warning", f"hard landing: {self.touchdown.text()} ({self._touchdown_limits()})")
+
+    def _touchdown_limits(self) -> str:
+        f = self.cfg.flight
+        return (
+            f"limits {f.touchdown_vertical_speed_max_m_s:g} m/s, {f.touchdown_lateral_speed_max_m_s:g} m/s, "
+            f"{f.touchdown_tilt_max_deg:g}°"
+        )
 
     def _handle_stop(self) -> None:
         if self._stop_deadline_ns is not None:
             return
         self._stop_deadline_ns = self._clock.monotonic_ns() + round(self.cfg.flight.stop_timeout_wall_s * 1e9)
         t_us = self._last_imu_us or 0
-        self._say("link", "stop requested")
+        self._say("link", f"stop requested ({self._stop_why})" if self._stop_why else "stop requested")
         if self.phase is Phase.CONNECT:
             if self.link.armed:
                 self._enter(Phase.DISARM, t_us)
@@ -690,6 +969,7 @@ class Companion:
 
     def _begin_landing(self, t_us: int) -> None:
         self._alt_start_m = self._alt_target_m
+        self._braking = True
         self._enter(Phase.LAND, t_us)
 
     def _on_link_failed(self) -> None:

@@ -10,11 +10,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from asd_mav.configio import load_dataclass, read_toml
+from asd_mav.control.factory import KINDS
 from asd_mav.errors import ConfigError
 from asd_mav.link.session import LinkConfig
 from asd_mav.paths import CONFIG_DIR
 
 DEFAULT_CONFIG = CONFIG_DIR / "companion.toml"
+G_M_S2 = 9.80665
+#: hover thrust / thrust_max must lie in here: below, a unit mistake (thrust in g, mass in kg); above, no
+#: authority left to climb, brake or hold attitude
+HOVER_THRUST_BAND = (0.15, 0.85)
+
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
 
 
@@ -87,21 +93,59 @@ class HoldConfig:
 
 @dataclass(frozen=True, slots=True)
 class FlightConfig:
-    """The flight sequence around a scenario, in simulated (autopilot) time unless stated."""
+    """The flight sequence around a scenario, in simulated (autopilot) time unless stated.
+
+    Phases advance on what the vehicle did: take-off ends at the measured altitude, landing on the measured
+    touchdown; each has a deadline. Touchdown speeds and tilt beyond the ``touchdown_*`` limits make the
+    outcome a hard landing.
+    """
 
     takeoff_altitude_m: float = 1.0
     climb_rate_m_s: float = 1.0
+    takeoff_tolerance_m: float = 0.15  # take-off done once the measured height is within this of the target
+    takeoff_timeout_s: float = 5.0  # beyond the climb ramp; then "never left the ground" or land
+    liftoff_height_m: float = 0.2  # measured height that counts as having left the ground
     settle_s: float = 1.5  # hover after the climb before the scenario starts
+    brake_speed_m_s: float = 0.3  # after the scenario: hold altitude until the horizontal speed is below this
+    brake_timeout_s: float = 15.0  # ... or for at most this long
     land_rate_m_s: float = 0.8
+    land_final_altitude_m: float = 0.5  # below this height descend at land_final_rate_m_s
+    land_final_rate_m_s: float = 0.25
+    land_timeout_s: float = 20.0  # beyond the expected descent: hand over to the autopilot's LAND mode
     landed_altitude_m: float = 0.08
-    stop_timeout_wall_s: float = 15.0  # after SIGINT/SIGTERM: land within this (wall) or disarm
+    touchdown_vertical_speed_max_m_s: float = 0.5  # beyond any of these at touchdown: a hard landing
+    touchdown_lateral_speed_max_m_s: float = 0.5
+    touchdown_tilt_max_deg: float = 10.0
+    stop_timeout_wall_s: float = 15.0  # after a stop signal: land within this (wall) or hand over to LAND
 
     def __post_init__(self) -> None:
-        for name in ("takeoff_altitude_m", "climb_rate_m_s", "land_rate_m_s", "landed_altitude_m"):
+        for name in (
+            "takeoff_altitude_m",
+            "climb_rate_m_s",
+            "takeoff_tolerance_m",
+            "takeoff_timeout_s",
+            "liftoff_height_m",
+            "brake_speed_m_s",
+            "land_rate_m_s",
+            "land_final_altitude_m",
+            "land_final_rate_m_s",
+            "land_timeout_s",
+            "landed_altitude_m",
+            "touchdown_vertical_speed_max_m_s",
+            "touchdown_lateral_speed_max_m_s",
+            "touchdown_tilt_max_deg",
+        ):
             _pos(name, getattr(self, name))
-        if self.settle_s < 0:
-            raise ConfigError("settle_s", f"must be ≥ 0, got {self.settle_s}")
+        for name in ("settle_s", "brake_timeout_s"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(name, f"must be ≥ 0, got {getattr(self, name)}")
         _pos("stop_timeout_wall_s", self.stop_timeout_wall_s)
+        if not self.landed_altitude_m < self.liftoff_height_m < self.takeoff_altitude_m:
+            raise ConfigError(
+                "liftoff_height_m",
+                f"must lie between landed_altitude_m ({self.landed_altitude_m}) and takeoff_altitude_m "
+                f"({self.takeoff_altitude_m}), got {self.liftoff_height_m}",
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +179,29 @@ class CompanionConfig:
         if self.clock_back_samples < 2:
             raise ConfigError("clock_back_samples", f"must be ≥ 2, got {self.clock_back_samples}")
         _pos("backlog_limit_s", self.backlog_limit_s)
+        if self.controller not in KINDS:
+            raise ConfigError("controller", f"must be one of {list(KINDS)}, got {self.controller!r}")
+        hover = self.hover_thrust_norm
+        lo, hi = HOVER_THRUST_BAND
+        if not lo <= hover <= hi:
+            raise ConfigError(
+                "hold.mass_kg",
+                f"hover thrust hold.mass_kg × g / limits.thrust_max_n = {self.hold.mass_kg:g} kg × "
+                f"{G_M_S2:g} m/s² / {self.limits.thrust_max_n:g} N = {hover:.3g} of full thrust, outside "
+                f"[{lo}, {hi}]: this vehicle cannot fly (check the units of hold.mass_kg and "
+                "limits.thrust_max_n)",
+            )
+
+    @property
+    def hover_thrust_norm(self) -> float:
+        """The nominal hover thrust as a fraction of ``limits.thrust_max_n``."""
+        return self.hold.mass_kg * G_M_S2 / self.limits.thrust_max_n
+
+    @property
+    def hold_thrust_max_n(self) -> float:
+        """The largest thrust the altitude hold commands (N): m (g + altitude_accel_max) within thrust_max."""
+        h = self.hold
+        return min(h.mass_kg * (G_M_S2 + h.altitude_accel_max_m_s2), self.limits.thrust_max_n)
 
     @property
     def loop_period_s(self) -> float:
@@ -217,13 +284,18 @@ class Scenario:
         [[steps]]                   # optional, in time order
         at_s = 1.0
         roll_deg = 10.0
+        design = "../vibration.toml"  # optional: the controller design this scenario is meant for
         [plant]                     # optional: bundled SITL settings
         payload_kg = 0.145
+
+    ``design`` (relative to the scenario file) replaces the companion config's ``controller_config``: a
+    scenario on another airframe flies the design made for that airframe.
     """
 
     name: str
     duration_s: float
     description: str = ""
+    design: str = ""
     altitude_m: float | None = None
     steps: tuple[ScenarioStep, ...] = ()
     plant: PlantSettings = field(default_factory=PlantSettings)

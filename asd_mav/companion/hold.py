@@ -13,9 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from asd_mav.companion.config import HoldConfig
-
-G_M_S2 = 9.80665
+from asd_mav.companion.config import G_M_S2, HoldConfig
 
 
 @dataclass(frozen=True, slots=True)

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
+import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -16,8 +19,10 @@ from asd_mav.companion.config import (
     Scenario,
     load_companion_config,
     load_scenario,
+    resolve_scenario,
 )
 from asd_mav.control import (
+    KINDS,
     AttitudeController,
     ControlLimits,
     OutputMode,
@@ -60,6 +65,7 @@ class CompanionPlan:
             "scenario": dataclasses.asdict(self.scenario),
             "scenario_path": str(self.scenario_path),
             "controller_config_path": str(self.controller_path),
+            "design": self.controller_path.name,
             "companion_config": dataclasses.asdict(self.config),
         }
 
@@ -87,17 +93,19 @@ def make_plan(
         out = OutputMode(out_s)
     except ValueError:
         raise ConfigError("--output", f"must be 'actuator' or 'rates', got {out_s!r}") from None
-    sc_path = Path(scenario) if scenario is not None else loaded.scenario_path
+    sc_path = resolve_scenario(Path(scenario) if scenario is not None else loaded.scenario_path)
     sc = load_scenario(sc_path)
-    from asd_mav.companion.config import resolve_scenario
-
-    sc_path = resolve_scenario(sc_path)
+    design = (sc_path.parent / sc.design).resolve() if sc.design else loaded.controller_path
+    if sc.design and not design.is_file():
+        raise ConfigError("design", f"no such file {design}", str(sc_path))
     if duration_s is not None:
         try:
             sc = dataclasses.replace(sc, duration_s=float(duration_s))
         except ConfigError as exc:
             raise ConfigError("--duration-s", exc.problem) from None
-    return CompanionPlan(cfg, kind, out, sc, sc_path, loaded.controller_path)
+    if kind not in KINDS:
+        raise ConfigError("--controller", f"must be one of {list(KINDS)}, got {kind!r}")
+    return CompanionPlan(cfg, kind, out, sc, sc_path, design)
 
 
 def set_realtime_priority(priority: int) -> None:
@@ -116,27 +124,94 @@ def set_realtime_priority(priority: int) -> None:
         raise AsdMavError("--rt-priority: not permitted (needs CAP_SYS_NICE, e.g. run as root)") from None
 
 
+class Console:
+    """One-line status messages on stderr that never stop a flight: once stderr is closed or broken (a pipe
+    whose reader left, a terminal gone with SIGHUP), output is dropped and stderr points at /dev/null."""
+
+    def __init__(self, prog: str) -> None:
+        self.prog = prog
+        self.broken = False
+
+    def say(self, text: str, *, stream: str = "stderr") -> None:
+        """Print ``PROG: text`` (``stream="stdout"``: the bare text on stdout); never raises."""
+        if self.broken:
+            return
+        try:
+            if stream == "stdout":
+                print(text, file=sys.stdout, flush=True)
+            else:
+                print(f"{self.prog}: {text}", file=sys.stderr, flush=True)
+        except (OSError, ValueError, AttributeError):  # closed pipe, closed file, no stream at all
+            self.broken = True
+            _silence_console()
+
+
+def _silence_console() -> None:
+    """Point stdout and stderr at /dev/null, so that later writes and the interpreter's exit flush succeed."""
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+    except OSError:
+        return
+    for fd in (1, 2):
+        with contextlib.suppress(OSError):
+            os.dup2(null, fd)
+    os.close(null)
+
+
+def unique_log_path(folder: Path, suffix: str) -> Path:
+    """``folder/<UTC timestamp>-SUFFIX.mcap``, numbered (``-2``, ``-3``...) rather than overwriting a log."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    path = folder / f"{stamp}-{suffix}.mcap"
+    n = 1
+    while path.exists():
+        n += 1
+        path = folder / f"{stamp}-{n}-{suffix}.mcap"
+    return path
+
+
+def check_new_log(path: Path, option: str, force: bool) -> None:
+    """A log path must be new (``force``: an existing file may be replaced) and its folder writable."""
+    if path.is_dir():
+        raise AsdMavError(f"{option} {path}: is a folder (give a file name)")
+    if path.exists() and not force:
+        raise AsdMavError(f"{option} {path}: exists (a previous flight's log); choose a new name or --force")
+    parent = path.parent if str(path.parent) else Path(".")
+    if parent.exists() and not os.access(parent, os.W_OK):
+        raise AsdMavError(f"{option} {path}: folder {parent} is not writable")
+
+
+def open_error(option: str, path: Path, exc: OSError) -> AsdMavError:
+    """A one-line error for a log (or folder) that cannot be created."""
+    return AsdMavError(f"{option} {path}: cannot create ({exc.strerror or exc})")
+
+
+#: signals that land the vehicle: Ctrl-C, a polite kill, and a terminal or SSH session going away
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 class StopOnSignal:
-    """SIGINT/SIGTERM → ``request_stop()`` on the attached companion (land and disarm), also when the signal
-    comes before the companion exists. A context manager that restores the previous handlers."""
+    """SIGINT/SIGTERM/SIGHUP → ``request_stop()`` on the attached companion (land and disarm), also when the
+    signal comes before the companion exists. A context manager that restores the previous handlers."""
 
     def __init__(self) -> None:
         self._comp: Companion | None = None
         self.requested = False
+        self.signal_name = ""
         self._old: dict[int, Any] = {}
 
     def attach(self, comp: Companion) -> None:
         self._comp = comp
         if self.requested:
-            comp.request_stop()
+            comp.request_stop(self.signal_name)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.requested = True
+        self.signal_name = signal.Signals(signum).name
         if self._comp is not None:
-            self._comp.request_stop()
+            self._comp.request_stop(self.signal_name)
 
     def __enter__(self) -> StopOnSignal:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in STOP_SIGNALS:
             self._old[sig] = signal.signal(sig, self._on_signal)
         return self
 

@@ -40,6 +40,10 @@ class AutopilotDialect(Protocol):
     def engage_requests(self) -> list[CommandRequest]:
         """Arming and the switch to offboard control, in the order this autopilot wants."""
 
+    def land_request(self) -> CommandRequest:
+        """The mode switch that hands the vehicle to the autopilot's own landing."""
+        ...
+
     def is_offboard(self, custom_mode: int) -> bool:
         """Whether HEARTBEAT.custom_mode is the offboard-control mode."""
 
@@ -62,6 +66,9 @@ class Px4Dialect:
     def engage_requests(self) -> list[CommandRequest]:
         # PX4's offboard examples: switch to OFFBOARD once setpoints stream, then arm.
         return [set_mode("switch to OFFBOARD", PX4_MAIN_MODE_OFFBOARD), arm_disarm(True)]
+
+    def land_request(self) -> CommandRequest:
+        return set_mode("switch to AUTO.LAND", PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND)
 
     def is_offboard(self, custom_mode: int) -> bool:
         return (custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
@@ -96,6 +103,9 @@ class ArduPilotCopterDialect:
 
     def engage_requests(self) -> list[CommandRequest]:
         return [set_mode("switch to GUIDED_NOGPS", ARDUPILOT_COPTER_GUIDED_NOGPS), arm_disarm(True)]
+
+    def land_request(self) -> CommandRequest:
+        return set_mode("switch to LAND", ARDUPILOT_COPTER_LAND)
 
     def is_offboard(self, custom_mode: int) -> bool:
         return custom_mode == ARDUPILOT_COPTER_GUIDED_NOGPS

@@ -42,6 +42,16 @@ _NOT_VEHICLES = {
     mavlink.MAV_TYPE_CAMERA,
     mavlink.MAV_TYPE_ADSB,
 }
+#: Another controller's commands to a vehicle (what a second companion or a GCS joystick would send).
+_SETPOINT_TYPES = frozenset(
+    {
+        "SET_ATTITUDE_TARGET",
+        "SET_ACTUATOR_CONTROL_TARGET",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "SET_POSITION_TARGET_GLOBAL_INT",
+        "MANUAL_CONTROL",
+    }
+)
 #: Messages whose (checked) time field is the vehicle's clock; other time fields are not trusted.
 _TIME_SOURCES = frozenset({"HIGHRES_IMU", "ATTITUDE", "LOCAL_POSITION_NED"})
 
@@ -53,6 +63,7 @@ class LinkState(enum.Enum):
     ENGAGE = "engage"
     CONFIRM = "confirm"
     ACTIVE = "active"
+    HANDING_OVER = "handing_over"  # asked the autopilot to land by itself; DONE when it acknowledged
     DISARMING = "disarming"
     DONE = "done"
     FAILED = "failed"
@@ -153,6 +164,7 @@ class LinkSession:
         self.armed = False
         self.custom_mode = 0
         self.ignored_messages = 0
+        self.foreign_controllers: set[tuple[tuple[int, int], str]] = set()  # (sender, message type) seen
         self.bad_bytes = 0
         self._queue: list[_Pending] = []
         now = self._clock.monotonic_ns()
@@ -189,6 +201,8 @@ class LinkSession:
                 continue
             if src != self.target:
                 self.ignored_messages += 1
+                if mtype in _SETPOINT_TYPES:
+                    self._foreign_setpoint(msg, src)
                 continue
             if self.dialect is None:  # the target was refused (unsupported): nothing more to do
                 continue
@@ -206,6 +220,20 @@ class LinkSession:
                 self._say("autopilot", text.rstrip("\x00"))
             out.append(msg)
         return out
+
+    def _foreign_setpoint(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> None:
+        """Say (once per sender and message type) that another controller commands our vehicle."""
+        assert self.target is not None
+        target = getattr(msg, "target_system", getattr(msg, "target", None))
+        key = (src, msg.get_type())
+        if target != self.target[0] or key in self.foreign_controllers:
+            return
+        self.foreign_controllers.add(key)
+        self._say(
+            "warning",
+            f"another controller (system {src[0]} component {src[1]}) is sending {msg.get_type()} to "
+            f"system {target}: two controllers for one vehicle — stop the other one",
+        )
 
     def _note_time(self, t_us: int) -> None:
         """Advance the vehicle time from an accepted sensor sample of the target.
@@ -310,6 +338,9 @@ class LinkSession:
         elif self.state is LinkState.DISARMING:
             self._say("link", "disarmed")
             self._enter(LinkState.DONE)
+        elif self.state is LinkState.HANDING_OVER:
+            self._say("link", "the autopilot accepted its LAND mode: handed over")
+            self._enter(LinkState.DONE)
 
     # ------------------------------------------------------------------ outgoing
 
@@ -345,6 +376,20 @@ class LinkSession:
             return
         self._queue = [_Pending(arm_disarm(False))]
         self._enter(LinkState.DISARMING)
+
+    def request_stream(self, msg_id: int, rate_hz: float) -> None:
+        """Ask again for a stream at ``rate_hz`` (while flying; a refusal is a warning, not a fault)."""
+        if self.state is not LinkState.ACTIVE or self.target is None:
+            return
+        self._queue.append(_Pending(set_message_interval(msg_id, rate_hz, optional=True)))
+
+    def hand_over_land(self) -> None:
+        """Ask the autopilot to land by itself (its LAND mode); DONE when it acknowledges. Setpoints may go
+        on meanwhile (an autopilot in LAND ignores them)."""
+        if self.state in (LinkState.FAILED, LinkState.DONE) or self.target is None or self.dialect is None:
+            return
+        self._queue = [_Pending(self.dialect.land_request())]
+        self._enter(LinkState.HANDING_OVER)
 
     def stop(self) -> None:
         """Finish without disarming (never armed)."""

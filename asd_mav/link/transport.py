@@ -88,7 +88,8 @@ class UdpTransport:
         self._peer: tuple[str, int] | None = None
         try:
             if listen is not None:
-                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                # exclusive on purpose (no SO_REUSEADDR/SO_REUSEPORT): with a shared port the newest socket
+                # gets every datagram, and a second companion would take over a flying vehicle
                 self._sock.bind(listen)
                 self.description = f"udp listen {listen[0]}:{listen[1]}"
             else:
@@ -99,7 +100,13 @@ class UdpTransport:
         except OSError as exc:
             self._sock.close()
             where = listen or connect
-            raise AsdMavError(f"cannot open UDP {where[0]}:{where[1]}: {exc.strerror}") from None  # type: ignore[index]
+            assert where is not None
+            if exc.errno == errno.EADDRINUSE:
+                raise AsdMavError(
+                    f"cannot listen on UDP {where[0]}:{where[1]}: address in use (another companion or "
+                    "ground station has this port; one companion per vehicle)"
+                ) from None
+            raise AsdMavError(f"cannot open UDP {where[0]}:{where[1]}: {exc.strerror}") from None
         self._connected = connect is not None
         self._sock.setblocking(False)
         self._parser = mavlink.MAVLink(None, source_system, source_component)

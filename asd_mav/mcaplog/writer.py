@@ -20,21 +20,29 @@ Chunks are closed and the file flushed at least every ``flush_interval_ns`` (def
 SIGKILL loses at most the last second. Chunks are small (64 KiB): closing one compresses it in the caller's
 thread, and a 64 KiB zstd chunk costs ≈ 0.6 ms where a 256 KiB one costs ≈ 3 ms (measured here) — a stall
 the control loop would feel.
+
+Logging is best effort with respect to the vehicle: a write error (disk full, file-size limit, I/O error) is
+reported once through ``on_error``, logging stops, and ``close()`` cuts the file back to the last complete
+chunk and ends it with a footer (no summary section), so ``mcap``'s readers read everything up to the error.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import math
+import os
 import platform
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from importlib import metadata as _importlib_metadata
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.data_stream import RecordBuilder
+from mcap.records import DataEnd, Footer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from asd_mav import __version__
 from asd_mav.timebase import Clock, SystemClock
@@ -99,8 +107,46 @@ def _schema_of(v: Any) -> dict[str, Any]:
     raise TypeError(f"cannot log a value of type {type(v).__name__}")
 
 
+class _UnbufferedFile:
+    """A file written with ``os.write`` and nothing buffered in between: after a failed write, no stale
+    bytes wait in a buffer, and the file can be cut back to a known good offset."""
+
+    def __init__(self, path: Path, exclusive: bool) -> None:
+        mode = os.O_EXCL if exclusive else os.O_TRUNC
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | mode, 0o644)
+        self._pos = 0
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        view = memoryview(data)
+        while view:
+            n = os.write(self.fd, view)
+            self._pos += n
+            view = view[n:]
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        """Nothing is buffered here."""
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            fd, self.fd = self.fd, -1
+            os.close(fd)
+
+
+def _error_text(exc: OSError) -> str:
+    name = errno.errorcode.get(exc.errno or 0, "")
+    return f"{name + ': ' if name else ''}{exc.strerror or exc}"
+
+
 class SessionLog:
-    """One MCAP file for one process's session. A context manager; ``close()`` is safe twice."""
+    """One MCAP file for one process's session. A context manager; ``close()`` is safe twice.
+
+    With ``exclusive`` a path that exists is refused (``FileExistsError``). ``on_error(text)`` is called
+    once, on the first write error; after it nothing more is logged and ``error`` holds the text.
+    """
 
     def __init__(
         self,
@@ -111,12 +157,19 @@ class SessionLog:
         flush_interval_ns: int = 500_000_000,
         chunk_size_bytes: int = 64 * 1024,
         compression: CompressionType = CompressionType.ZSTD,
+        on_error: Callable[[str], None] | None = None,
+        exclusive: bool = False,
     ) -> None:
         self._clock: Clock = clock or SystemClock()
+        self._on_error = on_error
+        self.error: str | None = None
+        self._raw: _UnbufferedFile | None = None
+        self._good_offset = 0  # the file's length after the last complete flush
         if isinstance(path, str | Path):
             self.path = Path(path)
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            self._raw = _UnbufferedFile(self.path, exclusive)
+            self._file: IO[bytes] = self._raw  # type: ignore[assignment]
             self._owns_file = True
         else:  # a binary file object (io.BytesIO in tests): written and flushed, left open on close()
             self.path = Path(getattr(path, "name", "<stream>"))
@@ -141,8 +194,18 @@ class SessionLog:
             "time_convention": TIME_CONVENTION,
         }
         meta.update(metadata)
-        self._writer.add_metadata("session", {k: _meta_str(v) for k, v in meta.items()})
-        self._file.flush()
+        try:
+            self._writer.add_metadata("session", {k: _meta_str(v) for k, v in meta.items()})
+            self._file.flush()
+        except BaseException:
+            self._drop()
+            raise
+        self._good_offset = self._file.tell()
+
+    def _drop(self) -> None:
+        self._closed = True
+        if self._raw is not None:
+            self._raw.close()
 
     def write(
         self,
@@ -177,17 +240,21 @@ class SessionLog:
         if self._closed:
             return
         now = self._clock.wall_ns() if log_time_ns is None else log_time_ns
-        chan = self._channels.get(topic)
-        if chan is None:
-            chan = self._register(topic, sample)
-        seq = self._seq[topic] = self._seq[topic] + 1
-        self._writer.add_message(
-            channel_id=chan,
-            log_time=now,
-            data=data,
-            publish_time=now if publish_time_ns is None else publish_time_ns,
-            sequence=seq & 0xFFFFFFFF,
-        )
+        try:
+            chan = self._channels.get(topic)
+            if chan is None:
+                chan = self._register(topic, sample)
+            seq = self._seq[topic] = self._seq[topic] + 1
+            self._writer.add_message(
+                channel_id=chan,
+                log_time=now,
+                data=data,
+                publish_time=now if publish_time_ns is None else publish_time_ns,
+                sequence=seq & 0xFFFFFFFF,
+            )
+        except OSError as exc:  # a chunk filled up and its write failed
+            self._failed(exc)
+            return
         self.counts[topic] += 1
         mono = self._clock.monotonic_ns()
         if mono - self._last_flush_ns >= self._flush_interval_ns:
@@ -195,8 +262,14 @@ class SessionLog:
 
     def event(self, kind: str, text: str, *, publish_time_ns: int | None = None, **fields: Any) -> None:
         """Log an event (mode, arming, failsafe, warning, rejected input) on ``/events``."""
-        if "/events" not in self._channels and not self._closed:
-            self._register("/events", {}, schema=EVENTS_SCHEMA)
+        if self._closed:
+            return
+        if "/events" not in self._channels:
+            try:
+                self._register("/events", {}, schema=EVENTS_SCHEMA)
+            except OSError as exc:
+                self._failed(exc)
+                return
         try:
             json.dumps(fields, allow_nan=False)
             extra: Mapping[str, Any] = fields
@@ -209,22 +282,66 @@ class SessionLog:
         if self._closed:
             return
         # mcap's Writer has no public flush; closing the chunk is what makes the data readable after a crash.
-        getattr(self._writer, "_Writer__finalize_chunk")()  # noqa: B009
-        self._file.flush()
         self._last_flush_ns = self._clock.monotonic_ns() if mono_ns is None else mono_ns
+        try:
+            getattr(self._writer, "_Writer__finalize_chunk")()  # noqa: B009
+            self._file.flush()
+        except OSError as exc:
+            self._failed(exc)
+            return
+        self._good_offset = self._file.tell()
+
+    def _failed(self, exc: OSError) -> None:
+        """The first write error: stop logging, say so once (the caller's flight goes on)."""
+        if self.error is not None:
+            return
+        self._closed = True
+        self.error = (
+            f"log {self.path}: write failed ({_error_text(exc)}); logging stopped, the file keeps what was "
+            "written before"
+        )
+        if self._on_error is not None:
+            self._on_error(self.error)
 
     def close(self) -> None:
-        """Write the summary and close the file; safe to call more than once."""
+        """Write the summary and close the file; safe to call more than once.
+
+        After a write error: cut the file back to the last complete flush and end it with a footer."""
+        if self._raw is not None and self._raw.fd < 0:
+            return
+        if self.error is not None:
+            self._end_after_error()
+            return
         if self._closed:
             return
         self._closed = True
         try:
             self._writer.finish()
+        except OSError as exc:
+            self._failed(exc)
+            self._end_after_error()
+            return
         finally:
             if self._owns_file:
                 self._file.close()
             else:
                 self._file.flush()
+
+    def _end_after_error(self) -> None:
+        raw = self._raw
+        if raw is None or raw.fd < 0:
+            return
+        tail = RecordBuilder()
+        DataEnd(0).write(tail)
+        Footer(0, 0, 0).write(tail)
+        end = tail.end() + MCAP0_MAGIC
+        try:
+            os.ftruncate(raw.fd, self._good_offset)
+            os.pwrite(raw.fd, end, self._good_offset)
+        except OSError:
+            pass  # the data before the error is still there; a reader without a footer reads it linearly
+        finally:
+            raw.close()
 
     def __enter__(self) -> SessionLog:
         return self
