@@ -32,6 +32,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError("file", "not found", str(p)) from None
     except OSError as exc:
         raise ConfigError("file", f"cannot be read ({exc.strerror})", str(p)) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError("file", f"is not UTF-8 text (byte {exc.start})", str(p)) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -167,7 +167,7 @@ def test_sigterm_in_flight_lands_disarms_and_exits_cleanly(tmp_path: Path) -> No
     assert stop.requested
     r = res.companion
     assert r.outcome is Outcome.STOPPED and r.exit_code == 0, r.text
-    assert r.text == "landed and disarmed on request"
+    assert r.text == "landed and disarmed on request (SIGTERM)"
     phases = [p for p, _ in r.phases]
     assert phases[-4:] == ["scenario", "land", "disarm", "done"]
     t = dict(r.phases)

@@ -135,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
             log=log,
             notify=notify,
             target_system=args.target_system,
+            controller_factory=plan.controller_for_period,
         )
 
         console.say(f"waiting for an autopilot on {transport.description}")

@@ -1,17 +1,20 @@
-"""``asd-mav sim``: fly the companion against the bundled SITL in lockstep and print a short summary."""
+"""``asd-mav sim``: fly the companion against the bundled SITL in lockstep and print a short summary.
+
+Exit status as ``asd-mav`` (0 flown, 1 a fault or a hard landing, 2 bad options, 3 flown but the log is
+incomplete); 1 also when the SITL itself failed.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
 from asd_mav.analysis import analyze_session
-from asd_mav.commands.fly import add_companion_options, plan_from_args
-from asd_mav.companion.setup import StopOnSignal, set_realtime_priority
+from asd_mav.commands.fly import EXIT_LOG_INCOMPLETE, add_companion_options, plan_from_args
+from asd_mav.companion.setup import Console, StopOnSignal, set_realtime_priority
 from asd_mav.companion.sim import SimOptions, SimResult, run_sim
 
 
@@ -21,17 +24,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="SITL noise seed (0)")
     p.add_argument("--out", metavar="DIR", default="logs", help="folder for both logs (logs/)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument(
+        "--max-wall-s",
+        type=float,
+        help="land after this much wall time (default: 10 wall s per simulated s of the flight, ≥ 120 s)",
+    )
 
 
-def summarize(res: SimResult) -> dict[str, Any]:
-    """The summary: outcome, RMS attitude error, vibration at the rotor frequency, loop latency, logs."""
+def summarize(res: SimResult, design: str = "") -> dict[str, Any]:
+    """The summary: outcome, design, RMS attitude error, vibration at the rotor frequency, latency, logs."""
     comp = analyze_session(res.companion_log)
     sitl = analyze_session(res.sitl_log)
     r = res.companion
     vib = sitl.vibration_amplitude
+    td = r.touchdown
     return {
         "outcome": r.outcome.value,
         "text": r.text,
+        "design": design,
+        "touchdown": None
+        if td is None
+        else {
+            "vertical_speed_m_s": td.vertical_speed_m_s,
+            "lateral_speed_m_s": td.lateral_speed_m_s,
+            "tilt_deg": td.tilt_deg,
+            "hard": td.hard,
+        },
         "sim_time_s": r.sim_time_s,
         "wall_s": res.wall_s,
         "steps": r.steps,
@@ -58,61 +76,73 @@ def _num(v: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     plan = plan_from_args(args)
+    console = Console("asd-mav sim")
 
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)  # the SITL child inherits it
 
     def notify(kind: str, text: str) -> None:
         if not args.json and kind in ("error", "warning", "autopilot"):
-            print(f"asd-mav sim: {kind}: {text}", file=sys.stderr, flush=True)
+            console.say(f"{kind}: {text}")
 
+    def out(line: str) -> None:
+        console.say(line, stream="stdout")
+
+    design = plan.controller_path.name
     if not args.json:
-        print(
-            f"asd-mav sim: {plan.controller_kind}/{plan.output.value}, scenario {plan.scenario.name!r} "
+        console.say(
+            f"{plan.controller_kind}/{plan.output.value}, design {design}, scenario {plan.scenario.name!r} "
             f"({plan.scenario.duration_s:g} s), SITL in lockstep, seed {args.seed}"
-            + (", MAVLink 2 signing" if args.signing_key else ""),
-            file=sys.stderr,
-            flush=True,
+            + (", MAVLink 2 signing" if args.signing_key else "")
         )
     opts = SimOptions(
         Path(args.out),
         seed=args.seed,
         payload_kg=args.payload_kg,
+        max_wall_s=args.max_wall_s,
         signing_key=Path(args.signing_key) if args.signing_key else None,
     )
-    with StopOnSignal() as stop:  # SIGINT/SIGTERM: land and disarm, then stop the SITL
+    with StopOnSignal() as stop:  # SIGINT/SIGTERM/SIGHUP: land and disarm, then stop the SITL
         res = run_sim(plan, opts, notify=notify, on_companion=stop.attach)
-    s = summarize(res)
+    s = summarize(res, design)
     if args.json:
-        print(json.dumps({k: _num(v) for k, v in s.items()}, default=str, allow_nan=False))
+        out(json.dumps({k: _num(v) for k, v in s.items()}, default=str, allow_nan=False))
     else:
         rms, lat, vib = s["rms_attitude_error_deg"], s["latency_us"], s["vibration_amplitude"]
         f_hz = s["rotor_freq_hz"]
-        print(f"outcome        {s['outcome']}: {s['text']}")
-        print(
+        out(f"outcome        {s['outcome']}: {s['text']}")
+        out(f"design         {design} ({plan.controller_kind}, {plan.output.value})")
+        out(
             f"flight         {s['sim_time_s']:.1f} s simulated in {s['wall_s']:.1f} s wall, "
             f"{s['steps']} steps"
         )
-        print("RMS att. error " + ", ".join(f"{k} {v:.3f}°" for k, v in rms.items()))
-        if f_hz:
-            print(
+        if s["steps"]:
+            out("RMS att. error " + ", ".join(f"{k} {v:.3f}°" for k, v in rms.items()))
+        if f_hz and s["steps"]:
+            out(
                 f"vibration      at {f_hz:.1f} Hz (rotor, {s['vibration_source']}): roll rate "
                 f"{vib.get('roll_rate_deg_s', float('nan')):.3g} °/s, pitch rate "
                 f"{vib.get('pitch_rate_deg_s', float('nan')):.3g} °/s"
             )
-        print(
-            f"loop latency   p50 {lat['p50']:.0f} µs, p99 {lat['p99']:.0f} µs, max {lat['max']:.0f} µs; "
-            f"{s['deadline_misses']} deadline misses"
-        )
+        if res.companion.latency.count:
+            out(
+                f"loop latency   p50 {lat['p50']:.0f} µs, p99 {lat['p99']:.0f} µs, max {lat['max']:.0f} µs; "
+                f"{s['deadline_misses']} deadline misses"
+            )
+        else:
+            out("loop latency   no samples answered")
         if s["signing"] is not None:
             c = s["signing"]["companion"]
-            print(
+            out(
                 f"signing        key {s['signing']['key_fingerprint']}: companion accepted {c['accepted']} "
                 f"signed frames, rejected {c['rejected']}, signed {c['signed_out']}"
             )
-        print(f"logs           {s['companion_log']}\n               {s['sitl_log']}")
+        out(f"logs           {s['companion_log']}\n               {s['sitl_log']}")
     if res.sitl_returncode != 0:
-        print(f"asd-mav sim: the SITL ended with status {res.sitl_returncode}", file=sys.stderr)
+        console.say(f"the SITL ended with status {res.sitl_returncode}")
         if res.sitl_stderr:
-            print(res.sitl_stderr[-1500:], file=sys.stderr)
-    return res.companion.exit_code if res.sitl_returncode == 0 else 1
+            console.say(res.sitl_stderr[-1500:].rstrip())
+    if res.sitl_returncode != 0:
+        return 1
+    code = res.companion.exit_code
+    return EXIT_LOG_INCOMPLETE if code == 0 and res.log_error is not None else code

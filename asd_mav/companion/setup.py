@@ -45,15 +45,20 @@ class CompanionPlan:
     scenario: Scenario
     scenario_path: Path
     controller_path: Path
+    config_path: Path | None = None  # the companion config file (None: built in code)
 
     def build_controller(self) -> AttitudeController:
+        return self.controller_for_period(self.config.loop_period_s)
+
+    def controller_for_period(self, loop_period_s: float) -> AttitudeController:
+        """The same design discretised for another loop period (a stream slower than configured)."""
         cfg = load_controller_config(self.controller_path)
         lim = self.config.limits
         return build_controller(
             cfg,
             kind=self.controller_kind,
             output=self.output,
-            loop_period_s=self.config.loop_period_s,
+            loop_period_s=loop_period_s,
             limits=ControlLimits(torque_max_nm=lim.torque_max_nm, rate_max_rad_s=lim.rate_max_rad_s),
         )
 
@@ -105,7 +110,7 @@ def make_plan(
             raise ConfigError("--duration-s", exc.problem) from None
     if kind not in KINDS:
         raise ConfigError("--controller", f"must be one of {list(KINDS)}, got {kind!r}")
-    return CompanionPlan(cfg, kind, out, sc, sc_path, design)
+    return CompanionPlan(cfg, kind, out, sc, sc_path, design, loaded.source)
 
 
 def set_realtime_priority(priority: int) -> None:

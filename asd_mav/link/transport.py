@@ -9,8 +9,10 @@ sends one message to the current peer. Receipt times: ``recv_mono_ns`` (monotoni
 from __future__ import annotations
 
 import errno
+import os
 import select
 import socket
+import stat
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -275,12 +277,54 @@ def parse_host_port(text: str, default_host: str) -> tuple[str, int]:
     return (host or default_host, port)
 
 
+#: what ``--connect`` understands, for error messages
+CONNECT_FORMS = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, or a serial device /dev/...[,BAUD]"
+DEFAULT_BAUD = 921600
+
+
 def open_transport(url: str, clock: Clock | None = None) -> Transport:
-    """A transport for a pymavlink-style address; udpin:/udpout: use the light socket path."""
+    """A transport for a pymavlink-style address; udpin:/udpout: use the light socket path, tcp: and serial
+    devices (``/dev/ttyACM0`` or ``/dev/ttyACM0,921600``) pymavlink's. A bad address is an AsdMavError saying
+    what is wrong (unknown form, no such device, no permission, pyserial missing)."""
     if url.startswith("udpin:"):
         return UdpTransport(listen=parse_host_port(url[6:], "0.0.0.0"), clock=clock)
     if url.startswith("udpout:"):
         return UdpTransport(connect=parse_host_port(url[7:], "127.0.0.1"), clock=clock)
     if url.startswith("udp:"):  # pymavlink: udp: listens
         return UdpTransport(listen=parse_host_port(url[4:], "0.0.0.0"), clock=clock)
-    return PymavlinkTransport(url, clock=clock)
+    if url.startswith(("tcp:", "tcpin:")):
+        parse_host_port(url.split(":", 1)[1], "127.0.0.1")  # a bad port is named before pymavlink sees it
+        return PymavlinkTransport(url, clock=clock)
+    device, baud = parse_serial(url)
+    return PymavlinkTransport(device, clock=clock, baud=baud)
+
+
+def parse_serial(url: str) -> tuple[str, int]:
+    """``DEVICE[,BAUD]`` → (device, baud), checked: a character device we may open, pyserial present."""
+    device, _, baud_s = url.partition(",")
+    if not (device.startswith("/dev/") or device.upper().startswith("COM")):
+        raise AsdMavError(f"--connect {url!r}: not a known address (use {CONNECT_FORMS})")
+    try:
+        baud = int(baud_s) if baud_s else DEFAULT_BAUD
+    except ValueError:
+        raise AsdMavError(f"--connect {url!r}: bad baud rate {baud_s!r} (e.g. 921600)") from None
+    if not 0 < baud <= 20_000_000:
+        raise AsdMavError(f"--connect {url!r}: baud rate {baud} out of range")
+    if device.startswith("/dev/"):
+        try:
+            st = os.stat(device)
+        except FileNotFoundError:
+            raise AsdMavError(
+                f"--connect {url!r}: no such device {device} (is the flight controller plugged in?)"
+            ) from None
+        if not stat.S_ISCHR(st.st_mode):
+            raise AsdMavError(f"--connect {url!r}: {device} is not a serial device")
+        if not os.access(device, os.R_OK | os.W_OK):
+            raise AsdMavError(
+                f"--connect {url!r}: permission denied on {device} (add the user to its group, e.g. dialout)"
+            )
+    try:
+        import serial  # noqa: F401 - pymavlink opens serial ports through pyserial
+    except ImportError:
+        raise AsdMavError(f"--connect {url!r}: serial links need pyserial (pip install pyserial)") from None
+    return device, baud

@@ -1,0 +1,297 @@
+"""The flight outlives the companion's own failures: the real ``asd-mav`` process flies the real SITL.
+
+- a log write error mid-flight (a file-size limit on the process, or a full 1.5 MB tmpfs): reported once, the
+  vehicle lands and disarms, exit 3, and ``mcap``'s own readers read the file up to the error;
+- a closed stderr (the reader of ``asd-mav 2>&1 | head`` gone): the flight completes, exit 0;
+- SIGHUP (an SSH session dropping): lands and disarms like SIGTERM, exit 0, the MCAP has its footer;
+- a second companion on the same port: fails at once with "address in use", the first flight completes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import resource
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, nullcontext
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+import pytest
+from conftest import free_udp_port
+from mcap.reader import NonSeekingReader, make_reader
+
+from asd_mav.companion.sim import stop_process
+from asd_mav.mcaplog.reader import load_topics
+
+pytestmark = pytest.mark.slow
+
+
+class Pair:
+    """``sitl-plant --lockstep`` and ``asd-mav --udp`` as two processes; the companion's stderr is read
+    line by line (``keep_lines`` of them; then the pipe is closed, as ``| head -n N`` does)."""
+
+    def __init__(
+        self,
+        tmp: Path,
+        *extra: str,
+        log: Path | None = None,
+        duration_s: float = 6.0,
+        preexec: Callable[[], None] | None = None,
+        keep_lines: int | None = None,
+    ) -> None:
+        self.port = free_udp_port()
+        self.comp_log = log or tmp / "companion.mcap"
+        self.sitl_log = tmp / "sitl.mcap"
+        self.lines: list[str] = []
+        self._keep = keep_lines
+        self.comp = self.start_companion(self.comp_log, *extra, duration_s=duration_s, preexec=preexec)
+        assert self.comp.stderr is not None
+        self._reader = threading.Thread(target=self._read, args=(self.comp.stderr,), daemon=True)
+        self._reader.start()
+        self.sitl = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "sitl_plant",
+                "--udp",
+                str(self.port),
+                "--lockstep",
+                "--seed",
+                "4",
+                "--log",
+                str(self.sitl_log),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+
+    def start_companion(
+        self, log: Path, *extra: str, duration_s: float = 6.0, preexec: Callable[[], None] | None = None
+    ) -> subprocess.Popen[str]:
+        return subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "asd_mav.cli",
+                "--udp",
+                f"127.0.0.1:{self.port}",
+                "--log",
+                str(log),
+                "--scenario",
+                "hover",
+                "--duration-s",
+                str(duration_s),
+                *extra,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=preexec,
+        )
+
+    def _read(self, stream: IO[str]) -> None:
+        for line in stream:
+            self.lines.append(line.rstrip())
+            if self._keep is not None and len(self.lines) >= self._keep:
+                stream.close()  # the reader goes away: the companion's next write hits a closed pipe
+                return
+
+    def wait_line(self, pattern: str, timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        rx = re.compile(pattern)
+        while time.monotonic() < deadline:
+            for line in list(self.lines):
+                if rx.search(line):
+                    return line
+            if self.comp.poll() is not None and not self._reader.is_alive():
+                break
+            time.sleep(0.02)
+        raise AssertionError(f"no line matching {pattern!r} in {timeout_s} s: {self.lines[-10:]}")
+
+    def finish(self, timeout_s: float = 120.0) -> int:
+        """Wait for the companion to exit, then stop the SITL; the companion's exit status."""
+        rc = self.comp.wait(timeout_s)
+        self._reader.join(5)
+        assert stop_process(self.sitl) == 0  # type: ignore[arg-type]
+        return rc
+
+    def close(self) -> None:
+        for p in (self.comp, self.sitl):
+            stop_process(p)  # type: ignore[arg-type]
+        self._reader.join(5)
+        if self.comp.stderr is not None and not self.comp.stderr.closed:
+            self.comp.stderr.close()
+
+
+@contextmanager
+def pair(tmp: Path, *extra: str, **kw: object) -> Iterator[Pair]:
+    p = Pair(tmp, *extra, **kw)  # type: ignore[arg-type]
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def landed_and_disarmed(sitl_log: Path) -> tuple[float, float]:
+    """(highest truth altitude, last truth altitude) in m; asserts the vehicle ended disarmed."""
+    tr = load_topics(sitl_log, {"/sitl/truth": ["pos_ned_m", "armed"]}).topic("/sitl/truth")
+    h = -tr["pos_ned_m"][:, 2]
+    assert bool(tr["armed"][-1]) is False
+    return float(h.max()), float(h[-1])
+
+
+def read_all(path: Path) -> tuple[int, int]:
+    """Messages read by mcap's seeking reader (make_reader on a file) and by its non-seeking reader."""
+    with open(path, "rb") as f:
+        seeking = sum(1 for _ in make_reader(f).iter_messages())
+    with open(path, "rb") as f:
+        linear = sum(1 for _ in NonSeekingReader(f).iter_messages())
+    return seeking, linear
+
+
+def limit_file_size(limit_bytes: int) -> Callable[[], None]:
+    def apply() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+    return apply
+
+
+@contextmanager
+def small_tmpfs(where: Path, size: str) -> Iterator[Path]:
+    where.mkdir()
+    cmd = ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)]
+    done = subprocess.run(cmd, capture_output=True, check=False)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode(errors='replace').strip()}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+@pytest.mark.parametrize("how", ["file-size-limit", "full-tmpfs"])
+def test_a_log_write_error_mid_flight_is_said_once_the_vehicle_lands_and_the_log_reads(
+    tmp_path: Path, how: str
+) -> None:
+    place = nullcontext() if how == "file-size-limit" else small_tmpfs(tmp_path / "fs", "1500k")
+    with place:
+        if how == "file-size-limit":
+            kw: dict[str, object] = {"preexec": limit_file_size(400_000)}
+        else:
+            kw = {"log": tmp_path / "fs" / "companion.mcap"}
+        with pair(tmp_path, duration_s=8.0, **kw) as f:
+            rc = f.finish()
+            log = f.comp_log
+            errors = [s for s in f.lines if "write failed" in s]
+            final = f.lines[-1] if f.lines else ""
+            size = log.stat().st_size
+            seeking, linear = read_all(log)
+    assert rc == 3, f.lines[-10:]  # flown and landed, the log incomplete
+    assert len(errors) == 1 and re.search(r"(EFBIG|ENOSPC)", errors[0]), errors
+    assert final.startswith("asd-mav: completed:") and "the log is incomplete" in final, final
+    top, last = landed_and_disarmed(f.sitl_log)
+    assert top > 0.85 and last < 0.1  # it flew, then it landed
+    assert size < (400_000 if how == "file-size-limit" else 1_536_000)
+    assert seeking == linear > 1000  # both of mcap's readers read what was written before the error
+
+
+def test_a_closed_stderr_does_not_stop_the_flight(tmp_path: Path) -> None:
+    with pair(tmp_path, keep_lines=4) as f:  # asd-mav ... 2>&1 | head -n 4
+        rc = f.finish()
+    assert rc == 0
+    assert len(f.lines) == 4
+    ev = load_topics(f.comp_log, {"/events": None})
+    assert ev.complete
+    e = ev.topic("/events")
+    outcome = [t for k, t in zip(e["kind"], e["text"], strict=True) if k == "outcome"]
+    assert outcome and outcome[-1].startswith("completed: scenario 'hover' flown, landed"), outcome
+    top, last = landed_and_disarmed(f.sitl_log)
+    assert top > 0.85 and last < 0.1
+
+
+def test_sighup_lands_and_disarms_with_a_complete_log(tmp_path: Path) -> None:
+    with pair(tmp_path, duration_s=20.0) as f:
+        f.wait_line(r"phase: scenario", 90)
+        f.comp.send_signal(signal.SIGHUP)
+        rc = f.finish()
+    assert rc == 0, f.lines[-10:]
+    assert any("stopped: landed and disarmed on request (SIGHUP)" in s for s in f.lines), f.lines[-5:]
+    with open(f.comp_log, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None and summary.statistics is not None and summary.statistics.message_count > 1000
+    top, last = landed_and_disarmed(f.sitl_log)
+    assert top > 0.85 and last < 0.1
+
+
+def test_a_second_companion_on_the_port_fails_at_once_and_the_first_flight_completes(tmp_path: Path) -> None:
+    with pair(tmp_path, duration_s=6.0) as f:
+        f.wait_line(r"phase: scenario", 90)
+        b_log = tmp_path / "b.mcap"
+        t0 = time.monotonic()
+        b = f.start_companion(b_log, duration_s=6.0)
+        _, b_err = b.communicate(timeout=30)
+        b_wall = time.monotonic() - t0
+        rc = f.finish()
+    assert b.returncode == 2 and "address in use" in b_err, b_err
+    assert b_wall < 15 and not b_log.exists()  # refused before any log, without waiting for a heartbeat
+    assert rc == 0, f.lines[-10:]
+    assert any("completed: scenario 'hover' flown, landed and disarmed" in s for s in f.lines)
+
+
+def test_the_touchdown_is_measured_from_telemetry_and_agrees_with_the_truth(tmp_path: Path) -> None:
+    with pair(tmp_path, duration_s=2.0) as f:
+        rc = f.finish()
+    assert rc == 0
+    ev = load_topics(f.comp_log, {"/events": None}).topic("/events")
+    fields = [x for k, x in zip(ev["kind"], ev["fields"], strict=True) if k == "touchdown"]
+    (td,) = [json.loads(x) if isinstance(x, str) else x for x in fields]
+    tr = load_topics(f.sitl_log, {"/sitl/truth": ["pos_ned_m", "vel_ned_m_s"]}).topic("/sitl/truth")
+    h = -tr["pos_ned_m"][:, 2]
+    descent = np.flatnonzero((h < 0.08) & (np.arange(len(h)) > int(np.argmax(h))))
+    truth_vd = float(tr["vel_ned_m_s"][descent[0], 2])  # the truth's vertical speed where the companion says
+    assert td["hard"] is False
+    assert 0.05 < td["vertical_speed_m_s"] <= 0.5
+    assert td["vertical_speed_m_s"] == pytest.approx(truth_vd, abs=0.1)
+    assert td["lateral_speed_m_s"] < 0.2 and td["tilt_deg"] < 3.0
+
+
+def test_bad_options_and_files_are_one_line_errors_with_exit_2(tmp_path: Path) -> None:
+    existing = tmp_path / "old.mcap"
+    existing.write_bytes(b"a previous flight")
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes("# m\xe9ssage\n[companion]\n".encode("latin-1"))
+    cases = [
+        (["--log", str(existing)], "exists"),
+        (["--log", str(tmp_path)], "is a folder"),
+        (["--config", str(latin1)], "UTF-8"),
+        (["--target-system", "300"], "1..255"),
+        (["--connect", "foo"], "foo"),
+    ]
+    for args, words in cases:
+        done = subprocess.run(
+            [sys.executable, "-m", "asd_mav.cli", "--udp", f"127.0.0.1:{free_udp_port()}", *args]
+            if "--connect" not in args
+            else [sys.executable, "-m", "asd_mav.cli", *args],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1 and words in lines[0], (args, done.stderr)
+    assert existing.read_bytes() == b"a previous flight"  # never overwritten
+    if os.geteuid() != 0:  # root writes anywhere: the read-only case is then covered by a ro mount elsewhere
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        done = subprocess.run(
+            [sys.executable, "-m", "asd_mav.cli", "--log", str(ro / "x.mcap")], capture_output=True, text=True
+        )
+        assert done.returncode == 2 and "not writable" in done.stderr
