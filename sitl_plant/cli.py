@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import math
 import signal
+import socket
 import sys
 from collections.abc import Sequence
 from types import FrameType
@@ -93,9 +94,39 @@ def apply_overrides(cfg: SitlConfig, args: argparse.Namespace) -> SitlConfig:
     return cfg
 
 
+def check_network(args: argparse.Namespace) -> None:
+    """Ports in range, a host that resolves, a seed numpy accepts (one-line errors naming the option)."""
+    if args.seed < 0:
+        raise ConfigError("--seed", f"must be ≥ 0, got {args.seed}")
+    if not 1 <= args.udp <= 65535:
+        raise ConfigError("--udp", f"must be a UDP port 1..65535, got {args.udp}")
+    if not 0 <= args.bind_port <= 65535:
+        raise ConfigError("--bind-port", f"must be 0 (any) or a UDP port 1..65535, got {args.bind_port}")
+    for option, host in (("--remote-host", args.remote_host), ("--bind-host", args.bind_host)):
+        try:
+            socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
+        except (socket.gaierror, UnicodeError):
+            raise ConfigError(option, f"not an IPv4 address or a known host name: {host!r}") from None
+
+
+def check_can_lift(cfg: SitlConfig) -> None:
+    """The rotors must lift airframe + payload (a payload beyond that is a typo, e.g. 50 kg)."""
+    af = cfg.airframe
+    lift_n = 4 * af.thrust_coeff_n_s2 * af.rotor_speed_max_rad_s**2
+    weight_n = (af.mass_kg + cfg.payload.mass_kg) * af.gravity_m_s2
+    if weight_n >= lift_n:
+        raise ConfigError(
+            "--payload-kg",
+            f"{cfg.payload.mass_kg:g} kg on a {af.mass_kg:g} kg airframe weighs {weight_n:.1f} N; its rotors "
+            f"lift at most {lift_n:.1f} N",
+        )
+
+
 def run(args: argparse.Namespace) -> int:
+    check_network(args)
     cfg = load_sitl_config(args.airframe) if args.airframe else SitlConfig()
     cfg = apply_overrides(cfg, args)
+    check_can_lift(cfg)
     if args.duration_s is not None and not (math.isfinite(args.duration_s) and args.duration_s > 0):
         raise ConfigError("--duration-s", "must be > 0")
     sim = Simulation(cfg, args.seed)

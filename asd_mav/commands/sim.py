@@ -16,6 +16,7 @@ from asd_mav.analysis import analyze_session
 from asd_mav.commands.fly import EXIT_LOG_INCOMPLETE, add_companion_options, plan_from_args
 from asd_mav.companion.setup import Console, StopOnSignal, set_realtime_priority
 from asd_mav.companion.sim import SimOptions, SimResult, run_sim
+from asd_mav.errors import AsdMavError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -34,9 +35,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def summarize(res: SimResult, design: str = "") -> dict[str, Any]:
     """The summary: outcome, design, RMS attitude error, vibration at the rotor frequency, latency, logs."""
     comp = analyze_session(res.companion_log)
-    sitl = analyze_session(res.sitl_log)
     r = res.companion
-    vib = sitl.vibration_amplitude
+    try:
+        sitl = analyze_session(res.sitl_log)
+    except AsdMavError:  # the SITL failed before it wrote a log (its own error is reported)
+        sitl = None
+    vib = sitl.vibration_amplitude if sitl is not None else {}
     td = r.touchdown
     return {
         "outcome": r.outcome.value,
@@ -54,9 +58,9 @@ def summarize(res: SimResult, design: str = "") -> dict[str, Any]:
         "wall_s": res.wall_s,
         "steps": r.steps,
         "rms_attitude_error_deg": comp.rms_attitude_error_deg,
-        "rotor_freq_hz": sitl.rotor_freq_hz,
+        "rotor_freq_hz": sitl.rotor_freq_hz if sitl is not None else None,
         "vibration_amplitude": vib,
-        "vibration_source": sitl.vibration_source,
+        "vibration_source": sitl.vibration_source if sitl is not None else None,
         "latency_us": {"p50": r.latency.p50_us, "p99": r.latency.p99_us, "max": r.latency.max_us},
         "deadline_misses": r.latency.deadline_misses,
         "rejected_inputs": sum(r.rejected.values()),

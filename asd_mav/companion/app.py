@@ -9,7 +9,8 @@ Phases advance on what the vehicle did: take-off ends at the measured altitude (
 at its deadline), landing first brakes to a stop over the spot, then descends and ends on the measured
 touchdown (or hands over to the autopilot's LAND mode at its deadline). Touchdown vertical and lateral speed
 and tilt are measured; beyond the configured limits the outcome is a hard landing. A HIGHRES_IMU stream
-slower than the design's rate is re-requested, then flown on a design for the delivered rate (or landed).
+slower than the design's rate is re-requested and meanwhile flown on a design for the delivered rate (or
+landed).
 
 Logged per loop step on ``/controller`` (team agreement fields plus ``ref_rad``, ``altitude_m``,
 ``altitude_ref_m``), every MAVLink message in and out, and events (phases, rejected inputs, late samples).
@@ -60,7 +61,6 @@ ControllerFactory = Callable[[float], AttitudeController]  # loop period (s) →
 DISARM_DELAY_US = 300_000  # zero thrust this long (simulated) after touch-down before disarming
 TOUCHDOWN_WINDOW_US = 100_000  # touchdown figures: the worst over this much vehicle time before contact
 RATE_SAMPLES = 10  # IMU intervals in a row that decide "the stream is slow" / "the stream is back"
-RATE_WAIT_US = 1_000_000  # vehicle time for a re-requested rate to arrive before flying on what comes
 
 
 class Phase(enum.Enum):
@@ -257,7 +257,6 @@ class Companion:
         self._design_period_us = cfg.loop_period_s * 1e6
         self._step_late_us = self._late_us  # a longer gap resets the controller (follows the delivered rate)
         self._rate = StreamRate.OK
-        self._rate_since_us = 0
         self._slow_run = 0
         self._fast_run = 0
         self._stale_att_us = 10 * cfg.loop_period_s * 1e6 + 20_000
@@ -604,9 +603,8 @@ class Companion:
     def _watch_rate(self, dt_us: int, t_us: int) -> None:
         """Keep the HIGHRES_IMU stream at the design's rate: when ``RATE_SAMPLES`` intervals in a row are
         longer than 1.5 design periods (a ground station changed the rate, or the link cannot carry it), say
-        so and ask again; if it stays slow for ``RATE_WAIT_US``, fly on a design for the delivered rate (with
-        a controller factory) or land. The reset threshold follows the delivered rate meanwhile: a slower
-        stream is not a late sample on every sample."""
+        so, ask again, and meanwhile fly on a design for the delivered rate (with a controller factory; else
+        land) — not a controller reset on every sample. When the rate is back, the configured design again."""
         if dt_us > 1.5 * self._design_period_us:
             self._slow_run += 1
             self._fast_run = 0
@@ -614,34 +612,15 @@ class Companion:
             self._fast_run += 1
             self._slow_run = 0
         want = self.cfg.loop_rate_hz
+        got = 1e6 / dt_us
         if self._rate is StreamRate.OK:
-            if self._slow_run >= RATE_SAMPLES and dt_us <= self._far_us:
-                self._say(
-                    "warning",
-                    f"HIGHRES_IMU arrives at {1e6 / dt_us:.0f} Hz, the design needs {want:g} Hz: "
-                    "re-requested",
-                )
-                self.link.request_stream(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, want)
-                self._rate = StreamRate.REQUESTED
-                self._rate_since_us = t_us
-                self._step_late_us = self.cfg.late_sample_periods * dt_us
-            return
-        if self._fast_run >= RATE_SAMPLES:
-            self._say("link", f"HIGHRES_IMU back at {1e6 / dt_us:.0f} Hz")
-            if self._rate is StreamRate.ADAPTED:
-                self._ctrl = self._ctrl_design
-                self._period_s = self.cfg.loop_period_s
-                self._ctrl.reset()
-            self._rate = StreamRate.OK
-            self._step_late_us = self._late_us
-            return
-        if self._slow_run >= RATE_SAMPLES:
-            self._step_late_us = max(self._step_late_us, self.cfg.late_sample_periods * dt_us)
-        if self._rate is StreamRate.REQUESTED and t_us - self._rate_since_us > RATE_WAIT_US:
-            if self._slow_run < RATE_SAMPLES:
+            if self._slow_run < RATE_SAMPLES or dt_us > self._far_us:
                 return
-            got = 1e6 / dt_us
-            self._rate = StreamRate.ADAPTED
+            self._say(
+                "warning", f"HIGHRES_IMU arrives at {got:.0f} Hz, the design needs {want:g} Hz: re-requested"
+            )
+            self.link.request_stream(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, want)
+            self._rate = StreamRate.REQUESTED
             ctrl = None
             if self._factory is not None:
                 try:
@@ -649,15 +628,24 @@ class Companion:
                 except Exception as exc:  # no design at this rate: land
                     self._event("design_failed", f"no design for {got:.0f} Hz: {exc}", t_us)
             if ctrl is None:
-                self.land_early(f"HIGHRES_IMU stayed at {got:.0f} Hz after a re-request (design {want:g} Hz)")
+                self.land_early(f"HIGHRES_IMU at {got:.0f} Hz (design {want:g} Hz)")
                 return
             self._ctrl = ctrl
-            self._period_s = dt_us / 1e6
             self._ctrl.reset()
+            self._period_s = dt_us / 1e6
+            self._step_late_us = self.cfg.late_sample_periods * dt_us
+            self._rate = StreamRate.ADAPTED
             self._say(
-                "warning",
-                f"HIGHRES_IMU stayed at {got:.0f} Hz after a re-request: flying on a design for {got:.0f} Hz",
+                "warning", f"flying on a design for {got:.0f} Hz until HIGHRES_IMU is back at {want:g} Hz"
             )
+        elif self._fast_run >= RATE_SAMPLES:
+            self._say("link", f"HIGHRES_IMU back at {got:.0f} Hz")
+            if self._rate is StreamRate.ADAPTED:
+                self._ctrl = self._ctrl_design
+                self._ctrl.reset()
+                self._period_s = self.cfg.loop_period_s
+                self._step_late_us = self._late_us
+            self._rate = StreamRate.OK
 
     def _outside_envelope(self, att: AttitudeMeasurement, t_us: int) -> bool:
         """The flight-envelope guard: True (and the flight ends as FAULT) once the measured |roll| or |pitch|

@@ -186,6 +186,7 @@ def run_sim(
         "sitl_log": str(sitl_log),
         "signing_key_fingerprint": guard.fingerprint if guard is not None else None,
     }
+
     def on_log_error(text: str) -> None:
         if notify is not None:
             notify("error", text)

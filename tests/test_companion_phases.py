@@ -1,0 +1,235 @@
+"""Phases advance on what the vehicle did, and a configuration that cannot fly is refused before arming.
+
+Through ``run_sim`` (the real SITL process in lockstep): every bundled scenario touches down within the
+touchdown limits, measured on the SITL's truth; a vehicle too heavy to lift faults "never left the ground"
+within the take-off deadline; a ground station lowering HIGHRES_IMU's rate mid-flight is answered by a
+re-request. Without a SITL: unit mistakes in the config and an impossible payload are refused with numbers,
+file and field.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import free_udp_port
+
+from asd_mav.companion.app import Outcome
+from asd_mav.companion.config import SCENARIO_DIR, load_companion_config
+from asd_mav.companion.setup import make_plan
+from asd_mav.companion.sim import SimOptions, SimResult, run_sim
+from asd_mav.errors import ConfigError
+from asd_mav.mav import mavlink
+from asd_mav.mcaplog.reader import load_topics
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+SCENARIOS = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+STEP_SCENARIOS = {"roll_step", "pitch_step", "qball_step", "qball_step_payload"}
+
+
+def truth_touchdown(res: SimResult) -> tuple[float, float, float]:
+    """(down speed m/s, horizontal speed m/s, tilt deg) from the SITL's truth where the descent first comes
+    within 5 cm of the ground after the flight's highest point."""
+    tr = load_topics(res.sitl_log, {"/sitl/truth": ["pos_ned_m", "vel_ned_m_s", "euler_rad"]}).topic(
+        "/sitl/truth"
+    )
+    h = -tr["pos_ned_m"][:, 2]
+    top = int(np.argmax(h))
+    i = top + int(np.flatnonzero(h[top:] < 0.05)[0])
+    v = tr["vel_ned_m_s"][i]
+    r, p = tr["euler_rad"][i, 0], tr["euler_rad"][i, 1]
+    return float(v[2]), float(math.hypot(v[0], v[1])), math.degrees(math.acos(math.cos(r) * math.cos(p)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_every_bundled_scenario_touches_down_within_the_limits(tmp_path: Path, name: str) -> None:
+    plan = make_plan(scenario=name)
+    if name not in STEP_SCENARIOS:  # hover-like: the landing does not depend on how long it hovered
+        plan = make_plan(scenario=name, duration_s=1.0)
+    res = run_sim(plan, SimOptions(tmp_path, seed=2))
+    r = res.companion
+    assert r.outcome is Outcome.COMPLETED, r.text
+    assert r.touchdown is not None and not r.touchdown.hard
+    f = plan.config.flight
+    vd, lat, tilt = truth_touchdown(res)
+    print(f"{name}: truth {vd:.2f} m/s down, {lat:.2f} m/s sideways, {tilt:.1f}°; companion {r.touchdown}")
+    assert 0.0 < vd <= f.touchdown_vertical_speed_max_m_s
+    assert lat <= f.touchdown_lateral_speed_max_m_s
+    assert tilt <= f.touchdown_tilt_max_deg
+    # braked before landing: the vehicle stops within a few metres of where the scenario ended
+    tr = load_topics(res.sitl_log, {"/sitl/truth": ["pos_ned_m", "vel_ned_m_s"]}).topic("/sitl/truth")
+    t = tr["t_pub_ns"] / 1e9
+    end = int(np.searchsorted(t, dict(r.phases)["land"]))
+    v_end = float(np.hypot(*tr["vel_ned_m_s"][end, :2]))
+    run_out = float(np.hypot(*(tr["pos_ned_m"][-1, :2] - tr["pos_ned_m"][end, :2])))
+    print(f"{name}: {v_end:.2f} m/s when the scenario ended, stopped {run_out:.1f} m further on")
+    assert run_out < 2.0 + 2.0 * v_end  # braking at the tilt limit (≈ 2.6 m/s²) stops in v²/5.2 plus the lag
+
+
+@pytest.mark.slow
+def test_a_vehicle_too_heavy_to_lift_faults_never_left_the_ground_within_the_deadline(tmp_path: Path) -> None:
+    plan = make_plan(scenario="hover")
+    # the companion would refuse --payload-kg 1; handed to the SITL directly it makes the vehicle too heavy
+    res = run_sim(plan, SimOptions(tmp_path, seed=1, sitl_args=("--payload-kg", "1.0")))
+    r = res.companion
+    assert r.outcome is Outcome.FAULT and r.exit_code == 1, r.text
+    assert r.text.startswith("never left the ground") and "disarmed on the ground" in r.text
+    phases = dict(r.phases)
+    assert "settle" not in phases and "scenario" not in phases and "disarm" in phases
+    f = plan.config.flight
+    deadline = f.takeoff_altitude_m / f.climb_rate_m_s + f.takeoff_timeout_s
+    assert phases["disarm"] - phases["takeoff"] == pytest.approx(deadline, abs=0.05)
+    tr = load_topics(res.sitl_log, {"/sitl/truth": ["pos_ned_m", "armed"]}).topic("/sitl/truth")
+    assert float((-tr["pos_ned_m"][:, 2]).max()) < f.liftoff_height_m
+    assert bool(tr["armed"][-1]) is False
+
+
+@pytest.mark.slow
+def test_a_ground_station_lowering_the_imu_rate_is_answered_by_a_re_request(tmp_path: Path) -> None:
+    plan = make_plan(scenario="hover", duration_s=4.0)
+    sitl_port = free_udp_port()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    mav = mavlink.MAVLink(None, 255, 190)  # a ground station's ids
+    said: list[tuple[str, str]] = []
+
+    def notify(kind: str, text: str) -> None:
+        said.append((kind, text))
+        if kind == "phase" and text.startswith("scenario"):
+            cmd = mav.command_long_encode(
+                1,
+                1,
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                0,
+                mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+                20000,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+            gcs.sendto(cmd.pack(mav), ("127.0.0.1", sitl_port))
+
+    try:
+        res = run_sim(
+            plan, SimOptions(tmp_path, seed=5, sitl_args=("--bind-port", str(sitl_port))), notify=notify
+        )
+    finally:
+        gcs.close()
+    r = res.companion
+    assert r.outcome is Outcome.COMPLETED, r.text
+    slow = [t for k, t in said if k == "warning" and "HIGHRES_IMU arrives at" in t]
+    back = [t for k, t in said if "HIGHRES_IMU back at" in t]
+    assert len(slow) == 1 and "50 Hz" in slow[0] and "re-requested" in slow[0], said[-10:]
+    assert len(back) == 1 and "500 Hz" in back[0]
+    assert r.late_samples <= 3  # not a controller reset on every slow sample
+    # the SITL received the ground station's request and then the companion's own, restoring 2000 µs
+    cmds = load_topics(res.sitl_log, {"/mavlink/in/COMMAND_LONG": ["command", "param1", "param2"]})
+    c = cmds.topic("/mavlink/in/COMMAND_LONG")
+    imu = (c["command"] == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL) & (
+        c["param1"] == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
+    )
+    assert list(c["param2"][imu]) == [2000.0, 20000.0, 2000.0]
+
+
+def write_config(tmp_path: Path, replace: dict[str, str]) -> Path:
+    text = (CONFIGS / "companion.toml").read_text()
+    for old, new in replace.items():
+        assert old in text
+        text = text.replace(old, new)
+    text = text.replace(
+        'controller_config = "qball_x4.toml"', f'controller_config = "{CONFIGS / "qball_x4.toml"}"'
+    )
+    text = text.replace(
+        'scenario = "scenarios/hover.toml"', f'scenario = "{CONFIGS / "scenarios/hover.toml"}"'
+    )
+    p = tmp_path / "companion.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    ("replace", "numbers"),
+    [
+        ({"mass_kg = 1.4 ": "mass_kg = 1400 "}, "1400 kg × 9.80665 m/s² / 40 N = 343"),
+        ({"thrust_max_n = 40.0 ": "thrust_max_n = 40000 "}, "1.4 kg × 9.80665 m/s² / 40000 N = 0.000343"),
+    ],
+    ids=["mass-in-grams", "thrust-in-mN"],
+)
+def test_unit_mistakes_in_the_config_are_refused_before_arming(
+    tmp_path: Path, replace: dict[str, str], numbers: str
+) -> None:
+    path = write_config(tmp_path, replace)
+    with pytest.raises(ConfigError) as err:
+        load_companion_config(path)
+    assert err.value.source == str(path) and err.value.field == "companion.hold.mass_kg"
+    assert numbers in str(err.value) and "limits.thrust_max_n" in str(err.value)
+    # the command line says the same in one line, exit 2, before any autopilot is looked for
+    done = subprocess.run(
+        [sys.executable, "-m", "asd_mav.cli", "--config", str(path), "--udp", f"127.0.0.1:{free_udp_port()}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2 and numbers in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+def test_a_payload_the_vehicle_cannot_lift_is_refused_before_the_sitl_starts(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "asd_mav.cli", "sim", "--payload-kg", "1", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2, done.stderr
+    assert "cannot hover" in done.stderr and "2.4 kg needs 25.9 N" in done.stderr and "20.7 N" in done.stderr
+    assert not list(tmp_path.glob("*.mcap"))  # nothing flew, nothing logged
+
+
+def test_a_config_controller_kind_is_checked_naming_file_and_key(tmp_path: Path) -> None:
+    path = write_config(tmp_path, {'controller = "pi"': 'controller = "PI"'})
+    with pytest.raises(ConfigError) as err:
+        load_companion_config(path)
+    assert (
+        err.value.source == str(path)
+        and err.value.field == "companion.controller"
+        and "'PI'" in str(err.value)
+    )
+
+
+def test_scenarios_name_their_design_and_the_plan_flies_it() -> None:
+    assert make_plan(scenario="vib_w500").controller_path == (CONFIGS / "vibration.toml").resolve()
+    assert make_plan(scenario="vib_w500_payload").controller_path.name == "vibration.toml"
+    assert make_plan(scenario="roll_step").controller_path.name == "qball_x4.toml"  # the config's default
+    assert make_plan(scenario="vib_w500").metadata()["design"] == "vibration.toml"
+
+
+@pytest.mark.slow
+def test_sim_surfaces_the_sitls_own_error(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "asd_mav.cli",
+            "sim",
+            "--seed",
+            "-1",
+            "--out",
+            str(tmp_path),
+            "--duration-s",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 1, done.stderr
+    assert "the SITL exited with status 2: sitl-plant: error: --seed" in done.stdout + done.stderr
+    assert "heartbeat" not in (done.stdout + done.stderr).lower()
