@@ -19,10 +19,18 @@ import numpy as np
 import pytest
 from conftest import free_udp_port
 
-from asd_mav.companion.app import Outcome
+from asd_mav.companion.app import RATE_SAMPLES, Outcome
 from asd_mav.companion.config import SCENARIO_DIR, load_companion_config
 from asd_mav.companion.setup import make_plan
-from asd_mav.companion.sim import SimOptions, SimResult, run_sim
+from asd_mav.companion.sim import (
+    FLIGHT_OVERHEAD_S,
+    WALL_FLOOR_S,
+    WALL_PER_SIM_S,
+    SimOptions,
+    SimResult,
+    run_sim,
+    wall_limit_s,
+)
 from asd_mav.errors import ConfigError
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.reader import load_topics
@@ -69,7 +77,9 @@ def test_every_bundled_scenario_touches_down_within_the_limits(tmp_path: Path, n
     v_end = float(np.hypot(*tr["vel_ned_m_s"][end, :2]))
     run_out = float(np.hypot(*(tr["pos_ned_m"][-1, :2] - tr["pos_ned_m"][end, :2])))
     print(f"{name}: {v_end:.2f} m/s when the scenario ended, stopped {run_out:.1f} m further on")
-    assert run_out < 2.0 + 2.0 * v_end  # braking at the tilt limit (≈ 2.6 m/s²) stops in v²/5.2 plus the lag
+    # braking at the tilt limit stops in v² / (2 g tan(tilt_ref_max)); allow 1 s of lag at v and 2 m of hold
+    a_max = 9.80665 * math.tan(math.radians(plan.config.limits.tilt_ref_max_deg))
+    assert run_out < v_end**2 / (2 * a_max) + 1.0 * v_end + 2.0
 
 
 @pytest.mark.slow
@@ -129,7 +139,7 @@ def test_a_ground_station_lowering_the_imu_rate_is_answered_by_a_re_request(tmp_
     back = [t for k, t in said if "HIGHRES_IMU back at" in t]
     assert len(slow) == 1 and "50 Hz" in slow[0] and "re-requested" in slow[0], said[-10:]
     assert len(back) == 1 and "500 Hz" in back[0]
-    assert r.late_samples <= 3  # not a controller reset on every slow sample
+    assert r.late_samples <= RATE_SAMPLES  # only while the slow rate was recognised, not on every sample
     # the SITL received the ground station's request and then the companion's own, restoring 2000 µs
     cmds = load_topics(res.sitl_log, {"/mavlink/in/COMMAND_LONG": ["command", "param1", "param2"]})
     c = cmds.topic("/mavlink/in/COMMAND_LONG")
@@ -233,3 +243,25 @@ def test_sim_surfaces_the_sitls_own_error(tmp_path: Path) -> None:
     assert done.returncode == 1, done.stderr
     assert "the SITL exited with status 2: sitl-plant: error: --seed" in done.stdout + done.stderr
     assert "heartbeat" not in (done.stdout + done.stderr).lower()
+
+
+def test_the_sim_wall_limit_follows_the_duration() -> None:
+    opts = SimOptions(Path("unused"))
+    short = make_plan(scenario="hover", duration_s=1.0)
+    assert wall_limit_s(short, opts) == max(WALL_FLOOR_S, WALL_PER_SIM_S * (1.0 + FLIGHT_OVERHEAD_S))
+    long = make_plan(scenario="vib_w500", duration_s=120.0)
+    assert wall_limit_s(long, opts) == pytest.approx(WALL_PER_SIM_S * (120.0 + FLIGHT_OVERHEAD_S))
+    assert wall_limit_s(long, SimOptions(Path("unused"), max_wall_s=30.0)) == 30.0
+
+
+@pytest.mark.slow
+def test_past_the_wall_limit_the_vehicle_lands_and_the_outcome_says_why(tmp_path: Path) -> None:
+    plan = make_plan(scenario="hover", duration_s=600.0)
+    res = run_sim(plan, SimOptions(tmp_path, seed=3, max_wall_s=6.0))
+    r = res.companion
+    assert r.outcome is Outcome.FAULT and r.exit_code == 1, r.text
+    assert r.text == "wall-time limit 6 s reached (--max-wall-s); disarmed on the ground", r.text
+    assert [p for p, _ in r.phases][-3:] == ["land", "disarm", "done"]
+    assert r.touchdown is not None and not r.touchdown.hard
+    tr = load_topics(res.sitl_log, {"/sitl/truth": ["pos_ned_m", "armed"]}).topic("/sitl/truth")
+    assert float(-tr["pos_ned_m"][-1, 2]) < 0.1 and bool(tr["armed"][-1]) is False

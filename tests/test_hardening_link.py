@@ -137,6 +137,8 @@ def test_sitl_restart_mid_flight_is_noticed_and_commanding_stops(tmp_path: Path)
     print(f"after the SITL restart: {res.fault}: {res.text}")
     assert res.outcome is Outcome.FAULT and res.exit_code == 1, res.text
     assert res.fault in (LinkFault.DISARMED, LinkFault.LEFT_OFFBOARD, LinkFault.HEARTBEAT_LOST), res.text
+    if res.fault is LinkFault.DISARMED:  # the new boot's first HEARTBEAT: disarmed and in MANUAL at once
+        assert "rebooted" in res.text, res.text
     got = read_mcap(new_log, ["/mavlink/in/SET_ACTUATOR_CONTROL_TARGET", "/sitl/truth"])
     # the new boot never flew: it stayed disarmed with its rotors still
     tr = [m for _, m in got.get("/sitl/truth", [])]

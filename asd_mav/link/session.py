@@ -296,7 +296,13 @@ class LinkSession:
             self._say("link", f"armed and in {self.dialect.mode_name(self.custom_mode)}")
             self._enter(LinkState.ACTIVE)
         elif self.state is LinkState.ACTIVE:
-            if not self.armed:
+            if not self.armed and not offboard:
+                mode = self.dialect.mode_name(self.custom_mode)
+                self._fail(
+                    LinkFault.DISARMED,
+                    f"the autopilot rebooted or was reset: disarmed and in {mode} at once; stopped commanding",
+                )
+            elif not self.armed:
                 self._fail(LinkFault.DISARMED, "the autopilot disarmed: stopped commanding")
             elif not offboard:
                 mode = self.dialect.mode_name(self.custom_mode)
