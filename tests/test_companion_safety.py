@@ -32,6 +32,7 @@ from asd_mav.companion.sim import stop_process
 from asd_mav.mcaplog.reader import load_topics
 
 pytestmark = pytest.mark.slow
+SIM = [sys.executable, "-m", "asd_mav.cli", "sim"]
 
 
 class Pair:
@@ -295,3 +296,39 @@ def test_bad_options_and_files_are_one_line_errors_with_exit_2(tmp_path: Path) -
             [sys.executable, "-m", "asd_mav.cli", "--log", str(ro / "x.mcap")], capture_output=True, text=True
         )
         assert done.returncode == 2 and "not writable" in done.stderr
+
+
+def test_ctrl_c_on_asd_mav_sim_lands_before_the_sitl_stops(tmp_path: Path) -> None:
+    """A terminal's Ctrl-C reaches the whole foreground process group; the SITL must not die first."""
+    sim = subprocess.Popen(
+        [*SIM, "--scenario", "hover", "--duration-s", "120", "--out", str(tmp_path), "--seed", "3"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own group, as a shell's foreground job
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            logs = list(tmp_path.glob("*-companion.mcap"))
+            if logs:
+                try:
+                    ev = load_topics(logs[0], {"/events": None}).topic("/events")
+                    if "scenario" in list(ev["text"]):
+                        break
+                except Exception:  # the file is being written: try again
+                    pass
+            time.sleep(0.5)
+        else:
+            raise AssertionError("the flight never reached its scenario")
+        os.killpg(sim.pid, signal.SIGINT)
+        out, err = sim.communicate(timeout=120)
+    finally:
+        if sim.poll() is None:
+            os.killpg(sim.pid, signal.SIGKILL)
+            sim.communicate()
+    assert sim.returncode == 0, err[-2000:]
+    assert "outcome        stopped: landed and disarmed on request (SIGINT)" in out, out
+    (sitl_log,) = tmp_path.glob("*-sitl.mcap")
+    top, last = landed_and_disarmed(sitl_log)
+    assert top > 0.85 and last < 0.1

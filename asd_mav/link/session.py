@@ -300,7 +300,7 @@ class LinkSession:
                 mode = self.dialect.mode_name(self.custom_mode)
                 self._fail(
                     LinkFault.DISARMED,
-                    f"the autopilot rebooted or was reset: disarmed and in {mode} at once; stopped commanding",
+                    f"the autopilot rebooted or was reset (disarmed, {mode} at once): stopped commanding",
                 )
             elif not self.armed:
                 self._fail(LinkFault.DISARMED, "the autopilot disarmed: stopped commanding")

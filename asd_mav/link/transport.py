@@ -9,6 +9,7 @@ sends one message to the current peer. Receipt times: ``recv_mono_ns`` (monotoni
 from __future__ import annotations
 
 import errno
+import importlib.util
 import os
 import select
 import socket
@@ -323,8 +324,6 @@ def parse_serial(url: str) -> tuple[str, int]:
             raise AsdMavError(
                 f"--connect {url!r}: permission denied on {device} (add the user to its group, e.g. dialout)"
             )
-    try:
-        import serial  # noqa: F401 - pymavlink opens serial ports through pyserial
-    except ImportError:
-        raise AsdMavError(f"--connect {url!r}: serial links need pyserial (pip install pyserial)") from None
+    if importlib.util.find_spec("serial") is None:  # pymavlink opens serial ports through pyserial
+        raise AsdMavError(f"--connect {url!r}: serial links need pyserial (pip install pyserial)")
     return device, baud
