@@ -7,11 +7,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
+import pytest
 from test_companion_faults import Recording, Rig
 
-from asd_mav.companion.app import RATE_SAMPLES, Companion, Phase
+from asd_mav.companion.app import RATE_SAMPLES, Companion, Outcome, Phase
 from asd_mav.companion.setup import make_plan
 from asd_mav.control import AttitudeController
 from asd_mav.mav import mavlink
@@ -99,3 +101,56 @@ def test_another_controllers_setpoints_for_our_vehicle_are_named_once(tmp_path: 
         "another controller (system 7 component 191) is sending SET_ATTITUDE_TARGET to system 1: two "
         "controllers for one vehicle — stop the other one"
     ]
+
+
+class HoveringRig(Rig):
+    """The scripted autopilot reports the vehicle at ``height_m`` whatever it is told: a landing that never
+    ends (a stuck altitude estimate, or a vehicle that cannot descend)."""
+
+    height_m = 0.0
+
+    def step(
+        self, gyro: tuple[float, float, float] = (0.0, 0.0, 0.0), roll: float = 0.0, dt_us: int = 2000
+    ) -> None:
+        f = self.fake
+        f.time_us += dt_us
+        if f.time_us % 1_000_000 < dt_us:
+            f.heartbeat()
+        f._send(f.mav.attitude_encode(f.time_us // 1000, roll, 0.0, 0.0, 0.0, 0.0, 0.0))
+        f._send(f.mav.local_position_ned_encode(f.time_us // 1000, 0.0, 0.0, -self.height_m, 0.0, 0.0, 0.0))
+        f.imu(gyro)
+        while self.comp.poll(0.0) and self._pending():
+            pass
+        f.pump()
+        self.clock.advance_ns(dt_us * 1000)
+
+
+@pytest.mark.slow
+def test_a_landing_past_its_deadline_is_handed_to_the_autopilots_land_mode(tmp_path: Path) -> None:
+    rig = HoveringRig(tmp_path)
+    plan = make_plan(scenario="hover", duration_s=0.5)
+    flight = dataclasses.replace(plan.config.flight, land_timeout_s=2.0, settle_s=0.2)
+    cfg = dataclasses.replace(plan.config, flight=flight)
+    rig.comp = Companion(
+        rig.transport, cfg, rig.ctrl, plan.output, plan.scenario, log=rig.log, clock=rig.clock
+    )
+    try:
+        rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+        rig.height_m = 1.0  # it climbed; from now on the estimate never moves
+        rig.until(lambda: rig.comp.phase is Phase.LAND, n=5000)
+        t_land = rig.fake.time_us
+        rig.until(lambda: rig.comp.result().text != "unfinished", n=10_000)
+        res = rig.comp.result()
+    finally:
+        rig.close()
+    assert res.outcome is Outcome.FAULT and res.exit_code == 1, res.text
+    assert res.text == (
+        "landing not finished (the landing's deadline passed; measured height 1.00 m); handed over to the "
+        "autopilot's LAND mode"
+    )
+    # (1.0 - 0.5) m at 0.8 m/s + 0.5 m at 0.25 m/s + the 2 s timeout = 4.625 s after braking (immediate)
+    modes = [m for m in rig.fake.received if m.get_type() == "COMMAND_LONG" and m.command == 176]
+    assert (modes[-1].param2, modes[-1].param3) == (4.0, 6.0)  # PX4 AUTO.LAND
+    assert rig.fake.custom_mode >> 16 == 4
+    assert (rig.fake.time_us - t_land) / 1e6 == pytest.approx(4.625, abs=0.05)
+    assert res.touchdown is None

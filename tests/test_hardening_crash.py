@@ -11,103 +11,25 @@ from __future__ import annotations
 
 import re
 import signal
-import subprocess
-import sys
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from conftest import free_udp_port
+from flight_pair import Pair, pair
 from mcap.reader import make_reader
 from sitl_helpers import read_mcap
 
-from asd_mav.companion.sim import stop_process
 from asd_mav.mcaplog.reader import load_topics
 
 pytestmark = pytest.mark.slow
 
 
-class Flight:
-    """``sitl-plant --lockstep`` and ``asd-mav --udp`` as two processes; the companion's stderr is watched."""
-
-    def __init__(self, tmp: Path, *extra: str) -> None:
-        self.port = free_udp_port()
-        self.comp_log = tmp / "companion.mcap"
-        self.sitl_log = tmp / "sitl.mcap"
-        self.lines: list[str] = []
-        self.comp = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "asd_mav.cli",
-                "--udp",
-                f"127.0.0.1:{self.port}",
-                "--log",
-                str(self.comp_log),
-                "--scenario",
-                "hover",
-                "--duration-s",
-                "20",
-                *extra,
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-        self.sitl = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "sitl_plant",
-                "--udp",
-                str(self.port),
-                "--lockstep",
-                "--seed",
-                "4",
-                "--log",
-                str(self.sitl_log),
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-
-    def _read(self) -> None:
-        assert self.comp.stderr is not None
-        for line in self.comp.stderr:
-            self.lines.append(line.rstrip())
-
-    def wait_line(self, pattern: str, timeout_s: float) -> str:
-        deadline = time.monotonic() + timeout_s
-        rx = re.compile(pattern)
-        while time.monotonic() < deadline:
-            for line in list(self.lines):
-                if rx.search(line):
-                    return line
-            if self.comp.poll() is not None and not self._reader.is_alive():
-                break
-            time.sleep(0.02)
-        raise AssertionError(f"no line matching {pattern!r} in {timeout_s} s: {self.lines[-10:]}")
-
-    def close(self) -> None:
-        for p in (self.comp, self.sitl):
-            stop_process(p)  # type: ignore[arg-type]
-        self._reader.join(5)
-        if self.comp.stderr is not None:
-            self.comp.stderr.close()
-
-
 @contextmanager
-def flight(tmp: Path) -> Iterator[Flight]:
-    f = Flight(tmp)
-    try:
+def flight(tmp: Path) -> Iterator[Pair]:
+    with pair(tmp, duration_s=20.0) as f:
         yield f
-    finally:
-        f.close()
 
 
 def test_sigkill_leaves_a_readable_log_missing_at_most_the_last_second(tmp_path: Path) -> None:
