@@ -55,6 +55,7 @@ def truth_touchdown(res: SimResult) -> tuple[float, float, float]:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_every_bundled_scenario_touches_down_within_the_limits(tmp_path: Path, name: str) -> None:
     plan = make_plan(scenario=name)
@@ -83,6 +84,7 @@ def test_every_bundled_scenario_touches_down_within_the_limits(tmp_path: Path, n
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_a_vehicle_too_heavy_to_lift_faults_never_left_the_ground_within_the_deadline(tmp_path: Path) -> None:
     plan = make_plan(scenario="hover")
     # the companion would refuse --payload-kg 1; handed to the SITL directly it makes the vehicle too heavy
@@ -101,6 +103,7 @@ def test_a_vehicle_too_heavy_to_lift_faults_never_left_the_ground_within_the_dea
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_a_ground_station_lowering_the_imu_rate_is_answered_by_a_re_request(tmp_path: Path) -> None:
     plan = make_plan(scenario="hover", duration_s=4.0)
     sitl_port = free_udp_port()
@@ -222,6 +225,7 @@ def test_scenarios_name_their_design_and_the_plan_flies_it() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_sim_surfaces_the_sitls_own_error(tmp_path: Path) -> None:
     done = subprocess.run(
         [
@@ -255,6 +259,7 @@ def test_the_sim_wall_limit_follows_the_duration() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_past_the_wall_limit_the_vehicle_lands_and_the_outcome_says_why(tmp_path: Path) -> None:
     plan = make_plan(scenario="hover", duration_s=600.0)
     res = run_sim(plan, SimOptions(tmp_path, seed=3, max_wall_s=6.0))

@@ -29,7 +29,7 @@ from mcap.reader import NonSeekingReader, make_reader
 
 from asd_mav.mcaplog.reader import load_topics
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]  # real-time flights: slow on a loaded machine
 SIM = [sys.executable, "-m", "asd_mav.cli", "sim"]
 
 
@@ -128,13 +128,12 @@ def test_a_second_companion_on_the_port_fails_at_once_and_the_first_flight_compl
     with pair(tmp_path, duration_s=6.0) as f:
         f.wait_line(r"phase: scenario", 90)
         b_log = tmp_path / "b.mcap"
-        t0 = time.monotonic()
         b = f.start_companion(b_log, duration_s=6.0)
-        _, b_err = b.communicate(timeout=30)
-        b_wall = time.monotonic() - t0
+        _, b_err = b.communicate(timeout=120)
         rc = f.finish()
     assert b.returncode == 2 and "address in use" in b_err, b_err
-    assert b_wall < 15 and not b_log.exists()  # refused before any log, without waiting for a heartbeat
+    assert "waiting for an autopilot" not in b_err  # refused when it tried to listen, before any heartbeat
+    assert not b_log.exists()
     assert rc == 0, f.lines[-10:]
     assert any("completed: scenario 'hover' flown, landed and disarmed" in s for s in f.lines)
 

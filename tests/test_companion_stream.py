@@ -126,6 +126,7 @@ class HoveringRig(Rig):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_a_landing_past_its_deadline_is_handed_to_the_autopilots_land_mode(tmp_path: Path) -> None:
     rig = HoveringRig(tmp_path)
     plan = make_plan(scenario="hover", duration_s=0.5)

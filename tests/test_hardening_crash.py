@@ -23,7 +23,7 @@ from sitl_helpers import read_mcap
 
 from asd_mav.mcaplog.reader import load_topics
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]  # real processes: slow on a loaded machine
 
 
 @contextmanager

@@ -78,6 +78,7 @@ class PtyBridge(threading.Thread):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_a_flight_over_a_pty_pair_at_921600_baud_completes(tmp_path: Path) -> None:
     bridge = PtyBridge()
     bridge.start()

@@ -290,7 +290,7 @@ class Companion:
         self._handing_over = False
         self._near_ground: deque[tuple[int, float, float, float]] = deque()  # (t, v_down, v_lat, tilt)
         self.touchdown: Touchdown | None = None
-        self._stop_deadline_ns: int | None = None
+        self._stop_deadline_us: int | None = None  # vehicle time by which a stop request must have landed
         self._done_text = ""
         self._outcome: Outcome | None = None
         self.rejected: dict[str, int] = {}
@@ -814,7 +814,7 @@ class Companion:
             self._check_landing(t_us)
         elif self.phase is Phase.DISARM and link.state not in (LinkState.DISARMING, LinkState.DONE):
             # rotors at zero thrust for a moment so the vehicle rests on the ground, then disarm
-            late = self._stop_deadline_ns is not None and self._clock.monotonic_ns() > self._stop_deadline_ns
+            late = self._stop_deadline_us is not None and t_us > self._stop_deadline_us
             if t_us - self._phase_t_us >= DISARM_DELAY_US or late:
                 link.begin_disarm()
         elif self.phase is Phase.DISARM and link.state is LinkState.DONE:
@@ -867,7 +867,7 @@ class Companion:
         Past the landing's deadline (or the stop signal's wall deadline) hand over to the autopilot's LAND."""
         f = self.cfg.flight
         pos = self._pos
-        late = self._stop_deadline_ns is not None and self._clock.monotonic_ns() > self._stop_deadline_ns
+        late = self._stop_deadline_us is not None and t_us > self._stop_deadline_us
         if self._handing_over:
             if self.link.state is LinkState.DONE:
                 self._finish(Outcome.FAULT, f"{self._fault_after}; handed over to the autopilot's LAND mode")
@@ -942,10 +942,10 @@ class Companion:
         )
 
     def _handle_stop(self) -> None:
-        if self._stop_deadline_ns is not None:
+        if self._stop_deadline_us is not None:
             return
-        self._stop_deadline_ns = self._clock.monotonic_ns() + round(self.cfg.flight.stop_timeout_wall_s * 1e9)
         t_us = self._last_imu_us or 0
+        self._stop_deadline_us = t_us + round(self.cfg.flight.stop_timeout_s * 1e6)
         self._say("link", f"stop requested ({self._stop_why})" if self._stop_why else "stop requested")
         if self.phase is Phase.CONNECT:
             if self.link.armed:

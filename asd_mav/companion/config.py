@@ -116,7 +116,7 @@ class FlightConfig:
     touchdown_vertical_speed_max_m_s: float = 0.5  # beyond any of these at touchdown: a hard landing
     touchdown_lateral_speed_max_m_s: float = 0.5
     touchdown_tilt_max_deg: float = 10.0
-    stop_timeout_wall_s: float = 15.0  # after a stop signal: land within this (wall) or hand over to LAND
+    stop_timeout_s: float = 40.0  # after a stop signal: landed within this, else hand over to LAND
 
     def __post_init__(self) -> None:
         for name in (
@@ -139,7 +139,7 @@ class FlightConfig:
         for name in ("settle_s", "brake_timeout_s"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(name, f"must be ≥ 0, got {getattr(self, name)}")
-        _pos("stop_timeout_wall_s", self.stop_timeout_wall_s)
+        _pos("stop_timeout_s", self.stop_timeout_s)
         if not self.landed_altitude_m < self.liftoff_height_m < self.takeoff_altitude_m:
             raise ConfigError(
                 "liftoff_height_m",
