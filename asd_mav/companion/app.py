@@ -800,7 +800,10 @@ class Companion:
                 self._ctrl.reset()
                 self._enter(Phase.TAKEOFF, t_us)
             elif link.state is LinkState.DONE:
-                self._finish(Outcome.STOPPED, "stopped before arming")
+                if self._fault_after is not None:
+                    self._finish(Outcome.FAULT, f"{self._fault_after}; stopped before arming")
+                else:
+                    self._finish(Outcome.STOPPED, "stopped before arming")
         elif self.phase is Phase.TAKEOFF:
             self._check_takeoff(t_us)
         elif self.phase is Phase.SETTLE:
@@ -864,7 +867,7 @@ class Companion:
 
     def _check_landing(self, t_us: int) -> None:
         """Brake to a stop, then descend; touchdown is the measured height below ``landed_altitude_m``.
-        Past the landing's deadline (or the stop signal's wall deadline) hand over to the autopilot's LAND."""
+        Past the landing's deadline (or the stop request's) hand over to the autopilot's LAND mode."""
         f = self.cfg.flight
         pos = self._pos
         late = self._stop_deadline_us is not None and t_us > self._stop_deadline_us
