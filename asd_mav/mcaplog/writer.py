@@ -203,9 +203,11 @@ class SessionLog:
         self._good_offset = self._file.tell()
 
     def _drop(self) -> None:
+        """The file could not even be started: close it and leave no empty or partial file behind."""
         self._closed = True
         if self._raw is not None:
             self._raw.close()
+            self.path.unlink(missing_ok=True)
 
     def write(
         self,
