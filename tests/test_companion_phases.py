@@ -260,13 +260,20 @@ def test_the_sim_wall_limit_follows_the_duration() -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_past_the_wall_limit_the_vehicle_lands_and_the_outcome_says_why(tmp_path: Path) -> None:
+def test_a_reason_to_land_early_lands_disarms_and_the_outcome_says_why(tmp_path: Path) -> None:
+    """What the wall-time limit (and a stream that cannot be flown) do in flight: ``land_early``."""
     plan = make_plan(scenario="hover", duration_s=600.0)
-    res = run_sim(plan, SimOptions(tmp_path, seed=3, max_wall_s=6.0))
+    comps = []
+
+    def notify(kind: str, text: str) -> None:
+        if kind == "phase" and text.startswith("scenario"):
+            comps[0].land_early("wall-time limit 900 s reached (--max-wall-s)")
+
+    res = run_sim(plan, SimOptions(tmp_path, seed=3), notify=notify, on_companion=comps.append)
     r = res.companion
     assert r.outcome is Outcome.FAULT and r.exit_code == 1, r.text
-    assert r.text == "wall-time limit 6 s reached (--max-wall-s); disarmed on the ground", r.text
-    assert [p for p, _ in r.phases][-3:] == ["land", "disarm", "done"]
+    assert r.text == "wall-time limit 900 s reached (--max-wall-s); disarmed on the ground", r.text
+    assert [p for p, _ in r.phases][-4:] == ["scenario", "land", "disarm", "done"]
     assert r.touchdown is not None and not r.touchdown.hard
     tr = load_topics(res.sitl_log, {"/sitl/truth": ["pos_ned_m", "armed"]}).topic("/sitl/truth")
     assert float(-tr["pos_ned_m"][-1, 2]) < 0.1 and bool(tr["armed"][-1]) is False
