@@ -26,7 +26,7 @@ class Simulation:
             disturbance_torque_nm=cfg.disturbance.torque_nm,
             initial=initial,
         )
-        self.sensors = SensorSuite.from_seed(cfg.sensors, seed)
+        self.sensors = SensorSuite.from_seed(cfg.sensors, seed, self.plant.dt_s)
         self.autopilot = Autopilot(cfg.autopilot, cfg.actuator, cfg.airframe, self.plant, self.sensors)
 
     def step(self) -> list[mavlink.MAVLink_message]:

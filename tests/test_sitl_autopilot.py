@@ -16,7 +16,7 @@ from sitl_plant.autopilot import FlightMode, HandleResult, RejectReason, Setpoin
 from sitl_plant.config import SitlConfig
 from sitl_plant.dynamics import InitialState
 from sitl_plant.dynamics.config import RotorHarmonic
-from sitl_plant.sensors import NormalStream, SensorsConfig, SensorSuite
+from sitl_plant.sensors import GaussMarkovNoise, SensorsConfig, SensorSuite, StepNoise
 from sitl_plant.session import Simulation, hover_initial
 
 Msg: TypeAlias = Any  # a pymavlink message (dynamic fields)
@@ -197,6 +197,22 @@ def test_message_intervals_and_requests() -> None:
     assert ack_result(command(sim, a.MAV_CMD_REQUEST_MESSAGE, 77)) == a.MAV_RESULT_UNSUPPORTED
 
 
+def test_a_rate_change_lands_on_its_interval_grid_wherever_it_is_handled() -> None:
+    def imu_times(at_step: int) -> list[int]:
+        sim = Simulation(SitlConfig(), 1)
+        out = []
+        for k in range(240):
+            if k == at_step:
+                assert ack_result(command(sim, INTERVAL, 105, 2000)) == OK
+            out += [m.time_usec for m in sim.step() if m.get_type() == "HIGHRES_IMU"]
+        return out
+
+    early, late = imu_times(41), imu_times(43)  # handled at 20.5 ms and 21.5 ms: both take effect at 22 ms
+    assert early == late
+    assert early[1:3] == [20000, 22000] and set(np.diff(early[2:])) == {2000}
+    assert imu_times(45)[2] == 24000  # handled at 22.5 ms: the next grid time
+
+
 def test_default_streams_and_time_fields_are_simulated_time() -> None:
     sim = Simulation(SitlConfig(), 1)
     out = sim.autopilot.due() + run(sim, 1.0)
@@ -329,10 +345,50 @@ def test_inner_rate_loop_is_close_to_first_order_at_20_rad_s() -> None:
 # ---------------------------------------------------------------- sensors
 
 
-def test_normal_stream_is_one_big_draw_in_blocks() -> None:
-    a = NormalStream(np.random.default_rng(5), block=7)
-    ref = np.random.default_rng(5).standard_normal(7 * 4)
-    assert_allclose([a.next() for _ in range(28)], ref, rtol=0, atol=0)
+def test_step_noise_is_one_big_table_read_by_step_whatever_is_skipped() -> None:
+    ref = np.random.default_rng(5).standard_normal((7 * 5, 3))
+    every = StepNoise(np.random.default_rng(5), 3, block_steps=7)
+    assert_allclose([every.at(k) for k in range(35)], ref, rtol=0, atol=0)
+    sparse = StepNoise(np.random.default_rng(5), 3, block_steps=7)
+    for k in (2, 2, 3, 20, 34):  # repeats and whole skipped blocks: the same rows
+        assert sparse.at(k) == ref[k].tolist()
+    with pytest.raises(ValueError, match="before the current block"):
+        sparse.at(3)
+
+
+def test_gauss_markov_noise_runs_every_step_and_matches_the_recursion() -> None:
+    a = math.exp(-1.0 / 40.0)
+    gm = GaussMarkovNoise(np.random.default_rng(8), 2, 0.5, 40.0, white=1, block_steps=16)
+    rng = np.random.default_rng(8)
+    e = 0.5 * rng.standard_normal(2)
+    rows = []
+    for _ in range(4):
+        blk = rng.standard_normal((16, 3))
+        for r in blk:
+            e = a * e + 0.5 * math.sqrt(1 - a * a) * r[:2]
+            rows.append([e[0], e[1], r[2]])
+    sparse = [gm.at(k) for k in (0, 5, 40, 63)]  # samples far apart see the process that ran in between
+    assert_allclose(sparse, [rows[k] for k in (0, 5, 40, 63)], rtol=1e-12, atol=1e-15)
+
+
+def test_a_sample_does_not_depend_on_which_samples_came_before() -> None:
+    """Extra ATTITUDE/IMU/ESC samples (a rate change, a REQUEST_MESSAGE) leave later values as they were."""
+
+    def samples(extra: bool) -> list[object]:
+        sim = Simulation(SitlConfig(), 6, initial=hover_initial(SitlConfig()))
+        out: list[object] = []
+        for k in range(1, 401):
+            sim.plant.step()
+            if extra and k % 3 == 0:
+                sim.sensors.attitude.sample(sim.plant)
+                sim.sensors.imu.sample(sim.plant)
+                sim.sensors.esc.sample_rpm(sim.plant)
+            if k % 100 == 0:
+                s = sim.sensors
+                out += [s.attitude.sample(sim.plant), s.imu.sample(sim.plant), s.esc.sample_rpm(sim.plant)]
+        return out
+
+    assert samples(False) == samples(True)
 
 
 def test_sensor_noise_statistics_seeding_and_vibration_in_the_accelerometer() -> None:
@@ -374,7 +430,7 @@ def test_sensor_noise_statistics_seeding_and_vibration_in_the_accelerometer() ->
 def test_attitude_estimate_error_is_bounded_and_correlated() -> None:
     cfg = SensorsConfig()
     sim = Simulation(SitlConfig(), 9)
-    suite = SensorSuite.from_seed(cfg, 9)
+    suite = SensorSuite.from_seed(cfg, 9, sim.plant.dt_s)
     errs = []
     for _ in range(20000):
         for _ in range(10):

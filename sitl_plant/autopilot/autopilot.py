@@ -457,10 +457,13 @@ class Autopilot:
                 self._intervals.pop(mid, None)
                 self._next_due.pop(mid, None)
             else:
-                # a new stream starts now; a running one keeps its phase unless the new period comes sooner
-                old = self._next_due.get(mid)
+                # The new rate runs on its own simulated-time grid (multiples of the interval since boot), so
+                # its sample times do not depend on when the request arrived: a new stream starts at the next
+                # grid time (now, if on it), a running one at the next grid time after now.
+                running = mid in self._next_due
                 self._intervals[mid] = iv
-                self._next_due[mid] = self.t_us if old is None else min(old, self.t_us + iv)
+                t = self.t_us
+                self._next_due[mid] = (t // iv + 1) * iv if running else -(-t // iv) * iv
         else:
             return mavlink.MAV_RESULT_DENIED
         self._next_any = 0

@@ -7,7 +7,10 @@ Lockstep (the team's agreement):
    every 100 ms (wall) from a cache (no new RNG draws).
 2. Gating: after sending HIGHRES_IMU stamped t, the plant does not step past t until the setpoint stamped t
    (SET_ACTUATOR_CONTROL_TARGET.time_usec = t, or SET_ATTITUDE_TARGET.time_boot_ms = t // 1000) arrives, or
-   the lockstep timeout (wall) passes. Everything received while waiting is processed before stepping.
+   the lockstep timeout (wall) passes. What the peer sent before that setpoint is processed at t; what it sent
+   after it (in the same datagram or in later ones already waiting) is held and processed at the next gate,
+   so where a command lands in simulated time depends on the order the peer sent things in, not on how fast
+   the two processes ran. The same holds for the setpoint that ends the frozen start.
 3. After a timeout the plant paces in real time until a setpoint stamped with the latest HIGHRES_IMU time
    arrives; then gating resumes.
 
@@ -18,7 +21,9 @@ between batches and take effect when they arrive. All message time fields are si
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
 
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.mavlink import log_mavlink
@@ -96,13 +101,19 @@ class Runner:
         self._anchor_mono_ns = 0
         self._anchor_sim_us = 0
         self._last_truth: tuple[int, bool, object] | None = None
+        #: lockstep: input received after the setpoint that let the plant step, for the next gate
+        self._held: deque[Datagram] = deque()
+        self._frozen_start = True
 
     def stop(self) -> None:
         self._stop = True
 
     @property
     def finished(self) -> bool:
-        return self._stop or (self._end_steps is not None and self.sim.plant.steps >= self._end_steps)
+        return self._stop or self._duration_done()
+
+    def _duration_done(self) -> bool:
+        return self._end_steps is not None and self.sim.plant.steps >= self._end_steps
 
     # ------------------------------------------------------------------ message plumbing
 
@@ -129,22 +140,41 @@ class Runner:
                 self._last_imu_us = m.time_usec
                 self._imu_sent = True
 
-    def _drain(self) -> None:
-        """Read and act on everything waiting; notes valid setpoints and whether one covers the last IMU."""
+    def _drain(self, *, hold: bool = False, read: bool = True) -> None:
+        """Act on held input and then on everything waiting (``read``); notes valid setpoints and whether one
+        covers the last IMU. ``hold``: stop at the setpoint that lets the plant step and keep the rest."""
         ap = self.sim.autopilot
-        for dg in self.link.receive():
-            self._dispatch(dg)
+        self._take(self.link.receive() if read else (), hold=hold)
         if ap.events:
             self._flush_events()
         self._send_all(ap.due())
 
-    def _dispatch(self, dg: Datagram) -> None:
+    def _gate_open(self) -> bool:
+        """Lockstep: the setpoint the plant waits for was handled (at the frozen start: the first one)."""
+        return self._got_setpoint if self._frozen_start else self._released
+
+    def _take(self, datagrams: Iterable[Datagram], *, hold: bool) -> None:
+        """Dispatch held datagrams, then ``datagrams``, in order; with ``hold``, what follows the message that
+        opens the gate stays held for the next gate."""
+        self._held.extend(datagrams)
+        while self._held:
+            if hold and self._gate_open():
+                return
+            rest = self._dispatch(self._held.popleft(), hold=hold)
+            if rest is not None:
+                self._held.appendleft(rest)
+                return
+
+    def _dispatch(self, dg: Datagram, *, hold: bool = False) -> Datagram | None:
+        """Act on one datagram; with ``hold``, stop after the message that opens the gate and return the
+        rest (None when all was handled)."""
         ap = self.sim.autopilot
         for reason in dg.malformed:
             self._send_all(list(ap.reject(RejectReason.MALFORMED, reason).replies))
         for mid in dg.unknown_ids:
             self._send_all(list(ap.reject(RejectReason.UNKNOWN_MESSAGE, f"id {mid}").replies))
-        for msg in dg.messages:
+        msgs = dg.messages
+        for i, msg in enumerate(msgs):
             if self.log is not None:
                 log_mavlink(self.log, "in", msg)
             res = ap.handle(msg)
@@ -154,6 +184,9 @@ class Runner:
                 self._send(r)
             if res.setpoint is not None:
                 self._on_setpoint(res.setpoint)
+                if hold and i + 1 < len(msgs) and self._gate_open():
+                    return replace(dg, messages=msgs[i + 1 :], malformed=(), unknown_ids=())
+        return None
 
     def _on_setpoint(self, stamp: SetpointStamp) -> None:
         self._got_setpoint = True
@@ -291,8 +324,7 @@ class Runner:
         while not self._stop and not self._got_setpoint:
             now = self.clock.monotonic_ns()
             if self.link.wait((min(next_resend, next_hb) - now) / 1e9):
-                for dg in self.link.receive():
-                    self._dispatch(dg)
+                self._take(self.link.receive(), hold=True)
                 if ap.events:
                     self._flush_events()
                 send_and_cache(ap.due())
@@ -307,28 +339,43 @@ class Runner:
             if now >= next_stats:
                 self._write_stats()
                 next_stats = now + 1_000_000_000
+        self._frozen_start = False
 
     def _wait_gate(self) -> bool:
-        """Wait (wall) for the setpoint answering the last HIGHRES_IMU; False on timeout."""
+        """Wait (wall) for the setpoint answering the last HIGHRES_IMU; False on timeout or stop."""
         self.stats.gate_waits += 1
+        if self._held:  # what arrived after the last gate's setpoint comes first
+            self._drain(hold=True, read=False)
         deadline = self.clock.monotonic_ns() + int(self.opt.lockstep_timeout_s * 1e9)
         while not self._released and not self._stop:
             remaining = (deadline - self.clock.monotonic_ns()) / 1e9
             if remaining <= 0.0:
                 return False
             if self.link.wait(min(remaining, 0.1)):  # ≤ 0.1 s at a time so stop() is seen promptly
-                self._drain()
-        return True
+                self._drain(hold=True)
+        return self._released
 
     def _run_lockstep(self) -> None:
+        """Gated stepping (module docstring). A stop ends the run at a gate: from then on each gate reads
+        what is already waiting without waiting for more, and the run ends at the first gate that input
+        does not open (within 1 s simulated). The last simulated instant then depends on what the peer sent
+        before the signal, not on when the signal came or where the plant was between two gates."""
         self._frozen()
         gated = True
         max_steps_without_imu = self.sim.cfg.sim.physics_hz  # 1 s simulated
-        while not self.finished:
+        stop_gates_left = max_steps_without_imu
+        while not self._duration_done():
+            if self._stop and not gated:
+                break
             if gated:
+                if self._last_imu_us is not None and not self._released and self._stop:
+                    self._drain(hold=True)
+                    stop_gates_left -= 1
+                    if not self._released or stop_gates_left < 0:
+                        break
                 if self._last_imu_us is not None and not self._released and not self._wait_gate():
                     if self._stop:
-                        break
+                        continue
                     self.stats.lockstep_timeouts += 1
                     gated = False
                     self._anchor()
@@ -341,7 +388,7 @@ class Runner:
                 self._released = False
                 self._imu_sent = False
                 n = 0
-                while not self._imu_sent and not self.finished and n < max_steps_without_imu:
+                while not self._imu_sent and not self._duration_done() and n < max_steps_without_imu:
                     n += self._advance(max_steps_without_imu - n)
                 if not self._imu_sent:
                     gated = False  # nothing to key on: real time until an IMU sample is answered

@@ -9,15 +9,16 @@ from sitl_plant.sensors.models import (
     ImuSample,
     SensorSuite,
 )
-from sitl_plant.sensors.noise import NormalStream
+from sitl_plant.sensors.noise import GaussMarkovNoise, StepNoise
 
 __all__ = [
     "AttitudeEstimator",
     "AttitudeSample",
     "EscTelemetry",
+    "GaussMarkovNoise",
     "Imu",
     "ImuSample",
-    "NormalStream",
     "SensorSuite",
     "SensorsConfig",
+    "StepNoise",
 ]

@@ -1,24 +1,83 @@
-"""Cheap per-sample Gaussian noise: standard normals pre-drawn in blocks from one Generator."""
+"""Sensor noise indexed by the physics step: the value at step k depends on the seed and k only.
+
+A noise source is one table of standard normals, ``width`` per physics step, drawn from its own Generator in
+blocks of ``block_steps`` rows (the same table as one large ``standard_normal((n, width))`` draw). A sample
+taken at step k reads row k, so how many samples were taken before, and when, never shifts a draw: a stream
+whose rate changes, a message requested once, or an extra resend leaves every other value as it was.
+"""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.signal import lfilter
+
+BLOCK_STEPS = 2048
 
 
-class NormalStream:
-    """Standard-normal scalars, drawn ``block`` at a time from ``rng`` (the same sequence as one big draw)."""
+class StepNoise:
+    """Standard-normal rows, one per physics step (``at(step)``), for steps that never go back."""
 
-    def __init__(self, rng: np.random.Generator, block: int = 4096) -> None:
+    def __init__(self, rng: np.random.Generator, width: int, block_steps: int = BLOCK_STEPS) -> None:
+        if width < 1 or block_steps < 1:
+            raise ValueError("width and block_steps must be ≥ 1")
         self._rng = rng
-        self._block = block
-        self._buf: list[float] = []
-        self._i = 0
+        self._width = width
+        self._block = block_steps
+        self._start = -block_steps  # first step of the current block (none drawn yet)
+        self._rows: list[list[float]] = []
 
-    def next(self) -> float:
-        """The next N(0, 1) sample."""
-        i = self._i
-        if i >= len(self._buf):
-            self._buf = self._rng.standard_normal(self._block).tolist()
-            i = 0
-        self._i = i + 1
-        return self._buf[i]
+    def _draw(self) -> np.ndarray:
+        """The next block of the table, (block_steps, width)."""
+        self._start += self._block
+        return self._rng.standard_normal((self._block, self._width))
+
+    def _seek(self, step: int) -> None:
+        if step < self._start:
+            raise ValueError(f"noise asked for step {step}, before the current block at {self._start}")
+        block = self._draw()
+        while step >= self._start + self._block:  # blocks nobody sampled are drawn all the same
+            block = self._draw()
+        self._rows = block.tolist()
+
+    def at(self, step: int) -> list[float]:
+        """The ``width`` standard normals of physics step ``step`` (do not modify the list)."""
+        i = step - self._start
+        if not 0 <= i < self._block:
+            self._seek(step)
+            i = step - self._start
+        return self._rows[i]
+
+
+class GaussMarkovNoise(StepNoise):
+    """``width`` first-order Gauss–Markov processes (σ ``sigma``, correlation ``tau_steps`` steps) and
+    ``white`` white standard normals per step: row k = [e_1(k) … e_width(k), n_1 … n_white].
+
+    e(k) = a e(k−1) + σ √(1 − a²) n(k), a = exp(−1/tau_steps), e(−1) drawn from the stationary law: the
+    process runs at every step whether or not anyone samples it.
+    """
+
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        width: int,
+        sigma: float,
+        tau_steps: float,
+        white: int = 0,
+        block_steps: int = BLOCK_STEPS,
+    ) -> None:
+        super().__init__(rng, width + white, block_steps)
+        self._gm = width
+        self._a = math.exp(-1.0 / tau_steps)
+        self._b = sigma * math.sqrt(1.0 - self._a * self._a)
+        self._e = sigma * rng.standard_normal(width)  # e(−1)
+
+    def _draw(self) -> np.ndarray:
+        block = super()._draw()
+        w, a = self._gm, self._a
+        zi = (a * self._e)[None, :]  # lfilter's state: the a·e(k−1) carried into the first row
+        e, _ = lfilter([self._b], [1.0, -a], block[:, :w], axis=0, zi=zi)
+        self._e = e[-1].copy()
+        block[:, :w] = e
+        return block
