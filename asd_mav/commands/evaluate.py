@@ -7,8 +7,12 @@ import json
 import shlex
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from asd_mav.errors import ConfigError
+
+if TYPE_CHECKING:
+    from asd_mav.evaluate.metrics import RunMetrics
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,7 +46,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="with --realtime: fly under SCHED_FIFO priority N, the SITL too (Linux, root)",
     )
-    parser.add_argument("--seed", type=int, default=1, help="SITL seed")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="N",
+        help="SITL seeds: every flight once per seed, figures as median and range over them "
+        "(default: 1 2 3 4 5; --quick: 1)",
+    )
     parser.add_argument(
         "--no-logs", action="store_true", help="delete each flight's MCAP logs after measuring"
     )
@@ -57,7 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from asd_mav.evaluate.grid import ALL, case_for, full_grid, jobs_for, quick_grid
+    from asd_mav.evaluate.grid import ALL, DEFAULT_SEEDS, case_for, full_grid, jobs_for, quick_grid
     from asd_mav.evaluate.report import from_json, write_report
     from asd_mav.evaluate.runner import run_jobs
 
@@ -88,17 +100,14 @@ def run(args: argparse.Namespace) -> int:
     else:
         cases = quick_grid() if args.quick else full_grid()
     jobs = jobs_for(cases, controllers=tuple(args.controllers), duration_s=args.duration_s, quick=args.quick,
-                    seed=args.seed, realtime=args.realtime)  # fmt: skip
+                    seeds=tuple(args.seeds or ((1,) if args.quick else DEFAULT_SEEDS)),
+                    realtime=args.realtime)  # fmt: skip
     if not jobs:
         raise ConfigError("--controllers", "no flight left to run")
 
-    def progress(r: object) -> None:
+    def progress(r: RunMetrics) -> None:
         if not sys.stderr.isatty():
-            print(
-                f"done {getattr(r, 'scenario', '')}/{getattr(r, 'controller', '')}",
-                file=sys.stderr,
-                flush=True,
-            )
+            print(f"done {r.scenario}/{r.controller}/seed{r.seed}", file=sys.stderr, flush=True)
 
     results = run_jobs(
         jobs,

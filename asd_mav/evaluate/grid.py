@@ -19,6 +19,8 @@ QBALL_CONFIG = _CONFIGS / "qball_x4.toml"  # the PI paper's Qball design (1/15 s
 SWEEP_RAD_S: tuple[int, ...] = (350, 400, 450, 500, 550, 600, 650)
 #: the band-pass's design speed
 DESIGN_RAD_S = 500
+#: the seeds every figure is a distribution over (median and range), unless told otherwise
+DEFAULT_SEEDS: tuple[int, ...] = (1, 2, 3, 4, 5)
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,7 +62,7 @@ class Job:
 
     @property
     def name(self) -> str:
-        return f"{self.case.scenario}/{self.controller}"
+        return f"{self.case.scenario}/{self.controller}/seed{self.seed}"
 
 
 ALL = ("pi", "bandpass", "tracked", "px4pid")
@@ -122,17 +124,20 @@ def jobs_for(
     controllers: tuple[str, ...] = (),
     duration_s: float | None = None,
     quick: bool = False,
-    seed: int = 1,
+    seeds: tuple[int, ...] = (1,),
     realtime: bool = False,
 ) -> list[Job]:
-    """The flights of ``cases`` (optionally only ``controllers``; ``duration_s`` overrides every case's)."""
+    """The flights of ``cases``, one per seed (optionally only ``controllers``; ``duration_s`` overrides every
+    case's)."""
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ConfigError("--seeds", f"must be distinct seeds, got {list(seeds)}")
     out = []
     for c in cases:
         for k in c.controllers:
             if controllers and k not in controllers:
                 continue
             dur = duration_s if duration_s is not None else c.duration_s
-            out.append(Job(c, k, dur, seed, quick, realtime))
+            out += [Job(c, k, dur, s, quick, realtime) for s in seeds]
     # longest first, so that the parallel workers finish together
     out.sort(key=lambda j: -j.duration_s)
     return out

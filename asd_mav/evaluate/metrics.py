@@ -83,6 +83,7 @@ class RunMetrics:
     wall_s: float
     problem: str | None = None
     extra: dict[str, float] = field(default_factory=dict)
+    seed: int = 1  # the SITL's seed (sensor noise)
 
     @property
     def has_lift_line(self) -> bool:
@@ -155,6 +156,7 @@ def measure(
     skip_s: float,
     wall_s: float = float("nan"),
     analyze_logs: bool = True,
+    seed: int = 1,
 ) -> RunMetrics:
     """The metrics of one flight (see the module docstring)."""
     ph = dict(phases)
@@ -257,4 +259,5 @@ def measure(
         envelope=env,
         wall_s=wall_s,
         problem=problem,
+        seed=seed,
     )

@@ -39,9 +39,14 @@ def logged_phases(companion_log: Path) -> tuple[str, tuple[tuple[str, float], ..
     return outcome, tuple(phases)
 
 
+def job_log_dir(job: Job, log_dir: Path) -> Path:
+    """Where one flight's two logs go: ``log_dir/<scenario>/<controller>/seed<N>``."""
+    return log_dir / job.case.scenario / job.controller / f"seed{job.seed}"
+
+
 def existing_logs(job: Job, log_dir: Path) -> tuple[Path, Path] | None:
     """The (companion, SITL) logs of a finished earlier flight of ``job`` under ``log_dir``, if any."""
-    out = log_dir / job.case.scenario / job.controller
+    out = job_log_dir(job, log_dir)
     comp, sitl = sorted(out.glob("*-companion.mcap")), sorted(out.glob("*-sitl.mcap"))
     if len(comp) != 1 or len(sitl) != 1:
         return None
@@ -66,7 +71,7 @@ def run_job(
             outcome, phases = logged_phases(found[0])
             return measure(
                 job.case.scenario, job.controller, job.duration_s, outcome, phases, *found,
-                skip_s=skip, wall_s=float("nan"), analyze_logs=analyze_logs,
+                skip_s=skip, wall_s=float("nan"), analyze_logs=analyze_logs, seed=job.seed,
             )  # fmt: skip
         return _fly(job, log_dir, keep_logs=keep_logs, analyze_logs=analyze_logs, start=start)
     except Exception as exc:  # one failed flight must not end the evaluation
@@ -87,7 +92,7 @@ def _fly(job: Job, log_dir: Path, *, keep_logs: bool, analyze_logs: bool, start:
     if job.quick:  # a lower, shorter hover before the scenario
         fl = dataclasses.replace(plan.config.flight, takeoff_altitude_m=0.4, settle_s=0.5)
         plan = dataclasses.replace(plan, config=dataclasses.replace(plan.config, flight=fl))
-    out = log_dir / job.case.scenario / job.controller
+    out = job_log_dir(job, log_dir)
     if out.exists():
         shutil.rmtree(out)
     wall_limit = max(120.0, 6.0 * (job.duration_s + 10.0))
@@ -112,6 +117,7 @@ def _fly(job: Job, log_dir: Path, *, keep_logs: bool, analyze_logs: bool, start:
             skip_s=QUICK_SKIP_S if job.quick else SKIP_S,
             wall_s=time.monotonic() - start,
             analyze_logs=analyze_logs,
+            seed=job.seed,
         )
         if res.companion.outcome.value != "completed":
             m = dataclasses.replace(m, problem=(m.problem or "") + f" flight: {res.companion.text}")
@@ -127,7 +133,8 @@ def _failed(job: Job, problem: str, wall_s: float) -> RunMetrics:
     floats = {
         f.name: nan
         for f in dataclasses.fields(RunMetrics)
-        if f.name not in ("scenario", "controller", "outcome", "window_s", "envelope", "problem", "extra")
+        if f.name
+        not in ("scenario", "controller", "outcome", "window_s", "envelope", "problem", "extra", "seed")
     }
     floats.update(duration_s=job.duration_s, wall_s=wall_s)
     return RunMetrics(
@@ -137,6 +144,7 @@ def _failed(job: Job, problem: str, wall_s: float) -> RunMetrics:
         window_s=(nan, nan),
         envelope=Envelope((), ()),
         problem=problem,
+        seed=job.seed,
         **floats,  # type: ignore[arg-type]  # every remaining field is a float
     )
 
