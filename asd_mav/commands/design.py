@@ -10,17 +10,30 @@ from typing import Any
 import control
 import numpy as np
 
+from asd_mav.configio import read_toml
 from asd_mav.control.factory import axis_filters, discrete_method
 from asd_mav.design.channel import discrete_channel
 from asd_mav.design.config import ControllerConfig, axis_design, load_controller_config
 from asd_mav.design.discretize import check_period, discretize, fig6_data
 from asd_mav.design.filters import pi_gains, transfer_form
+from asd_mav.design.model_config import (
+    DesignConfig,
+    c_difference,
+    is_design_config,
+    load_design_config,
+    run_design,
+)
 from asd_mav.design.procedure import AsdDesign
 from asd_mav.errors import ConfigError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", required=True, help="controller TOML file (e.g. configs/qball_x4.toml)")
+    parser.add_argument(
+        "--config",
+        required=True,
+        help="controller TOML file (e.g. configs/qball_x4.toml), or a general (A0, B) design file "
+        "(e.g. configs/designs/f16.toml)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     parser.add_argument(
         "--plot", metavar="DIR", help="write Fig. 6-style magnitude/phase PNGs of 1 − Q to DIR"
@@ -77,7 +90,30 @@ def discrete_report(cfg: ControllerConfig, d: AsdDesign, period_s: float) -> dic
     return out
 
 
+def model_report(cfg: DesignConfig) -> dict[str, Any]:
+    """The design of a general (A0, B) config: :func:`design_report` plus the name, ε, the achieved
+    closed-loop eigenvalues, and the difference to an expected C when the config gives one."""
+    d = run_design(cfg)
+    report = design_report(d, cfg.epsilon_s)
+    report["name"] = cfg.name
+    report["epsilon_s"] = cfg.epsilon_s
+    report["closed_loop_eigenvalues"] = _lists(np.sort(np.linalg.eigvals(d.A).real)[::-1])
+    if cfg.C is not None:
+        report["C_expected"] = _lists(cfg.C)
+        report["C_difference"] = c_difference(d, cfg.C)
+    return report
+
+
 def run(args: argparse.Namespace) -> int:
+    if is_design_config(read_toml(args.config)):
+        if args.dt is not None or args.plot:
+            raise ConfigError("--dt/--plot", "only with a controller config (a general design has no filter)")
+        rep = model_report(load_design_config(args.config))
+        if args.json:
+            print(json.dumps(rep))
+        else:
+            _print_model_text(args.config, rep)
+        return 0
     cfg = load_controller_config(args.config)
     eps = cfg.filter.epsilon_s
     act = axis_design(cfg.actuator_design, "actuator_design")
@@ -113,6 +149,24 @@ def run(args: argparse.Namespace) -> int:
 
 def _fmt(a: Any) -> str:
     return np.array2string(np.asarray(a, dtype=float), precision=6, suppress_small=True)
+
+
+def _print_model_text(path: str, r: dict[str, Any]) -> None:
+    print(f"ASD design from {path}" + (f": {r['name']}" if r["name"] else ""))
+    print("(A = A0 + B Kᵀ; u = −(CᵀB)⁻¹ (I/ε + Λ/(εs)) Cᵀx, eq. (31))")
+    for key, label in (
+        ("K", "K"),
+        ("closed_loop_eigenvalues", "eigenvalues of A"),
+        ("C", "C"),
+        ("Lambda", "Λ"),
+        ("CtB", "CᵀB"),
+        ("kp", "kp = (CᵀB)⁻¹/ε"),
+        ("ki", "ki = (CᵀB)⁻¹Λ/ε (eq. 31)"),
+    ):
+        print(f"{label}:\n{_fmt(r[key])}")
+    print(f"ε = {r['epsilon_s']:g} s" + (", det(CᵀB) = 0 fallback used" if r["fallback_used"] else ""))
+    if "C_difference" in r:
+        print(f"largest |C − C_expected| (columns normalised): {r['C_difference']:.2e}")
 
 
 def _print_text(path: str, r: dict[str, Any]) -> None:

@@ -322,7 +322,8 @@ def _match(eig_all: FloatArray, wanted: npt.ArrayLike, m: int) -> FloatArray:
     out = []
     for v in w:
         idx = int(np.argmin(np.abs(eig_all - v)))
-        if abs(eig_all[idx] - v) > 1e-6 * max(1.0, abs(v)):
+        # 1e-4: gains printed to a few digits (the paper's) place their poles only that closely
+        if abs(eig_all[idx] - v) > 1e-4 * max(1.0, abs(v)):
             raise ValueError(f"output_eigenvalues: {v} is not a closed-loop eigenvalue ({eig_all.tolist()})")
         out.append(eig_all[idx])
     return np.array(out)

@@ -1,7 +1,8 @@
 """In-process reproductions of the PI paper's simulations (Fig. 1, 2, 4), in simulated time (solve_ivp).
 
 Initial conditions are not printed in the paper; the ones used here are stated in each result.
-The PI laws come from the design procedure (:func:`asd_mav.design.procedure.design`, eq. (31) gains from
+The PI laws come from the bundled design configs ``configs/designs/{scalar,siso,f16}.toml`` (the same files
+``asd-mav design --config`` reads) through the design procedure (eq. (31) gains from
 :func:`asd_mav.design.filters.pi_gains`); inputs are clipped to the paper's ranges.
 """
 
@@ -14,7 +15,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from asd_mav.design.filters import pi_gains
-from asd_mav.design.procedure import design
+from asd_mav.design.model_config import bundled_design, run_design
 
 __all__ = ["PiRun", "f16_fig4", "scalar_fig1", "siso_fig2"]
 
@@ -34,10 +35,12 @@ class PiRun:
 
 
 def scalar_fig1(duration_s: float = 10.0) -> tuple[PiRun, PiRun]:
-    """ẋ = x + (a u + b x + c), a = b = c = 1, x(0) = 0: adaptive (27)-(28) vs PI with K = −2, ε = 1/3."""
+    """ẋ = x + (a u + b x + c), a = b = c = 1, x(0) = 0: adaptive (27)-(28) vs PI with K = −2, ε = 1/3
+    (``configs/designs/scalar.toml``)."""
     a = b = c = 1.0
-    d = design([[1.0]], [[1.0]], K=[[-2.0]])
-    g = pi_gains(d, 1.0 / 3.0)
+    cfg = bundled_design("scalar")
+    d = run_design(cfg)
+    g = pi_gains(d, cfg.epsilon_s)
     kp, ki = float(g.kp[0, 0] * d.C[0, 0]), float(g.ki[0, 0] * d.C[0, 0])
     t_eval = np.linspace(0.0, duration_s, 2001)
 
@@ -78,11 +81,12 @@ def _phi(u: float) -> float:
 def siso_fig2(
     duration_s: float = 10.0, x0: tuple[float, float, float] = (1.0, 1.0, 1.0), u_max: float = 5.0
 ) -> PiRun:
-    """The uncertain SISO system (29) with K = [−5, −8, −5], ε = 0.1, u ∈ [−5, 5]; energy E = ∫|u̇| dt."""
-    a0 = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, -3.0, -1.0]])
-    bb = np.array([0.0, 0.0, 1.0])
-    d = design(a0, bb.reshape(3, 1), K=[[-5.0], [-8.0], [-5.0]])
-    g = pi_gains(d, 0.1)
+    """The uncertain SISO system (29) with K = [−5, −8, −5], ε = 0.1, u ∈ [−5, 5]; energy E = ∫|u̇| dt
+    (``configs/designs/siso.toml``)."""
+    cfg = bundled_design("siso")
+    d = run_design(cfg)
+    a0, bb = d.A0, d.B[:, 0]
+    g = pi_gains(d, cfg.epsilon_s)
     cvec = d.C[:, 0]
     kp, ki = float(g.kp[0, 0]), float(g.ki[0, 0])
 
@@ -108,18 +112,6 @@ def siso_fig2(
         f"saturated={np.mean(np.abs(u) >= u_max - 1e-9) * 100:.1f}% E(T)={energy[-1]:.3f}"
     )
     return PiRun("siso", r.t, r.y[:3], u[None], ("x1", "x2", "x3"), ("u",), line, {"energy": energy})
-
-
-F16_A0 = np.array(
-    [
-        [-0.3220, 0.064, 0.0364, -0.9917],
-        [0.0, 0.0, 1.0, 0.0393],
-        [-30.6490, 0.0, -3.6784, 0.6646],
-        [8.5395, 0.0, -0.0254, -0.4764],
-    ]
-)
-F16_B = np.array([[0.0, 0.0], [0.0, 0.0], [-0.7331, 0.1315], [-0.0319, -0.0620]])
-F16_K = np.array([[-27.5037, 93.4020], [14.2953, 35.0244], [4.5010, 13.9005], [12.7039, 58.8096]])
 
 
 def _f16_nl(x: np.ndarray, da: float, dr: float) -> tuple[float, float]:
@@ -148,9 +140,11 @@ def _f16_nl(x: np.ndarray, da: float, dr: float) -> tuple[float, float]:
 
 def f16_fig4(duration_s: float = 20.0, x0: tuple[float, float, float, float] = (0.1, 0.2, 0.0, 0.0)) -> PiRun:
     """F-16 lateral model (30) with f1, f2, the paper's K, ε = 0.2, δa, δr ∈ ±20°; law (31) (eq. (31)
-    gains)."""
-    d = design(F16_A0, F16_B, K=F16_K)  # output eigenvalues: the two slowest, ≈ −1 and −2
-    g = pi_gains(d, 0.2)
+    gains; ``configs/designs/f16.toml``)."""
+    cfg = bundled_design("f16")
+    d = run_design(cfg)  # output eigenvalues ≈ −1 and −2
+    a0, bm = d.A0, d.B
+    g = pi_gains(d, cfg.epsilon_s)
     ct = d.C.T
     lim = math.radians(20.0)
 
@@ -163,7 +157,7 @@ def f16_fig4(duration_s: float = 20.0, x0: tuple[float, float, float, float] = (
         x = s[:4]
         u = u_of(s)
         f1, f2 = _f16_nl(x, float(u[0]), float(u[1]))
-        dx = F16_A0 @ x + F16_B @ np.array([u[0] + f1, u[1] + f2])
+        dx = a0 @ x + bm @ np.array([u[0] + f1, u[1] + f2])
         return np.concatenate([dx, ct @ x])
 
     t_eval = np.linspace(0.0, duration_s, 4001)
