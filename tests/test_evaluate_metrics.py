@@ -12,7 +12,7 @@ import pytest
 
 from asd_mav.errors import ConfigError
 from asd_mav.evaluate.grid import VIBRATION_CONFIG, Case, case_for, full_grid, jobs_for, quick_grid
-from asd_mav.evaluate.metrics import Envelope, RunMetrics, envelope, growth_rate, lockin
+from asd_mav.evaluate.metrics import Envelope, RunMetrics, envelope, growth_rate, line_fit, lockin
 from asd_mav.evaluate.report import from_json, goals, markdown_table, rel_db, write_json
 
 
@@ -24,6 +24,47 @@ def test_lockin_separates_two_close_tones_over_a_short_record() -> None:
     np.testing.assert_allclose(lockin(x, th), math.hypot(2e-3, 1e-3), rtol=1e-2)
     np.testing.assert_allclose(lockin(x, th[:, :1]), 2e-3, rtol=0.6)  # one reference alone leaks
     assert math.isnan(lockin(x[:3], th[:3]))
+
+
+def _tones(rng: np.random.Generator, amp: float, sigma: float) -> tuple[np.ndarray, ...]:
+    """20 s at 1 kHz: two roll-rotor tones 1.46 rad/s apart (``amp`` root sum of squares, random phases) in
+    white noise σ."""
+    t = np.arange(0.0, 20.0, 1e-3)
+    th = np.column_stack([500.73 * t + rng.uniform(0, 6.3), 499.27 * t + rng.uniform(0, 6.3)])
+    a = amp / math.sqrt(2.0)
+    x = a * np.cos(th[:, 0] + rng.uniform(0, 6.3)) + a * np.cos(th[:, 1] + rng.uniform(0, 6.3))
+    return t, x + sigma * rng.standard_normal(len(t)), th
+
+
+def test_line_fit_is_unbiased_above_its_floor_and_a_noise_fit_stays_under_it() -> None:
+    """A known tone under known white noise: the lock-in reads the tone's amplitude (no bias once it is
+    resolved), the floor is where a fit of noise alone lands, and a noise-only fit is at the floor nearly
+    always."""
+    rng = np.random.default_rng(11)
+    sigma = 2e-3  # noise σ per 1 kHz sample, rad/s
+    n = 20_000
+    # each cos/sin coefficient of white noise has σ √(2/N); four of them (two tones): E|fit| = σ √(2/N) E[χ₄]
+    noise_fit = sigma * math.sqrt(2.0 / n) * 3.0 * math.sqrt(math.pi / 2.0) / 2.0
+    amp = 20.0 * noise_fit  # a line well above the noise
+    fits = []
+    for _ in range(24):
+        t, x, th = _tones(rng, amp, sigma)
+        fits.append(line_fit(t, x, th, 500.0))
+    est = np.array([f.amplitude for f in fits])
+    np.testing.assert_allclose(np.mean(est), amp, rtol=0.01)  # unbiased to 1 % (E over 24 draws)
+    assert all(not f.at_floor for f in fits)
+    floors = np.array([f.floor for f in fits])
+    # the largest of 16 independent χ₄ fits (× σ √(2/N)): median where (1 − e^(−r²/2)(1 + r²/2))^16 = ½,
+    # r ≈ 3.15, against E[χ₄] ≈ 1.88
+    np.testing.assert_allclose(np.median(floors) / noise_fit, 3.15 / 1.88, rtol=0.15)
+    # noise alone: the fit is the noise's, and under the floor in ≈ 16 of 17 cases
+    quiet = []
+    for _ in range(40):
+        t, x, th = _tones(rng, 0.0, sigma)
+        quiet.append(line_fit(t, x, th, 500.0))
+    np.testing.assert_allclose(np.mean([f.amplitude for f in quiet]), noise_fit, rtol=0.1)
+    assert sum(f.at_floor for f in quiet) >= 34
+    assert all(f.bound == f.floor for f in quiet if f.at_floor)
 
 
 def test_envelope_growth_rate_recovers_an_exponential() -> None:

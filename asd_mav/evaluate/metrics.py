@@ -18,9 +18,11 @@ simulated time), not over take-off and landing:
   (tilt), over the whole window including step transients.
 - effort: RMS roll torque command (N·m) and the mean |Δτ| rate Σ|Δτ_roll| / window (N·m/s); saturation share:
   fraction of controller steps with roll or pitch saturated.
-- floor: the same lock-in over the late half at references 3 % of ϖ off (θ_i ∓ 0.03 ϖ t; mean of the two): the
-  body motion near ϖ that gyro noise drives (a tracked band-pass passes gyro noise near ϖ into the body:
-  its complementary sensitivity is 1 there). A late amplitude within ≈ 2× the floor is floor-limited.
+- floor (:func:`line_fit`): the largest of the same lock-in over the late half at 16 references beside the
+  line (θ_i ± δ ϖ t, δ = 1 … 4.5 % in 0.5 % steps): the body motion near ϖ that gyro noise drives (a tracked
+  band-pass passes gyro noise near ϖ into the body: its complementary sensitivity is 1 there). A fit of
+  noise alone lands above all 16 in about 1 case of 17, so a line whose fit is under the floor is not told
+  apart from noise and is reported as "≤ floor" (never as its fit value, never as 0).
 - stable: completed flight, |roll|, |pitch| < 30°, torque saturated in ≤ 5 % of the steps, and no growth of
   the ϖ line above the floor: not (late/early > +3 dB and late > 3× floor); the line clause only where the
   airframe has lift harmonics.
@@ -120,6 +122,38 @@ def lockin(x: np.ndarray, phases_rad: np.ndarray) -> float:
     return float(np.sqrt(np.sum(coef[1:] ** 2)))
 
 
+#: relative offsets of the floor's references from ϖ: ±1 … ±4.5 % in 0.5 % steps (16 fits)
+FLOOR_OFFSETS: tuple[float, ...] = tuple(s * k / 1000.0 for k in range(10, 50, 5) for s in (-1.0, 1.0))
+
+
+@dataclass(frozen=True, slots=True)
+class LineFit:
+    """A line's lock-in amplitude and its floor (the same units, e.g. rad/s peak)."""
+
+    amplitude: float
+    floor: float
+
+    @property
+    def at_floor(self) -> bool:
+        """The fit is not above the floor: the line is at or below it (report "≤ floor")."""
+        return not self.amplitude > self.floor
+
+    @property
+    def bound(self) -> float:
+        """What can be claimed: the amplitude, or the floor when the line is under it."""
+        return self.floor if self.at_floor else self.amplitude
+
+
+def line_fit(t_s: np.ndarray, x: np.ndarray, phases_rad: np.ndarray, omega_rad_s: float) -> LineFit:
+    """:func:`lockin` of ``x`` at ``phases_rad`` (one column per tone, ``t_s`` in s) and its floor: the
+    largest of the same fit at the references shifted by ``FLOOR_OFFSETS`` × ``omega_rad_s`` (phases ±
+    δ ϖ t), which carry the noise beside the line and none of it."""
+    th = np.asarray(phases_rad, float).reshape(len(x), -1)
+    t = np.asarray(t_s, float)[:, None]
+    fits = [lockin(x, th + d * omega_rad_s * t) for d in FLOOR_OFFSETS]
+    return LineFit(lockin(x, th), float(np.max(fits)) if fits else float("nan"))
+
+
 def envelope(t_s: np.ndarray, x: np.ndarray, phases_rad: np.ndarray, block_s: float) -> Envelope:
     """Lock-in amplitude over consecutive ``block_s`` blocks (``t_s`` from the window start)."""
     ts: list[float] = []
@@ -196,9 +230,8 @@ def measure(
         th = np.asarray(truth["rotor_angle_rad"], float)[sel][:, [1, 3]]
         half = len(t) // 2
         early = lockin(p[:half], th[:half])
-        late = lockin(p[half:], th[half:])
-        off = (0.03 * omega * t[half:])[:, None]  # references 3 % of ϖ away
-        floor = 0.5 * (lockin(p[half:], th[half:] - off) + lockin(p[half:], th[half:] + off))
+        fit = line_fit(t[half:], p[half:], th[half:], omega)
+        late, floor = fit.amplitude, fit.floor
         win = float(t[-1])
         env = envelope(t, p, th, 4.0 if win >= 24.0 else max(win / 6.0, 0.25))
         growth = growth_rate(env)
