@@ -142,3 +142,38 @@ def test_cli_rejects_bad_options(tmp_path: Path) -> None:
     assert main(["evaluate", "--realtime", "--workers", "2", "--out", str(tmp_path)]) == 2  # one at a time
     assert main(["evaluate", "--rt-priority", "50", "--out", str(tmp_path)]) == 2  # only with --realtime
     assert main(["evaluate", "--report-only", "--out", str(tmp_path)]) == 2
+
+
+def test_seed_figures_pair_seeds_and_report_a_line_under_its_floor_as_a_bound(tmp_path: Path) -> None:
+    from asd_mav.evaluate.report import summary_json, summary_table, write_report
+    from asd_mav.evaluate.seeds import seed_figure
+
+    pis = [_run("vib_w500", "pi", 3e-3 * (1 + 0.01 * s), seed=s) for s in range(1, 6)]
+    # tracked: −40 dB resolved in seeds 1, 2; under its floor (fit 1e-6, floor −36 dB) in seeds 3–5
+    tr = [_run("vib_w500", "tracked", 3e-5 * (1 + 0.01 * s), seed=s) for s in (1, 2)]
+    tr += [_run("vib_w500", "tracked", 1e-6, vib_floor_rad_s=pis[s - 1].vib_late_rad_s * 10 ** (-36 / 20),
+                seed=s) for s in (3, 4, 5)]  # fmt: skip
+    rs = [*pis, *tr]
+    fig = seed_figure(rs, "vib_w500", "tracked")
+    assert fig.n == 5 and fig.n_at_floor == 3
+    np.testing.assert_allclose([p.bound_db for p in fig.per_seed][:2], -40.0, atol=1e-9)  # paired by seed
+    np.testing.assert_allclose([p.bound_db for p in fig.per_seed][2:], -36.0, atol=1e-9)
+    assert fig.median_at_floor and fig.median_db == pytest.approx(-36.0)
+    assert fig.high_db == pytest.approx(-36.0) and fig.low_db == pytest.approx(-40.0)
+    assert fig.text().startswith("≤ -36.0 dB (-40.0 … -36.0; floor")
+    g = {x.text.split(" (")[0]: x for x in goals(rs)}["tracked ≥ 30 dB below pi at ϖ = 500 in steady state"]
+    assert g.met is True and g.at_floor  # met, but only as a bound set by the floor
+    # a goal the worst seed misses is not met, whatever the median
+    worse = [*rs[:-1], _run("vib_w500", "tracked", 3e-3 * 10 ** (-25 / 20), seed=5)]
+    g2 = {x.text.split(" (")[0]: x for x in goals(worse)}["tracked ≥ 30 dB below pi at ϖ = 500 in steady state"]
+    assert g2.met is False and "the worst seed" in g2.measured
+    # JSON: the under-floor line is its floor, flagged, never 0 or null
+    (summary,) = summary_json(rs)
+    assert summary["at_floor"] == [False, False, True, True, True]
+    assert summary["value_db"][2:] == pytest.approx([-36.0] * 3) and summary["median_at_floor"] is True
+    assert "| vib_w500 | tracked | 5 | ≤ -36.0 (-40.0 … -36.0) |" in summary_table(rs)
+    md = write_report(rs, tmp_path, poles=False)
+    flights = json.loads((tmp_path / "results.json").read_text())
+    under = [f for f in flights if f["controller"] == "tracked" and f["seed"] >= 3]
+    assert all(f["late_at_floor"] and f["late_vs_pi_text"] == "≤ -36.0" for f in under)
+    assert "≤ -36.0" in md.read_text() and (tmp_path / "eval_sweep.png").is_file()
