@@ -165,7 +165,7 @@ def test_seed_figures_pair_seeds_and_report_a_line_under_its_floor_as_a_bound(tm
     assert g.met is True and g.at_floor  # met, but only as a bound set by the floor
     # a goal the worst seed misses is not met, whatever the median
     worse = [*rs[:-1], _run("vib_w500", "tracked", 3e-3 * 10 ** (-25 / 20), seed=5)]
-    g2 = {x.text.split(" (")[0]: x for x in goals(worse)}["tracked ≥ 30 dB below pi at ϖ = 500 in steady state"]
+    g2 = {x.text.split(" (")[0]: x for x in goals(worse)}[g.text.split(" (")[0]]
     assert g2.met is False and "the worst seed" in g2.measured
     # JSON: the under-floor line is its floor, flagged, never 0 or null
     (summary,) = summary_json(rs)
