@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 BLOCK_STEPS = 2048
 
@@ -28,18 +27,19 @@ class StepNoise:
         self._start = -block_steps  # first step of the current block (none drawn yet)
         self._rows: list[list[float]] = []
 
-    def _draw(self) -> np.ndarray:
-        """The next block of the table, (block_steps, width)."""
+    def _draw(self) -> list[list[float]]:
+        """The next block of the table: block_steps rows of width values."""
         self._start += self._block
-        return self._rng.standard_normal((self._block, self._width))
+        rows: list[list[float]] = self._rng.standard_normal((self._block, self._width)).tolist()
+        return rows
 
     def _seek(self, step: int) -> None:
         if step < self._start:
             raise ValueError(f"noise asked for step {step}, before the current block at {self._start}")
-        block = self._draw()
+        rows = self._draw()
         while step >= self._start + self._block:  # blocks nobody sampled are drawn all the same
-            block = self._draw()
-        self._rows = block.tolist()
+            rows = self._draw()
+        self._rows = rows
 
     def at(self, step: int) -> list[float]:
         """The ``width`` standard normals of physics step ``step`` (do not modify the list)."""
@@ -71,13 +71,14 @@ class GaussMarkovNoise(StepNoise):
         self._gm = width
         self._a = math.exp(-1.0 / tau_steps)
         self._b = sigma * math.sqrt(1.0 - self._a * self._a)
-        self._e = sigma * rng.standard_normal(width)  # e(−1)
+        self._e: list[float] = (sigma * rng.standard_normal(width)).tolist()  # e(−1)
 
-    def _draw(self) -> np.ndarray:
-        block = super()._draw()
-        w, a = self._gm, self._a
-        zi = (a * self._e)[None, :]  # lfilter's state: the a·e(k−1) carried into the first row
-        e, _ = lfilter([self._b], [1.0, -a], block[:, :w], axis=0, zi=zi)
-        self._e = e[-1].copy()
-        block[:, :w] = e
-        return block
+    def _draw(self) -> list[list[float]]:
+        rows = super()._draw()
+        a, b, e = self._a, self._b, self._e
+        idx = range(self._gm)
+        for row in rows:  # plain floats: ≈ 1 ms a block, and no scipy import at start-up
+            for i in idx:
+                e[i] = a * e[i] + b * row[i]
+                row[i] = e[i]
+        return rows
