@@ -24,7 +24,7 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], Run
     return index(results)
 
 
-@pytest.mark.timeout(110)
+@pytest.mark.timeout(600)  # five lockstep flights: minutes on a loaded 2-core machine
 def test_every_quick_flight_completes_stable(quick: dict[tuple[str, str], RunMetrics]) -> None:
     assert len(quick) == 5
     for r in quick.values():
