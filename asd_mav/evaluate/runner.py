@@ -95,7 +95,9 @@ def _fly(job: Job, log_dir: Path, *, keep_logs: bool, analyze_logs: bool, start:
     out = job_log_dir(job, log_dir)
     if out.exists():
         shutil.rmtree(out)
-    wall_limit = max(120.0, 6.0 * (job.duration_s + 10.0))
+    # a guard against a hung flight only: lockstep flights on a loaded 2-core machine ran at 0.1× real time
+    # (a 12 s scenario took > 130 s of wall time and ended as a fault), so the budget is 100× the flight
+    wall_limit = 100.0 * (job.duration_s + 10.0)
     opts = SimOptions(
         out_dir=out,
         seed=job.seed,
