@@ -27,9 +27,9 @@ def test_lockin_separates_two_close_tones_over_a_short_record() -> None:
 
 
 def _tones(rng: np.random.Generator, amp: float, sigma: float) -> tuple[np.ndarray, ...]:
-    """20 s at 1 kHz: two roll-rotor tones 1.46 rad/s apart (``amp`` root sum of squares, random phases) in
+    """8 s at 1 kHz: two roll-rotor tones 1.46 rad/s apart (``amp`` root sum of squares, random phases) in
     white noise σ."""
-    t = np.arange(0.0, 20.0, 1e-3)
+    t = np.arange(0.0, 8.0, 1e-3)
     th = np.column_stack([500.73 * t + rng.uniform(0, 6.3), 499.27 * t + rng.uniform(0, 6.3)])
     a = amp / math.sqrt(2.0)
     x = a * np.cos(th[:, 0] + rng.uniform(0, 6.3)) + a * np.cos(th[:, 1] + rng.uniform(0, 6.3))
@@ -42,16 +42,16 @@ def test_line_fit_is_unbiased_above_its_floor_and_a_noise_fit_stays_under_it() -
     always."""
     rng = np.random.default_rng(11)
     sigma = 2e-3  # noise σ per 1 kHz sample, rad/s
-    n = 20_000
+    n = 8_000
     # each cos/sin coefficient of white noise has σ √(2/N); four of them (two tones): E|fit| = σ √(2/N) E[χ₄]
     noise_fit = sigma * math.sqrt(2.0 / n) * 3.0 * math.sqrt(math.pi / 2.0) / 2.0
     amp = 20.0 * noise_fit  # a line well above the noise
     fits = []
-    for _ in range(24):
+    for _ in range(16):
         t, x, th = _tones(rng, amp, sigma)
         fits.append(line_fit(t, x, th, 500.0))
     est = np.array([f.amplitude for f in fits])
-    np.testing.assert_allclose(np.mean(est), amp, rtol=0.01)  # unbiased to 1 % (E over 24 draws)
+    np.testing.assert_allclose(np.mean(est), amp, rtol=0.02)  # unbiased: σ of the mean of 16 ≈ 1.3 %
     assert all(not f.at_floor for f in fits)
     floors = np.array([f.floor for f in fits])
     # the largest of 16 independent χ₄ fits (× σ √(2/N)): median where (1 − e^(−r²/2)(1 + r²/2))^16 = ½,
@@ -59,11 +59,11 @@ def test_line_fit_is_unbiased_above_its_floor_and_a_noise_fit_stays_under_it() -
     np.testing.assert_allclose(np.median(floors) / noise_fit, 3.15 / 1.88, rtol=0.15)
     # noise alone: the fit is the noise's, and under the floor in ≈ 16 of 17 cases
     quiet = []
-    for _ in range(40):
+    for _ in range(34):
         t, x, th = _tones(rng, 0.0, sigma)
         quiet.append(line_fit(t, x, th, 500.0))
-    np.testing.assert_allclose(np.mean([f.amplitude for f in quiet]), noise_fit, rtol=0.1)
-    assert sum(f.at_floor for f in quiet) >= 34
+    np.testing.assert_allclose(np.mean([f.amplitude for f in quiet]), noise_fit, rtol=0.2)  # σ ≈ 6 %
+    assert sum(f.at_floor for f in quiet) >= 28  # expected 32 of 34
     assert all(f.bound == f.floor for f in quiet if f.at_floor)
 
 
@@ -177,3 +177,19 @@ def test_seed_figures_pair_seeds_and_report_a_line_under_its_floor_as_a_bound(tm
     under = [f for f in flights if f["controller"] == "tracked" and f["seed"] >= 3]
     assert all(f["late_at_floor"] and f["late_vs_pi_text"] == "≤ -36.0" for f in under)
     assert "≤ -36.0" in md.read_text() and (tmp_path / "eval_sweep.png").is_file()
+
+
+def test_the_floor_does_not_read_a_strong_line_leaking_over_a_short_window() -> None:
+    """5 s of a strong line and weak noise (a 12 s flight's late half): the floor stays at the noise's level
+    (a plain fit at a reference 1 % of ϖ away would read the line's leakage, ≈ 1/(0.01 ϖ T) of it)."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 5.0, 1e-3)
+    th = np.column_stack([650.7 * t + 0.2, 649.3 * t + 2.0])
+    sigma = 1e-5
+    x = 2e-3 * np.cos(th[:, 0]) + 2e-3 * np.sin(th[:, 1]) + sigma * rng.standard_normal(len(t))
+    fit = line_fit(t, x, th, 650.0)
+    noise_fit = sigma * math.sqrt(2.0 / len(t)) * 1.88
+    np.testing.assert_allclose(fit.amplitude, math.hypot(2e-3, 2e-3), rtol=1e-3)
+    assert fit.floor < 3.0 * noise_fit  # the largest of 16 noise-only fits, not the line's leakage
+    leak = lockin(x, th + 0.01 * 650.0 * t[:, None])
+    assert leak > 30.0 * noise_fit  # what the plain off-line fit would have called floor

@@ -19,8 +19,10 @@ simulated time), not over take-off and landing:
 - effort: RMS roll torque command (N·m) and the mean |Δτ| rate Σ|Δτ_roll| / window (N·m/s); saturation share:
   fraction of controller steps with roll or pitch saturated.
 - floor (:func:`line_fit`): the largest of the same lock-in over the late half at 16 references beside the
-  line (θ_i ± δ ϖ t, δ = 1 … 4.5 % in 0.5 % steps): the body motion near ϖ that gyro noise drives (a tracked
-  band-pass passes gyro noise near ϖ into the body: its complementary sensitivity is 1 there). A fit of
+  line (θ_i ± δ ϖ t, δ = 1 … 4.5 % in 0.5 % steps), each fitted together with the line's own tones so that
+  the line's leakage over a short window is not read as floor: the body motion near ϖ that gyro noise
+  drives (a tracked band-pass passes gyro noise near ϖ into the body: its complementary sensitivity is 1
+  there). A fit of
   noise alone lands above all 16 in about 1 case of 17, so a line whose fit is under the floor is not told
   apart from noise and is reported as "≤ floor" (never as its fit value, never as 0).
 - stable: completed flight, |roll|, |pitch| < 30°, torque saturated in ≤ 5 % of the steps, and no growth of
@@ -144,14 +146,31 @@ class LineFit:
         return self.floor if self.at_floor else self.amplitude
 
 
+def _beside(x: np.ndarray, th: np.ndarray, shifted: np.ndarray) -> float:
+    """Peak amplitude of the tones at ``shifted`` in a fit that also holds the line's tones at ``th``: the
+    line itself is projected out, so over a short record its leakage does not read as floor."""
+    k = th.shape[1]
+    cols = [np.ones(len(x))]
+    for ph in (th, shifted):
+        for i in range(k):
+            cols += [np.cos(ph[:, i]), np.sin(ph[:, i])]
+    a = np.column_stack(cols)
+    coef = np.linalg.solve(a.T @ a, a.T @ x)  # normal equations: tones ≥ 1 % of ϖ apart are well conditioned
+    return float(np.sqrt(np.sum(coef[1 + 2 * k :] ** 2)))
+
+
 def line_fit(t_s: np.ndarray, x: np.ndarray, phases_rad: np.ndarray, omega_rad_s: float) -> LineFit:
     """:func:`lockin` of ``x`` at ``phases_rad`` (one column per tone, ``t_s`` in s) and its floor: the
     largest of the same fit at the references shifted by ``FLOOR_OFFSETS`` × ``omega_rad_s`` (phases ±
-    δ ϖ t), which carry the noise beside the line and none of it."""
-    th = np.asarray(phases_rad, float).reshape(len(x), -1)
+    δ ϖ t), each fitted together with the line's own tones (:func:`_beside`), so that the floor carries the
+    noise beside the line and none of the line."""
+    xx = np.asarray(x, float)
+    th = np.asarray(phases_rad, float).reshape(len(xx), -1)
+    if len(xx) < 4 * th.shape[1] + 2:
+        return LineFit(float("nan"), float("nan"))
     t = np.asarray(t_s, float)[:, None]
-    fits = [lockin(x, th + d * omega_rad_s * t) for d in FLOOR_OFFSETS]
-    return LineFit(lockin(x, th), float(np.max(fits)) if fits else float("nan"))
+    fits = [_beside(xx, th, th + d * omega_rad_s * t) for d in FLOOR_OFFSETS]
+    return LineFit(lockin(xx, th), float(np.max(fits)))
 
 
 def envelope(t_s: np.ndarray, x: np.ndarray, phases_rad: np.ndarray, block_s: float) -> Envelope:
