@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("asd_mav.commands.analyze", "analyse an MCAP session log"),
     "reproduce": ("asd_mav.commands.reproduce", "regenerate the papers' results"),
     "evaluate": ("asd_mav.commands.evaluate", "compare controllers over scenarios through the SITL"),
+    "sweep": ("asd_mav.commands.sweep", "Monte Carlo robustness sweep over a spec's uncertainty, on Dask"),
 }
 COMPANION = ("asd_mav.commands.fly", "run the companion controller against an autopilot")
 

@@ -1,0 +1,255 @@
+"""One flight in one process: the SITL's ``Simulation`` stepped by its own lockstep ``Runner`` and the real
+``Companion``, joined by an in-memory link that hands pymavlink message objects across (no sockets, no
+encoding).
+
+The runner keeps its lockstep ordering (frozen start, then: step until a HIGHRES_IMU goes out, wait for the
+setpoint stamped with it, act on everything received, step again). Where the UDP runner blocks on its
+socket, the in-memory link runs the companion on what the SITL sent until the companion's inbox is empty;
+the companion's answers are then waiting for the runner's drain. Wall time on both sides is a simulated
+wall clock (:class:`LoopClock`): it moves with the plant's simulated time and with every wait that found
+nothing to read, so the companion's link watchdogs and the SITL's frozen-start resends still run.
+
+Differences from the UDP flight, by construction: message fields are not rounded to the wire's float32,
+receipt latency is zero, and the companion's own wall-timed messages (heartbeat, command retries) land at
+deterministic simulated times. The flight is reproducible bit for bit from (configs, seed).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import orjson
+from mcap.writer import CompressionType
+
+from asd_mav.companion.app import Companion, CompanionResult
+from asd_mav.companion.setup import CompanionPlan
+from asd_mav.link.transport import COMPANION_COMPONENT, COMPANION_SYSTEM, Received
+from asd_mav.mav import mavlink
+from asd_mav.mcaplog.writer import SessionLog
+from sitl_plant.config import SitlConfig, config_to_dict
+from sitl_plant.link.runner import Pacing, Runner, RunnerOptions
+from sitl_plant.link.udp import Datagram, LinkCounters
+from sitl_plant.session import Simulation
+
+#: the wall clock's reading at simulated boot (ns since the UNIX epoch; any fixed value keeps runs equal)
+WALL_EPOCH_NS = 1_800_000_000_000_000_000
+#: the in-memory addresses of the two ends (what ``Received.address`` / ``Datagram.sender`` carry)
+SITL_ADDRESS = ("sitl", 1)
+COMPANION_ADDRESS = ("companion", 1)
+#: simulated wall s the SITL waits for a stamped setpoint before pacing on its own (the companion answers at
+#: once in process: a timeout means it stopped answering)
+LOCKSTEP_TIMEOUT_S = 1.0
+#: simulated s after the scenario's nominal end (take-off, settle, landing, disarm) at which a flight that
+#: has not finished is ended
+FLIGHT_MARGIN_S = 60.0
+
+
+class LoopClock:
+    """Simulated wall clock of an in-process flight: plant time plus the time spent waiting idle (ns)."""
+
+    def __init__(self, sim: Simulation) -> None:
+        self._plant = sim.plant
+        self._idle_ns = 0
+
+    def monotonic_ns(self) -> int:
+        return self._idle_ns + self._plant.t_ns
+
+    def wall_ns(self) -> int:
+        return WALL_EPOCH_NS + self._idle_ns + self._plant.t_ns
+
+    def wait(self, dt_ns: int) -> None:
+        self._idle_ns += max(0, dt_ns)
+
+
+def _stamp(msg: mavlink.MAVLink_message, system: int, component: int, seq: int) -> None:
+    """Give a message object the header that packing it would (source ids, sequence)."""
+    h = msg._header
+    msg._header = mavlink.MAVLink_header(h.msgId, 0, 0, 0, seq, system, component)
+
+
+class CompanionEnd:
+    """The companion's :class:`~asd_mav.link.transport.Transport`: message objects from a queue, never
+    blocking (the driver steps the plant instead of waiting)."""
+
+    description = "in-process link"
+    signed = False
+
+    def __init__(self, inbox: deque[Received], outbox: deque[mavlink.MAVLink_message]) -> None:
+        self._inbox = inbox
+        self._outbox = outbox
+        self._seq = 0
+
+    def receive(self, timeout_s: float) -> Received | None:
+        return self._inbox.popleft() if self._inbox else None
+
+    def send(self, msg: mavlink.MAVLink_message) -> bytes:
+        _stamp(msg, COMPANION_SYSTEM, COMPANION_COMPONENT, self._seq)
+        self._seq = (self._seq + 1) % 256
+        self._outbox.append(msg)
+        return b""
+
+    def set_peer(self, address: tuple[str, int] | None) -> None:
+        """One peer only."""
+
+    def close(self) -> None:
+        self._inbox.clear()
+
+
+class SitlEnd:
+    """The SITL runner's side (the part of ``UdpLink`` the runner uses). :meth:`wait` runs the companion."""
+
+    def __init__(self, clock: LoopClock, system_id: int, component_id: int) -> None:
+        self.to_companion: deque[Received] = deque()
+        self.to_sitl: deque[mavlink.MAVLink_message] = deque()
+        self.remote = COMPANION_ADDRESS
+        self.local_address = SITL_ADDRESS
+        self.counters = LinkCounters()
+        self.companion: Companion | None = None
+        self.runner: Runner | None = None
+        self._clock = clock
+        self._ids = (system_id, component_id)
+        self._seq = 0
+
+    def _out(self, msgs: tuple[mavlink.MAVLink_message, ...]) -> None:
+        for m in msgs:
+            _stamp(m, *self._ids, self._seq)
+            self._seq = (self._seq + 1) % 256
+        now = self._clock.monotonic_ns()
+        self.to_companion.append(Received(msgs, SITL_ADDRESS, now, WALL_EPOCH_NS + now))
+        self.counters.messages_out += len(msgs)
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        self._out((msg,))
+
+    def send_many(self, msgs: list[mavlink.MAVLink_message]) -> None:
+        """One instant's messages as one datagram, as the UDP link bundles them."""
+        self._out(tuple(msgs))
+
+    def receive(self) -> list[Datagram]:
+        out = [Datagram((m,), (), (), COMPANION_ADDRESS) for m in self.to_sitl]
+        self.counters.datagrams_in += len(out)
+        self.counters.messages_in += len(out)
+        self.to_sitl.clear()
+        return out
+
+    def wait(self, timeout_s: float) -> bool:
+        """Run the companion on everything sent to it; if it answered nothing, let ``timeout_s`` of
+        simulated wall time pass (its timers run) and ask it again."""
+        self._serve()
+        if not self.to_sitl and timeout_s > 0:
+            self._clock.wait(int(timeout_s * 1e9))
+            self._serve()
+        return bool(self.to_sitl)
+
+    def _serve(self) -> None:
+        comp = self.companion
+        assert comp is not None and self.runner is not None
+        while True:
+            if not comp.poll(0.0):
+                self.runner.stop()  # the flight has ended: nothing more to simulate
+                return
+            if not self.to_companion:
+                return
+
+    def close(self) -> None:
+        self.to_companion.clear()
+        self.to_sitl.clear()
+
+
+class FilteredLog(SessionLog):
+    """A session log that keeps only some topics (``/mavlink/*`` traffic off for a lean sweep flight)."""
+
+    def __init__(self, path: Path, *, metadata: Mapping[str, Any], clock: LoopClock, mavlink: bool) -> None:
+        if mavlink:  # a log to keep: the usual crash-safe, compressed file
+            super().__init__(path, metadata=metadata, clock=clock)
+        else:  # a log to measure and delete: no compression, and no flushing mid-flight
+            super().__init__(
+                path, metadata=metadata, clock=clock, flush_interval_ns=1 << 62, chunk_size_bytes=1 << 20,
+                compression=CompressionType.NONE,
+            )  # fmt: skip
+        self._mavlink = mavlink
+
+    def write(
+        self,
+        topic: str,
+        payload: Mapping[str, Any],
+        *,
+        log_time_ns: int | None = None,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        if not self._mavlink and topic.startswith("/mavlink/"):
+            return
+        # orjson writes NaN/Inf as null, as SessionLog does, about ten times faster than the json module
+        data = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
+        self.write_encoded(
+            topic, data, sample=payload, log_time_ns=log_time_ns, publish_time_ns=publish_time_ns
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class InProcessResult:
+    """An in-process flight's outcome, its two logs and the SITL's lockstep counters."""
+
+    companion: CompanionResult
+    companion_log: Path
+    sitl_log: Path
+    lockstep_timeouts: int
+    sim_time_s: float
+
+
+def fly_inprocess(
+    plan: CompanionPlan,
+    sitl: SitlConfig,
+    seed: int,
+    out_dir: Path,
+    *,
+    mavlink_logs: bool = False,
+    controller: Any = None,
+) -> InProcessResult:
+    """Fly ``plan`` against a SITL built from ``sitl`` (sensor noise from ``seed``) in this process; the
+    companion log and the SITL log (truth, stats, events; ``mavlink_logs``: every message too) go to
+    ``out_dir/companion.mcap`` and ``out_dir/sitl.mcap``. ``controller``: a built controller (default:
+    ``plan.build_controller()``)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    comp_path, sitl_path = out_dir / "companion.mcap", out_dir / "sitl.mcap"
+    sim = Simulation(sitl, seed)
+    clock = LoopClock(sim)
+    end = SitlEnd(clock, sitl.autopilot.system_id, sitl.autopilot.component_id)
+    transport = CompanionEnd(end.to_companion, end.to_sitl)
+    sc = plan.scenario
+    bound_s = sc.duration_s + FLIGHT_MARGIN_S
+    opts = RunnerOptions(
+        pacing=Pacing.LOCKSTEP,
+        lockstep_timeout_s=LOCKSTEP_TIMEOUT_S,
+        duration_s=bound_s,
+        truth_log_hz=sitl.sim.truth_log_hz,
+    )
+    sitl_meta = {
+        "component": "sitl_plant",
+        "config": config_to_dict(sitl),
+        "seed": seed,
+        "pacing": "inprocess",
+    }
+    comp_meta = {**plan.metadata(), "seed": seed, "sitl_log": str(sitl_path), "link": "inprocess"}
+    with (
+        FilteredLog(sitl_path, metadata=sitl_meta, clock=clock, mavlink=mavlink_logs) as slog,
+        FilteredLog(comp_path, metadata=comp_meta, clock=clock, mavlink=mavlink_logs) as clog,
+    ):
+        comp = Companion(
+            transport,
+            plan.config,
+            controller if controller is not None else plan.build_controller(),
+            plan.output,
+            sc,
+            log=clog,
+            clock=clock,
+        )
+        runner = Runner(sim, end, opts, slog, clock)  # type: ignore[arg-type]  # SitlEnd: UdpLink's interface
+        end.companion, end.runner = comp, runner
+        stats = runner.run()
+        result = comp.result()
+    return InProcessResult(result, comp_path, sitl_path, stats.lockstep_timeouts, sim.plant.t_us / 1e6)
