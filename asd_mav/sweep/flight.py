@@ -65,13 +65,25 @@ def plan_for(controller: str, scenario: str, duration_s: float | None) -> Compan
 
 
 def sitl_config_for(plan: CompanionPlan, values: dict[str, float], controller: str) -> SitlConfig:
-    """The scenario's SITL config with the sample applied (and a variant's own plant delay added)."""
+    """The scenario's SITL config with the sample applied (and a variant's own plant delay added), streaming
+    at the companion's rates."""
     af = plan.scenario.plant.airframe
     cfg = load_sitl_config((plan.scenario_path.parent / af).resolve()) if af else SitlConfig()
-    period = plan.config.loop_period_s
+    c = plan.config
     v = dict(values)
     v["actuator_delay_samples"] = v["actuator_delay_samples"] + PLANT_DELAY_SAMPLES.get(controller, 0)
-    return apply_sample(cfg, v, period)
+    cfg = apply_sample(cfg, v, c.loop_period_s)
+    # Streams at the companion's rates from boot: its SET_MESSAGE_INTERVAL then keeps each stream's phase,
+    # so the sample times (and the sensor-noise draws) do not depend on when the requests land — over UDP
+    # that is wall-clock timing.
+    streams = dataclasses.replace(
+        cfg.autopilot.streams,
+        highres_imu_hz=c.loop_rate_hz,
+        attitude_hz=c.loop_rate_hz,
+        local_position_ned_hz=c.position_rate_hz,
+        esc_telemetry_hz=c.rotor_rate_hz,
+    )
+    return dataclasses.replace(cfg, autopilot=dataclasses.replace(cfg.autopilot, streams=streams))
 
 
 def write_replay(task: FlightTask, out: Path) -> str:
@@ -187,7 +199,7 @@ def fly_task(task: FlightTask) -> dict[str, Any]:
                 task.scenario, task.controller, dur, r.companion.outcome.value, r.companion.phases,
                 r.companion_log, r.sitl_log, skip_s=SKIP_S, analyze_logs=False,
             )  # fmt: skip
-            text = r.companion.text
+            comp = r.companion
         else:
             from asd_mav.companion.sim import SimOptions, run_sim
 
@@ -208,10 +220,12 @@ def fly_task(task: FlightTask) -> dict[str, Any]:
                 task.scenario, task.controller, dur, res.companion.outcome.value, res.companion.phases,
                 res.companion_log, res.sitl_log, skip_s=SKIP_S, analyze_logs=False,
             )  # fmt: skip
-            text = res.companion.text
+            comp = res.companion
         if m.outcome != "completed":
-            m = dataclasses.replace(m, problem=(m.problem or "") + f" flight: {text}")
-        return row_of(task, m, time.monotonic() - start, str(keep) if keep is not None else "")
+            m = dataclasses.replace(m, problem=(m.problem or "") + f" flight: {comp.text}")
+        row = row_of(task, m, time.monotonic() - start, str(keep) if keep is not None else "")
+        row["sim_time_s"] = comp.sim_time_s
+        return row
     except Exception as exc:  # one failed flight must not end the sweep
         return failed_row(task, f"{type(exc).__name__}: {exc}", time.monotonic() - start)
     finally:
@@ -226,4 +240,4 @@ def failed_row(task: FlightTask, problem: str, wall_s: float) -> dict[str, Any]:
 
     case = case_for(task.scenario, (task.controller,), task.duration_s or 1.0)
     m = _failed(Job(case, task.controller, task.duration_s or math.nan), problem, wall_s)
-    return row_of(task, m, wall_s, "")
+    return row_of(task, m, wall_s, "") | {"sim_time_s": math.nan}

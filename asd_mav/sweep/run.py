@@ -95,8 +95,13 @@ def _client(opts: SweepOptions) -> Any:
             raise AsdMavError(f"--scheduler: cannot reach {opts.scheduler}: {exc}") from None
     if opts.workers < 1:
         raise AsdMavError(f"--workers: must be >= 1, got {opts.workers}")
+    # the scheduler's HTTP server on any free port (no dashboard): several sweeps may run on one machine
     cluster = LocalCluster(
-        n_workers=opts.workers, threads_per_worker=1, processes=True, dashboard_address=None
+        n_workers=opts.workers,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=":0",
+        scheduler_kwargs={"dashboard": False},
     )
     return Client(cluster)
 

@@ -1,0 +1,146 @@
+"""Sweep speed: one in-process flight against the same flight in UDP lockstep, and sweep throughput.
+
+    .venv/bin/python bench/sweep_speed.py [--controller tracked] [--duration-s 12] [--samples 3]
+        [--throughput N] [--profile]
+
+1. Flight speed: the default spec's samples 0..samples-1 flown by ``--controller`` on vib_w500 with a
+   ``--duration-s`` scenario (take-off, settle, landing: ≈ 4.5 s more simulated time), in process
+   (``--mode inprocess``) and over UDP lockstep (``--mode udp``: SITL subprocess + companion), one after
+   the other in this run. Simulated s per wall s and per CPU s (the SITL child's CPU included), and how far
+   apart the two flights' metrics are (line at ϖ in dB, RMS tilt in %).
+2. ``--profile``: where an in-process flight's CPU goes, by part (cProfile, own time).
+3. ``--throughput N``: N in-process flights of the default spec through ``run_sweep`` on a LocalCluster of
+   1 and of 2 workers: flights per hour (wall, cluster start-up included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import math
+import pstats
+import resource
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from asd_mav.sweep.flight import FlightTask, Mode, flight_key, fly_task, plan_for, sitl_config_for
+from asd_mav.sweep.inprocess import fly_inprocess
+from asd_mav.sweep.run import SweepOptions, run_sweep
+from asd_mav.sweep.sample import draw_sample
+from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
+
+PARTS = (
+    ("sitl_plant/dynamics", "SITL physics"),
+    ("sitl_plant/autopilot", "SITL autopilot"),
+    ("sitl_plant/sensors", "SITL sensors"),
+    ("sitl_plant/", "SITL session + runner"),
+    ("asd_mav/control", "controller"),
+    ("asd_mav/design", "controller"),
+    ("asd_mav/companion", "companion app + hold"),
+    ("asd_mav/link", "companion link session + decoding"),
+    ("asd_mav/mcaplog", "logging (MCAP)"),
+    ("/mcap/", "logging (MCAP)"),
+    ("asd_mav/sweep", "in-process link"),
+    ("pymavlink", "pymavlink message objects"),
+)
+
+
+def cpu_s() -> float:
+    self_ = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return self_.ru_utime + self_.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def flight_speed(controller: str, duration_s: float, samples: int) -> None:
+    spec = load_spec(DEFAULT_SPEC)
+    rows: dict[Mode, list[dict[str, object]]] = {Mode.INPROCESS: [], Mode.UDP: []}
+    speed: dict[Mode, list[tuple[float, float]]] = {Mode.INPROCESS: [], Mode.UDP: []}
+    for i in range(samples):
+        s = draw_sample(spec, i)
+        for mode in (Mode.INPROCESS, Mode.UDP):
+            key = flight_key("vib_w500", controller, i)
+            task = FlightTask(key, controller, "vib_w500", duration_s, i, s.seed, s.values, mode)
+            w0, c0 = time.perf_counter(), cpu_s()
+            row = fly_task(task)
+            wall, cpu = time.perf_counter() - w0, cpu_s() - c0
+            sim = float(row["sim_time_s"])
+            rows[mode].append(row)
+            speed[mode].append((sim / wall, sim / cpu))
+            print(f"  sample {i} {mode.value:9s} {row['outcome']:9s} {sim:5.1f} s simulated: "
+                  f"{sim / wall:6.1f}x wall, {sim / cpu:6.1f}x CPU")  # fmt: skip
+    for mode, sp in speed.items():
+        w = [a for a, _ in sp]
+        c = [b for _, b in sp]
+        print(f"{mode.value:9s}: median {statistics.median(w):.1f}x wall ({min(w):.1f}–{max(w):.1f}), "
+              f"{statistics.median(c):.1f}x CPU ({min(c):.1f}–{max(c):.1f})")  # fmt: skip
+    ratio = [a[0] / b[0] for a, b in zip(speed[Mode.INPROCESS], speed[Mode.UDP], strict=True)]
+    print(f"in process / UDP lockstep (wall): median {statistics.median(ratio):.1f}x")
+    for a, b in zip(rows[Mode.INPROCESS], rows[Mode.UDP], strict=True):
+        la, lb = float(a["vib_late_rad_s"]), float(b["vib_late_rad_s"])  # type: ignore[arg-type]
+        ta, tb = float(a["rms_tilt_error_deg"]), float(b["rms_tilt_error_deg"])  # type: ignore[arg-type]
+        print(f"  {a['key']}: line {20 * math.log10(la / lb):+.2e} dB, RMS tilt {100 * (ta / tb - 1):+.2e} % "
+              "(in process vs UDP)")  # fmt: skip
+
+
+def profile(controller: str, duration_s: float) -> None:
+    spec = load_spec(DEFAULT_SPEC)
+    s = draw_sample(spec, 0)
+    plan = plan_for(controller, "vib_w500", duration_s)
+    cfg = sitl_config_for(plan, s.as_dict(), controller)
+    tmp = Path(tempfile.mkdtemp())
+    try:
+        fly_inprocess(plan, cfg, s.seed, tmp / "warm")
+        pr = cProfile.Profile()
+        pr.enable()
+        fly_inprocess(plan, cfg, s.seed, tmp / "run")
+        pr.disable()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    by: dict[str, float] = {}
+    total = 0.0
+    for (fn, _line, _name), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(pr).stats.items():  # type: ignore[attr-defined]
+        total += tt
+        part = next((label for key, label in PARTS if key in fn), "other (builtins, numpy, stdlib)")
+        by[part] = by.get(part, 0.0) + tt
+    print(f"in-process {controller} flight, own CPU time by part (cProfile; {total:.2f} s profiled):")
+    for part, t in sorted(by.items(), key=lambda kv: -kv[1]):
+        print(f"  {part:36s} {100 * t / total:5.1f} %")
+
+
+def throughput(n: int) -> None:
+    spec = load_spec(DEFAULT_SPEC)
+    per = len(spec.controllers) * len(spec.scenarios)
+    samples = max(1, math.ceil(n / per))
+    for workers in (1, 2):
+        out = Path(tempfile.mkdtemp())
+        try:
+            run = run_sweep(spec, SweepOptions(out_dir=out, samples=samples, workers=workers, progress=False))
+        finally:
+            shutil.rmtree(out, ignore_errors=True)
+        print(f"{workers} worker(s): {run.flown} flights ({run.failed} not completed) in {run.wall_s:.0f} s: "
+              f"{run.flights_per_hour:.0f} flights/h")  # fmt: skip
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--controller", default="tracked")
+    p.add_argument("--duration-s", type=float, default=12.0)
+    p.add_argument("--samples", type=int, default=3)
+    p.add_argument("--throughput", type=int, default=0, metavar="N")
+    p.add_argument("--profile", action="store_true")
+    a = p.parse_args()
+    print(f"load average {Path('/proc/loadavg').read_text().split()[0]}")
+    if a.samples:
+        flight_speed(a.controller, a.duration_s, a.samples)
+    if a.profile:
+        profile(a.controller, a.duration_s)
+    if a.throughput:
+        throughput(a.throughput)
+    print(f"load average {Path('/proc/loadavg').read_text().split()[0]}")
+
+
+if __name__ == "__main__":
+    main()
