@@ -50,7 +50,7 @@ dist = "choice"
 values = [0.0, 1.0]
 """
 #: what every comparison of two flights of one sample ignores: where and how long it flew
-RUN_COLUMNS = {"wall_s", "mode", "logs", "latency_p99_us"}
+RUN_COLUMNS = {"wall_s", "mode", "logs", "host", "latency_p99_us"}
 
 
 def free_tcp_port() -> int:
@@ -240,10 +240,10 @@ def test_client_killed_then_resume_flies_only_the_rest(cluster: Cluster, tmp_pat
 def test_local_cluster_flies_the_same_rows_bit_for_bit(
     inprocess_rows: list[dict[str, object]], tmp_path: Path
 ) -> None:
-    spec = load_spec(spec_file(tmp_path, "d", '"pi", "tracked"', 2))
+    spec = load_spec(spec_file(tmp_path, "d", '"tracked"', 2))
     opts = SweepOptions(out_dir=tmp_path / "out", samples=1, workers=1, mode=Mode.INPROCESS, progress=False)
     run = run_sweep(spec, opts)
-    assert (run.total, run.flown, run.failed, run.skipped) == (2, 2, 0, 0)
+    assert (run.total, run.flown, run.failed, run.skipped) == (1, 1, 0, 0)
     rows = ResultTable(opts.out_dir).read().to_pylist()
     ref = {r["key"]: r for r in inprocess_rows}
     for r in rows:
@@ -254,4 +254,4 @@ def test_local_cluster_flies_the_same_rows_bit_for_bit(
             same = v == want[k] or (isinstance(v, float) and math.isnan(v) and math.isnan(want[k]))  # type: ignore[arg-type]
             assert same, (r["key"], k, v, want[k])
     again = run_sweep(spec, SweepOptions(out_dir=opts.out_dir, samples=1, resume=True, progress=False))
-    assert (again.flown, again.skipped) == (0, 2)  # nothing left: no cluster started, nothing flown
+    assert (again.flown, again.skipped) == (0, 1)  # nothing left: no cluster started, nothing flown

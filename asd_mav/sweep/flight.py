@@ -9,6 +9,7 @@ import json
 import math
 import re
 import shutil
+import socket
 import tempfile
 import time
 from dataclasses import dataclass
@@ -173,6 +174,7 @@ def row_of(task: FlightTask, m: RunMetrics, wall_s: float, logs: str) -> dict[st
     row["window_start_s"], row["window_end_s"] = (float(x) for x in m.window_s)
     row["stable"] = bool(m.stable)
     row["wall_s"] = wall_s
+    row["host"] = socket.gethostname()  # where the flight ran (and where its kept logs are)
     row["logs"] = logs
     return row
 
