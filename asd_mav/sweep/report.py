@@ -165,11 +165,7 @@ def plots(summaries: Sequence[ControllerSummary], out: Path) -> list[Path]:
     ax.set_ylabel("fraction of flights ≤ x")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    p = out / "attenuation_cdf.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save(fig, out / "attenuation_cdf.png"))
     with_sens = [s for s in summaries if s.sensitivity]
     if with_sens:
         names = [n for n, _ in with_sens[0].sensitivity]
@@ -184,12 +180,17 @@ def plots(summaries: Sequence[ControllerSummary], out: Path) -> list[Path]:
         ax.axvline(0, color="k", lw=0.6)
         ax.set_xlabel("partial rank correlation with the attenuation")
         ax.legend(fontsize=8)
-        fig.tight_layout()
-        p = out / "sensitivity.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(fig, out / "sensitivity.png"))
     return paths
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def write_summary(
