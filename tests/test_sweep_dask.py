@@ -192,18 +192,27 @@ def test_udp_lockstep_through_the_scheduler_is_the_same_flight(
     assert res.returncode == 0, res.stderr.decode()
     rows = {r["key"]: r for r in ResultTable(out).read().to_pylist()}
     assert sorted(rows) == [f"vib_w500/tracked/{i}" for i in range(2)]
-    # the same samples in process and over UDP lockstep: the same flight (the wire's float32 rounding is the
-    # only difference; measured ≈ 1e-5 dB and 1e-5 % apart, loaded or quiet: far inside 0.5 dB and 2 %)
+    # The same samples in process and over UDP lockstep. When the UDP flight's phases fall on the same samples
+    # it is the same flight: the wire's float32 rounding is the only difference (≈ 1e-5 dB, 1e-5 %). On a
+    # loaded machine the UDP SITL can read the companion's arming command one sample later (it was sent just
+    # after a setpoint, and lockstep reads it at this gate or the next): the whole flight is then 2 ms late,
+    # and a 1 s window's line can move by a few dB (measured −1.5 and +3.6 dB; the tilt by < 1 %).
     inproc = {r["key"]: r for r in inprocess_rows}
+    period_s = 0.002
     for key, u in rows.items():
         i = inproc[key]
         assert u["outcome"] == i["outcome"] == "completed" and u["mode"] == "udp"
         assert u["lockstep_timeouts"] == 0.0
-        line_db = 20 * math.log10(float(u["vib_late_rad_s"]) / float(i["vib_late_rad_s"]))  # type: ignore[arg-type]
-        assert abs(line_db) < 0.05, key
+        shift_s = float(u["window_start_s"]) - float(i["window_start_s"])  # type: ignore[arg-type]
+        assert shift_s in (pytest.approx(0.0, abs=1e-9), pytest.approx(period_s, abs=1e-9)), key
         tilt_u, tilt_i = float(u["rms_tilt_error_deg"]), float(i["rms_tilt_error_deg"])  # type: ignore[arg-type]
-        assert tilt_u == pytest.approx(tilt_i, rel=0.005), key
-        assert u["sim_time_s"] == pytest.approx(i["sim_time_s"], abs=0.011), key  # the same phases
+        if abs(shift_s) < 1e-9:
+            line_db = 20 * math.log10(float(u["vib_late_rad_s"]) / float(i["vib_late_rad_s"]))  # type: ignore[arg-type]
+            assert abs(line_db) < 0.05, key
+            assert tilt_u == pytest.approx(tilt_i, rel=0.005), key
+            assert u["sim_time_s"] == pytest.approx(i["sim_time_s"], abs=1e-9), key
+        else:
+            assert tilt_u == pytest.approx(tilt_i, rel=0.02), key
 
 
 @pytest.mark.timeout(300)
