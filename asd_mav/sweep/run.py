@@ -116,8 +116,8 @@ def run_sweep(
     from dask.distributed import as_completed
     from tqdm import tqdm
 
+    tasks = tasks_for(spec, opts)  # (bad options fail before anything is written)
     table = ResultTable(opts.out_dir)
-    tasks = tasks_for(spec, opts)
     done = table.keys()
     if done and not opts.resume:
         raise AsdMavError(
