@@ -1,0 +1,41 @@
+"""The in-process flight: the real companion against the SITL's own runner over an in-memory link."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+from asd_mav.mcaplog.reader import load_topics
+from asd_mav.sweep.flight import FlightTask, Mode, fly_task
+from asd_mav.sweep.sample import draw_sample
+from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
+
+#: what differs between two flights of one sample: where, how long, and where the logs went
+RUN_COLUMNS = {"wall_s", "logs", "host"}
+
+
+def test_a_flight_is_reproduced_and_keeps_its_logs_when_asked(tmp_path: Path) -> None:
+    s = draw_sample(load_spec(DEFAULT_SPEC), 4)
+    task = FlightTask("vib_w500/tracked/4", "tracked", "vib_w500", 3.0, 4, s.seed, s.values, Mode.INPROCESS)
+    lean = fly_task(task)
+    kept = fly_task(dataclasses.replace(task, keep_logs=True, log_dir=str(tmp_path)))
+    assert lean["outcome"] == "completed" and lean["stable"], lean["problem"]
+    assert lean["lockstep_timeouts"] == 0.0
+    assert 7.0 < lean["sim_time_s"] < 8.0  # 3 s scenario + take-off, settle, landing, disarm
+    for k, v in lean.items():  # the same flight, bit for bit, whether or not its logs are kept
+        if k not in RUN_COLUMNS:
+            assert v == kept[k] or (isinstance(v, float) and math.isnan(v) and math.isnan(kept[k])), k
+    assert lean["logs"] == ""
+    logs = Path(kept["logs"])
+    assert logs == tmp_path / "vib_w500" / "tracked" / "4"
+    comp = load_topics(logs / "companion.mcap", {"/mavlink/out/SET_ACTUATOR_CONTROL_TARGET": ["time_usec"]})
+    steps = comp.topic("/mavlink/out/SET_ACTUATOR_CONTROL_TARGET")["time_usec"]
+    # one setpoint per 500 Hz sample from boot (the SITL streams at the companion's rate), none twice after
+    # the frozen start (where the SITL may resend its t = 0 sample)
+    moving = steps[steps > 0].tolist()
+    assert len(moving) == len(set(moving))
+    assert abs(len(steps) - 500 * lean["sim_time_s"]) < 0.02 * 500 * lean["sim_time_s"]
+    truth = load_topics(logs / "sitl.mcap", {"/sitl/truth": ["rate_rad_s"]}).topic("/sitl/truth")
+    assert abs(len(truth["rate_rad_s"]) - 1000 * lean["sim_time_s"]) < 5  # truth at 1 kHz
+    assert (logs / "sample.toml").is_file()
