@@ -69,7 +69,7 @@ def test_cut_in_the_middle_of_chunks_yields_every_message_before_the_cut(closed_
         raw = closed_file[:cut]
         data = load_topics(io.BytesIO(raw))
         assert not data.complete
-        assert data.problem is not None and "chunk" in data.problem and "<stream>" in data.problem
+        assert data.problem is not None and "cut inside a record" in data.problem and "<stream>" in data.problem
         ks = data.topics["/controller"]["k"].tolist()
         ref = [m["k"] for cid, m in _mcap_lib_prefix(raw) if "k" in m]
         assert ks == ref  # the same messages the mcap library reads before it fails
@@ -104,7 +104,7 @@ def test_writer_never_closed_loses_less_than_a_second(tmp_path: Path) -> None:
         _write(log, clock, 3300)  # 3.3 s of messages at 1 kHz
         raw = path.read_bytes()  # what another process (or the disk after a kill) sees now
         data = load_topics(io.BytesIO(raw))
-        assert not data.complete and data.problem is not None and "without a footer" in data.problem
+        assert not data.complete and data.problem is not None and "no intact footer" in data.problem
         ks = data.topics["/controller"]["k"].tolist()
         assert ks == list(range(len(ks)))
         lost = 3300 - len(ks)
@@ -146,7 +146,9 @@ def test_not_an_mcap_file_is_a_clear_error(tmp_path: Path, content: bytes) -> No
         load_topics(path)
 
 
-def test_corrupt_chunk_stops_there_and_keeps_what_came_before(closed_file: bytes, tmp_path: Path) -> None:
+def test_a_corrupt_chunk_is_skipped_with_its_time_span_and_every_later_chunk_read(
+    closed_file: bytes, tmp_path: Path
+) -> None:
     summary = make_reader(io.BytesIO(closed_file)).get_summary()
     assert summary is not None
     chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
@@ -157,6 +159,21 @@ def test_corrupt_chunk_stops_there_and_keeps_what_came_before(closed_file: bytes
     path = tmp_path / "corrupt.mcap"
     path.write_bytes(bytes(raw))
     data = load_topics(path, validate_crcs=True)
-    assert data.problem is not None and "corrupt chunk" in data.problem and "corrupt.mcap" in data.problem
+    assert data.problem is not None and "damaged chunk" in data.problem and "corrupt.mcap" in data.problem
+    assert not data.complete and len(data.damage) == 1
+    d = data.damage[0]
+    assert (d.byte_start, d.byte_end) == (bad.chunk_start_offset, bad.chunk_start_offset + bad.chunk_length)
+    assert (d.t_start_ns, d.t_end_ns) == (bad.message_start_time, bad.message_end_time)  # from the summary
     ks = data.topics["/controller"]["k"].tolist()
-    assert ks == list(range(len(ks))) and 0 < len(ks) < 3000
+    t = data.topics["/controller"]["t_log_ns"]
+    inside = (t >= bad.message_start_time) & (t <= bad.message_end_time)
+    assert not inside.any()  # nothing of the bad chunk
+    expect = [k for k, tt in zip(range(3000), full_times(closed_file), strict=True)
+              if not bad.message_start_time <= tt <= bad.message_end_time]
+    assert ks == expect  # everything else, before and after it
+
+
+def full_times(raw: bytes) -> list[int]:
+    """Log times of /controller in the intact file (the mcap library's reader)."""
+    return [m.log_time for _, ch, m in make_reader(io.BytesIO(raw)).iter_messages(log_time_order=False)
+            if ch.topic == "/controller"]

@@ -67,7 +67,8 @@ def test_every_plot_path_names_a_logged_field(schemas: dict[str, dict[str, Any]]
             if m["index"] is not None:
                 assert prop["type"] == "array" and prop["items"]["type"] in ("number", "integer"), p["value"]
             else:
-                assert prop["type"] in ("number", "integer"), p["value"]
+                types = prop["type"] if isinstance(prop["type"], list) else [prop["type"]]
+                assert {"number", "integer"} & set(types), p["value"]
             assert p["timestampMethod"] == "receiveTime" and p["enabled"] is True
             n += 1
     assert n >= 30

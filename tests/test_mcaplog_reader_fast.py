@@ -19,7 +19,9 @@ import zstandard
 from mcap.reader import make_reader
 
 from asd_mav.mcaplog import SessionLog
+from asd_mav.mcaplog import columns
 from asd_mav.mcaplog import reader as rd
+from asd_mav.mcaplog.parallel import parallel_plan
 from asd_mav.mcaplog.reader import decode_json_batch, load_topics
 from asd_mav.timebase import ManualClock
 
@@ -65,8 +67,9 @@ def test_batched_gathering_equals_json_loads_of_every_message(
             assert cols[key].tolist() == [m[2][key] for m in msgs], (topic, key)
     ctrl = data.topics["/controller"]
     assert ctrl["u"].dtype == np.float64 and ctrl["u"].shape == (N, 3)
-    assert ctrl["k"].dtype == np.int64 and ctrl["ok"].dtype == np.bool_ and ctrl["lat"].dtype == np.float64
-    assert data.topics["/other"]["v"].dtype == np.int64
+    # fields no schema declares are numbers (an int now, a float later still fits): float64 columns
+    assert ctrl["k"].dtype == np.float64 and ctrl["ok"].dtype == np.bool_ and ctrl["lat"].dtype == np.float64
+    assert data.topics["/other"]["v"].dtype == np.float64
     assert data.channels["/controller"].message_count == N
 
 
@@ -100,7 +103,7 @@ def test_column_types_follow_the_schema_and_the_old_rules() -> None:
     assert cols["r"].dtype == object and cols["r"].tolist() == [[1.0], [1.0, 2.0]]  # ragged: objects
     assert cols["o"].tolist() == [{"q": 1}, 5]
     for key in ("i", "b", "n", "s", "o"):
-        ref = rd._column([m[key] for m in json.loads(b"[" + buf + b"]")])
+        ref = columns._column([m[key] for m in json.loads(b"[" + buf + b"]")])
         np.testing.assert_array_equal(cols[key], ref)
     assert "zz" not in decode_json_batch(buf, 2, ["zz", "f"], _schema(props))  # not in the schema
 
@@ -121,7 +124,7 @@ def _message_index_entries(raw: bytes, offset: int) -> tuple[int, int]:
     return pos, struct.unpack_from("<Q", raw, pos)[0]
 
 
-def test_a_corrupt_index_inside_a_gathered_batch_stops_there_like_a_lone_chunk(tmp_path: Path) -> None:
+def test_a_corrupt_index_inside_a_gathered_batch_costs_nothing(tmp_path: Path) -> None:
     path = tmp_path / "full.mcap"
     _write(path)
     raw = path.read_bytes()
@@ -141,14 +144,13 @@ def test_a_corrupt_index_inside_a_gathered_batch_stops_there_like_a_lone_chunk(t
     struct.pack_into("<Q", cut, pos, value + 1)
     bad_path = tmp_path / "bad.mcap"
     bad_path.write_bytes(bytes(cut))
-    before = sum(1 for t, lt in _iter_topics(raw) if t == "/controller" and lt < bad.message_start_time)
     data = load_topics(bad_path, workers=1)
-    assert data.problem is not None and "message index" in data.problem and not data.complete
+    # the chunk passes its CRC: it is walked record by record instead of through its index, and every
+    # message of it and of all later chunks is read
+    assert data.problem is None and data.complete
     ks = data.topics["/controller"]["k"].tolist()
-    # the corrupt chunk itself is walked record by record (its records are intact), then reading stops
-    in_bad = bad.message_end_time - bad.message_start_time
-    assert ks == list(range(len(ks))) and before < len(ks) <= before + in_bad // 1_000_000 + 1
-    assert data.channels["/controller"].message_count == len(ks)
+    assert ks == list(range(N))
+    assert data.channels["/controller"].message_count == N
     assert len(data.topics["/other"]["x"]) == data.channels["/other"].message_count
 
 
@@ -182,8 +184,8 @@ def test_parallel_spans_of_chunks_equal_one_sequential_read(tmp_path: Path, work
     path = tmp_path / "p.mcap"
     _write(path, n=3000, chunk=2048)
     topics = {"/controller": ["k", "u", "ok", "m"], "/other": None}
-    plan = rd._parallel_plan(path, workers)
-    assert plan is not None and len(plan.spans) == workers and plan.spans[0][0] == 0
+    plan = parallel_plan(path, workers)
+    assert plan is not None and len(plan.spans) == workers and plan.spans[0][0] == len(rd.MAGIC)
     seq = load_topics(path, topics, workers=1)
     par = load_topics(path, topics, workers=workers)
     _same(seq, par)
@@ -202,5 +204,5 @@ def test_parallel_read_of_a_corrupt_file_falls_back_to_the_sequential_result(tmp
     path.write_bytes(bytes(raw))
     seq = load_topics(path, workers=1)
     par = load_topics(path, workers=3)
-    assert seq.problem is not None and "corrupt chunk" in seq.problem
+    assert seq.problem is not None and "damaged chunk" in seq.problem
     _same(seq, par)

@@ -140,7 +140,9 @@ def test_mcap_library_reads_everything_with_crc_validation(written: tuple[bytes,
     for schema, channel, message in reader.iter_messages():
         assert channel.message_encoding == "json"
         assert schema is not None and schema.encoding == "jsonschema"
-        got.setdefault(channel.topic, []).append(_strict_json(message.data))
+        decoded = _strict_json(message.data)
+        assert isinstance(decoded.pop("_wall_ns"), int)  # the wall clock travels as a field
+        got.setdefault(channel.topic, []).append(decoded)
     assert got == sent
     summary = reader.get_summary()
     assert summary is not None and summary.statistics is not None
@@ -186,7 +188,9 @@ def test_columnar_reader_round_trips_every_channel(
     assert ctrl["u"].shape == (N, 3) and ctrl["u"].dtype == np.float64
     assert ctrl["saturated"].dtype == np.bool_ and ctrl["t_ns"].dtype == np.int64
     np.testing.assert_array_equal(ctrl["t_pub_ns"], np.arange(N) * 2_000_000)
-    np.testing.assert_array_equal(ctrl["t_log_ns"], WALL0 + (np.arange(N) + 1) * 2_000_000)
+    # log time: the vehicle clock (here, with none attached, the latest publish time given); wall as a field
+    assert (np.diff(ctrl["t_log_ns"]) >= 0).all() and (ctrl["t_log_ns"] >= ctrl["t_pub_ns"]).all()
+    np.testing.assert_array_equal(ctrl["_wall_ns"], WALL0 + (np.arange(N) + 1) * 2_000_000)
     att = data.topics["/mavlink/in/ATTITUDE"]
     np.testing.assert_array_equal(att["t_pub_ns"], att["time_boot_ms"] * 1_000_000)  # the message's own time
     imu = data.topics["/mavlink/in/HIGHRES_IMU"]
@@ -216,9 +220,10 @@ def test_schemas_are_foxglove_jsonschema_objects(written: tuple[bytes, Any]) -> 
         assert schema["type"] == "object", topic
         assert schema.get("properties"), topic
     ctrl = by_topic["/controller"]["properties"]
-    assert ctrl["u"] == {"type": "array", "items": {"type": "number"}}
-    assert ctrl["saturated"] == {"type": "array", "items": {"type": "boolean"}}
-    assert ctrl["latency_us"] == {"type": "number"} and ctrl["t_ns"] == {"type": "integer"}
+    # declared, not inferred: nullable numbers (NaN is logged as null), fixed lengths
+    assert ctrl["u"] == {"type": "array", "items": {"type": ["number", "null"]}, "minItems": 3, "maxItems": 3}
+    assert ctrl["saturated"]["items"] == {"type": "boolean"}
+    assert ctrl["latency_us"] == {"type": ["number", "null"]} and ctrl["t_ns"] == {"type": "integer"}
     assert by_topic["/events"]["properties"]["fields"]["type"] == "object"
     assert by_topic["/mavlink/in/STATUSTEXT"]["properties"]["text"] == {"type": "string"}
 
@@ -230,7 +235,7 @@ def test_non_finite_values_are_logged_as_null(tmp_path: Path) -> None:
         log.event("warning", "odd value", value=math.nan, where=Path("/x"))
     with open(path, "rb") as f:
         msgs = [_strict_json(m.data) for _, _, m in make_reader(f).iter_messages()]
-    assert msgs[0] == {"u": [None, 1.0, None], "latency_us": None}
+    assert {k: v for k, v in msgs[0].items() if k != "_wall_ns"} == {"u": [None, 1.0, None], "latency_us": None}
     assert msgs[1]["fields"] == {"value": None, "where": "/x"}
     cols = load_topics(path).topics["/controller"]
     assert np.isnan(cols["u"][0, 0]) and cols["u"][0, 1] == 1.0 and np.isnan(cols["latency_us"][0])

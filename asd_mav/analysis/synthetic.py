@@ -111,7 +111,7 @@ def write_synthetic_session(
                     esc = mavlink.MAVLink_esc_telemetry_1_to_4_message(
                         [20] * 4, [1600] * 4, [300] * 4, [0] * 4, [rpm] * 4, [0] * 4
                     )
-                    log_mavlink(log, "in", esc, log_time_ns=None)
+                    log_mavlink(log, "in", esc)
                 err = [float(v) for v in meas[k] - ref[k]]
                 uk = [float(v) for v in u[k]]
                 torque = [max(-1.0, min(1.0, v)) for v in uk]

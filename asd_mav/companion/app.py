@@ -42,6 +42,8 @@ from asd_mav.link.fastpath import peek_highres_imu
 from asd_mav.link.sensors import check_imu, decode_attitude, decode_imu, decode_position, decode_rotors
 from asd_mav.link.transport import RawDatagram, UdpTransport
 from asd_mav.mav import mavlink
+from asd_mav.mcaplog.mavlink import set_verdict
+from asd_mav.mcaplog.topics import ACCEPTED
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
 
@@ -96,6 +98,15 @@ class CompanionResult:
     @property
     def exit_code(self) -> int:
         return 0 if self.outcome in (Outcome.COMPLETED, Outcome.STOPPED) else 1
+
+
+def _unstepped(t_us: int, last_us: int | None, candidate_us: int | None) -> str:
+    """The verdict of a valid IMU sample answered without a controller step (see ``_judge_time``)."""
+    if candidate_us == t_us:
+        return "unconfirmed_jump"
+    if last_us is not None and t_us == last_us:
+        return "repeated"
+    return "old_time"
 
 
 def wrap_pi(a: float) -> float:
@@ -247,6 +258,7 @@ class Companion:
         self.steps = 0
         self._lat = LatencyHistogram(self._period_ns)  # bounded: a long flight does not grow memory
         self._records: list[tuple[int, dict[str, Any]]] = []
+        self._imu_verdict = ACCEPTED  # what the last HIGHRES_IMU answered was judged (logged with it)
 
     # ------------------------------------------------------------------ public
 
@@ -285,6 +297,7 @@ class Companion:
             for msg in self.link.handle(rx):
                 if answered is not None and msg.get_type() == "HIGHRES_IMU" and msg.time_usec == answered:
                     answered = None  # this is the sample the fast path already answered
+                    set_verdict(msg, self._imu_verdict)
                     continue
                 self._dispatch(msg, rx.recv_mono_ns)
         self.link.tick()
@@ -329,21 +342,25 @@ class Companion:
         t = msg.get_type()
         if t == "HIGHRES_IMU":
             self._on_imu(msg, recv_mono_ns)
+            set_verdict(msg, self._imu_verdict)
         elif t == "ATTITUDE":
             att = decode_attitude(msg)
             if isinstance(att, Reject):
+                set_verdict(msg, att.value)
                 self._reject(t, att)
             else:
                 self._att = att
         elif t == "LOCAL_POSITION_NED":
             pos = decode_position(msg)
             if isinstance(pos, Reject):
+                set_verdict(msg, pos.value)
                 self._reject(t, pos)
             else:
                 self._pos = pos
         elif t == "ESC_TELEMETRY_1_TO_4":
             rot = decode_rotors(msg)
             if isinstance(rot, Reject):
+                set_verdict(msg, rot.value)
                 self._reject(t, rot)
             elif isinstance(rot, RotorMeasurement):
                 self._rotor = rot.mean_rotor_speed_rad_s
@@ -368,14 +385,19 @@ class Companion:
 
     def _answer_imu(self, t_us: int, imu: ImuSample | Reject, recv_mono_ns: int) -> None:
         if self._outcome is not None:  # the flight has ended: no more commands
+            self._imu_verdict = "after_end"
             return
         pending: _Pending | None = None
+        self._imu_verdict = ACCEPTED
         if isinstance(imu, Reject):
+            self._imu_verdict = imu.value
             self._reject("HIGHRES_IMU", imu)
             sp = self._repeat(t_us)
         else:
+            last_us = self._last_imu_us
             verdict = self._judge_time(t_us)
             if verdict is None:
+                self._imu_verdict = _unstepped(t_us, last_us, self._jump_candidate_us)
                 if self._outcome is not None:  # the vehicle's clock went back: stopped commanding
                     return
                 sp = self._repeat(t_us)  # a resent or old sample, or an unconfirmed jump: answer, don't step
@@ -455,6 +477,8 @@ class Companion:
             "time_outlier",
             f"HIGHRES_IMU stamped {bad_us / 1e6:.6f} s ignored: the stream went on at {t_us / 1e6:.6f} s",
             t_us,
+            msg="HIGHRES_IMU",
+            time_usec=bad_us,  # (logged as accepted when it arrived: the analysis drops it by this stamp)
         )
 
     def _clock_went_back(self, last_us: int, t_us: int) -> None:
@@ -712,6 +736,14 @@ class Companion:
             self._outcome = outcome
             self._done_text = text
             self._event("outcome", f"{outcome.value}: {text}", self._last_imu_us or 0)
+            if self._log is not None:
+                self._log.record_outcome(
+                    outcome.value,
+                    text,
+                    exit_code=self.result().exit_code,
+                    phase=self.phase.value,
+                    sim_time_s=self.link.sim_time_us / 1e6,
+                )
 
     def _enter(self, phase: Phase, t_us: int) -> None:
         self.phase = phase
@@ -733,9 +765,9 @@ class Companion:
         if n <= 5 or n % 100 == 0:
             self._event("rejected_input", f"{msg_type} rejected ({why}), {n} so far", self._last_imu_us or 0)
 
-    def _event(self, kind: str, text: str, t_us: int) -> None:
+    def _event(self, kind: str, text: str, t_us: int, **fields: Any) -> None:
         if self._log is not None:
-            self._log.event(kind, text, publish_time_ns=t_us * 1000)
+            self._log.event(kind, text, publish_time_ns=t_us * 1000, **fields)
 
     def _say(self, kind: str, text: str) -> None:
         self._event(kind, text, self._last_imu_us or 0)

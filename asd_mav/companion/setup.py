@@ -25,6 +25,7 @@ from asd_mav.control import (
     load_controller_config,
 )
 from asd_mav.errors import AsdMavError, ConfigError
+from asd_mav.mcaplog.flight import design_record
 
 if TYPE_CHECKING:
     from asd_mav.companion.app import Companion
@@ -52,9 +53,19 @@ class CompanionPlan:
             limits=ControlLimits(torque_max_nm=lim.torque_max_nm, rate_max_rad_s=lim.rate_max_rad_s),
         )
 
-    def metadata(self) -> dict[str, object]:
+    def metadata(self, controller: AttitudeController | None = None) -> dict[str, object]:
+        """The session metadata of a flight of this plan, with the resolved ``design`` of ``controller``
+        (built from the plan when not given)."""
         return {
             "component": "companion",
+            "design": design_record(
+                kind=self.controller_kind,
+                output=self.output.value,
+                loop_period_s=self.config.loop_period_s,
+                config=load_controller_config(self.controller_path),
+                controller=controller if controller is not None else self.build_controller(),
+                source=self.controller_path,
+            ),
             "controller": self.controller_kind,
             "output": self.output.value,
             "scenario": dataclasses.asdict(self.scenario),

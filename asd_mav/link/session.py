@@ -31,7 +31,9 @@ from asd_mav.link.sensors import AttitudeMeasurement, ImuSample, PositionMeasure
 from asd_mav.link.setpoints import Setpoint, SetpointKind, encode_setpoint
 from asd_mav.link.transport import LinkClosedError, Received, Transport
 from asd_mav.mav import mavlink
-from asd_mav.mcaplog.mavlink import log_mavlink
+from asd_mav.mcaplog.flight import autopilot_record, streams_record
+from asd_mav.mcaplog.mavlink import log_mavlink, set_verdict
+from asd_mav.mcaplog.topics import ACCEPTED
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
 
@@ -169,6 +171,9 @@ class LinkSession:
         self._last_sp_time_us = 0
         self._out_log: list[tuple[mavlink.MAVLink_message, int]] = []
         self._in_log: list[Received] = []
+        self._refused: list[str] = []  # optional requests the autopilot refused
+        if log is not None:
+            log.use_vehicle_clock(lambda: self._last_time_us * 1000)
 
     # ------------------------------------------------------------------ incoming
 
@@ -184,14 +189,18 @@ class LinkSession:
             src = (msg.get_srcSystem(), msg.get_srcComponent())
             mtype = msg.get_type()
             if self.target is None:
+                set_verdict(msg, "no_target")
                 if mtype == "HEARTBEAT":
                     self._consider_target(msg, src, rx)
                 continue
             if src != self.target:
+                set_verdict(msg, "not_target")
                 self.ignored_messages += 1
                 continue
             if self.dialect is None:  # the target was refused (unsupported): nothing more to do
+                set_verdict(msg, "unsupported_target")
                 continue
+            set_verdict(msg, ACCEPTED)  # (the application may reject it)
             self._last_any_in_ns = rx.recv_mono_ns
             if mtype in _TIME_SOURCES:
                 sample = decode_sensor(msg)
@@ -245,6 +254,9 @@ class LinkSession:
             return
         self.target = src
         self.dialect = dialect
+        set_verdict(hb, ACCEPTED)
+        if self._log is not None:
+            self._log.add_record("autopilot", autopilot_record(hb, dialect.name, rx.address))
         self.transport.set_peer(rx.address)
         self._last_hb_in_ns = rx.recv_mono_ns
         self._last_any_in_ns = rx.recv_mono_ns
@@ -295,6 +307,7 @@ class LinkSession:
     def _request_failed(self, head: _Pending, why: str) -> None:
         if head.request.optional:
             self._say("warning", f"{head.request.description}: {why} (optional, continuing)")
+            self._refused.append(f"{head.request.description}: {why}")
             self._queue.pop(0)
             self._after_request()
         else:
@@ -304,6 +317,8 @@ class LinkSession:
         if self._queue:
             return
         if self.state is LinkState.SETUP:
+            if self._log is not None:
+                self._log.add_record("streams", streams_record(self._streams, self._refused))
             self._enter(LinkState.PROOF_OF_LIFE)
         elif self.state is LinkState.ENGAGE:
             self._enter(LinkState.CONFIRM)
@@ -444,9 +459,9 @@ class LinkSession:
         if self._log is not None:
             for rx in self._in_log:
                 for m in rx.messages:
-                    log_mavlink(self._log, "in", m, log_time_ns=rx.recv_wall_ns)
+                    log_mavlink(self._log, "in", m, wall_ns=rx.recv_wall_ns)
             for m, t in self._out_log:
-                log_mavlink(self._log, "out", m, log_time_ns=t)
+                log_mavlink(self._log, "out", m, wall_ns=t)
         self._in_log.clear()
         self._out_log.clear()
 

@@ -8,9 +8,23 @@ from collections.abc import Callable
 from typing import Any, Literal
 
 from asd_mav.mav import mavlink
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.writer import SessionLog
 
 Direction = Literal["in", "out"]
+_VERDICT_ATTR = "_asd_verdict"
+
+
+def set_verdict(msg: mavlink.MAVLink_message, verdict: str) -> None:
+    """Note what the receiver decided about ``msg``: ``topics.ACCEPTED`` or why it was rejected (logged
+    with it as ``_verdict``; the analysis uses accepted messages only)."""
+    setattr(msg, _VERDICT_ATTR, verdict)
+
+
+def verdict_of(msg: mavlink.MAVLink_message) -> str | None:
+    """The verdict noted on ``msg``, if any."""
+    v = getattr(msg, _VERDICT_ATTR, None)
+    return v if isinstance(v, str) else None
 
 
 def message_time_ns(msg: mavlink.MAVLink_message) -> int | None:
@@ -29,8 +43,8 @@ def _plan(cls: type) -> tuple[tuple[str, ...], Callable[[Any], Any], tuple[str, 
     """Field names, a C-level getter of all of them, and the fields that need converting (arrays, char)."""
     names = tuple(cls.fieldnames)  # type: ignore[attr-defined]
     types = cls.fieldtypes  # type: ignore[attr-defined]
-    lengths = cls.array_lengths  # type: ignore[attr-defined]
-    special = tuple(n for n, t, a in zip(names, types, lengths, strict=True) if a > 0 or t == "char")
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))  # type: ignore[attr-defined]
+    special = tuple(n for n, t in zip(names, types, strict=True) if lengths[n] > 0 or t == "char")
     getter = operator.attrgetter(*names) if names else (lambda _m: ())
     return names, getter, special
 
@@ -51,15 +65,19 @@ def message_fields(msg: mavlink.MAVLink_message) -> dict[str, object]:
 
 
 def log_mavlink(
-    log: SessionLog, direction: Direction, msg: mavlink.MAVLink_message, log_time_ns: int | None = None
+    log: SessionLog, direction: Direction, msg: mavlink.MAVLink_message, wall_ns: int | None = None
 ) -> None:
-    """Log ``msg`` on ``/mavlink/<direction>/<NAME>`` with its fields and source ids as JSON."""
+    """Log ``msg`` on ``/mavlink/<direction>/<NAME>`` with its fields, source ids and (when one was noted)
+    its verdict as JSON; ``wall_ns``: when it was received or sent (default: now)."""
     payload = message_fields(msg)
-    payload["_src_system"] = msg.get_srcSystem()
-    payload["_src_component"] = msg.get_srcComponent()
+    payload[T.SRC_SYSTEM_FIELD] = msg.get_srcSystem()
+    payload[T.SRC_COMPONENT_FIELD] = msg.get_srcComponent()
+    verdict = getattr(msg, _VERDICT_ATTR, None)
+    if verdict is not None:
+        payload[T.VERDICT_FIELD] = verdict
     log.write(
-        f"/mavlink/{direction}/{msg.get_type()}",
+        T.mavlink_topic(direction, msg.get_type()),
         payload,
-        log_time_ns=log_time_ns,
         publish_time_ns=message_time_ns(msg),
+        wall_ns=wall_ns,
     )

@@ -1,20 +1,20 @@
 """Crash-safe MCAP writer shared by the companion and the SITL plant.
 
-Time conventions (also written into every file's ``session`` metadata):
+Clock convention (:data:`asd_mav.mcaplog.topics.TIME_CONVENTION`, also in every file's ``session`` metadata),
+enforced here: ``log_time`` is always the vehicle clock (ns since boot; simulated time for the SITL) that the
+owner attaches with :meth:`SessionLog.use_vehicle_clock` (without one, the latest publish time given);
+``publish_time`` is the message's own time in the same clock, or the log time where it has none; the wall
+clock (ns since the UNIX epoch, at receipt/send/production) is the field ``_wall_ns`` of every message.
 
-- ``log_time`` is wall-clock integer nanoseconds since the UNIX epoch, taken when the message was
-  received, sent or produced.
-- ``publish_time`` is the message's own time in integer nanoseconds since the vehicle's boot (simulated
-  time for the SITL): ``time_usec``/``time_boot_ms`` for MAVLink messages, the sample time for
-  controller internals and truth. Where a message has no time of its own, publish_time = log_time.
-
-Topics: ``/mavlink/in/<NAME>`` and ``/mavlink/out/<NAME>`` for every MAVLink message received or sent,
-``/events`` for mode, arming, failsafe, warnings and rejected inputs, and component topics such as
-``/controller`` and ``/sitl/truth``. Each channel's JSON Schema (``jsonschema`` encoding, message encoding
-``json``, as Foxglove wants them) is inferred from its first message; ``/events`` has a fixed schema whose
-``fields`` is a nested object. Messages are strict JSON: NaN/Inf are written as ``null`` (Foxglove's parser
-rejects the ``NaN`` token). The ``session`` metadata record holds versions (asd-mav, python, pymavlink, numpy,
-scipy, control, mcap), the command line, start times and whatever the caller passes (config, seed).
+Topics and schemas live in :mod:`asd_mav.mcaplog.topics`: ``/mavlink/in/<NAME>`` and ``/mavlink/out/<NAME>``
+for every MAVLink message received or sent (schemas from pymavlink's field types; a received message carries
+its verdict, ``_verdict``), ``/events``, ``/controller``, ``/outcome``, ``/sitl/truth``, ``/sitl/stats``
+(declared schemas). A topic without a declared schema gets one built from its first message with every number
+a nullable number. Messages are strict JSON: NaN/Inf are written as ``null`` (Foxglove's parser rejects the
+``NaN`` token). The ``session`` metadata record holds versions (asd-mav and its git commit, python,
+pymavlink, numpy, scipy, control, mcap), the command line, start times and whatever the caller passes; the
+flight record adds ``design``, ``autopilot`` and ``outcome`` records (:meth:`SessionLog.add_record`,
+:meth:`SessionLog.record_outcome`).
 
 Chunks are closed and the file flushed at least every ``flush_interval_ns`` (default 0.5 s), so a
 SIGKILL loses at most the last second. Chunks are small (64 KiB): closing one compresses it in the caller's
@@ -24,11 +24,13 @@ the control loop would feel.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import platform
+import subprocess
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from importlib import metadata as _importlib_metadata
 from pathlib import Path
 from types import TracebackType
@@ -37,32 +39,43 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from asd_mav import __version__
+from asd_mav.mcaplog import topics as T
 from asd_mav.timebase import Clock, SystemClock
 
 PROFILE = ""  # plain JSON messages, no ROS profile
-TIME_CONVENTION = (
-    "log_time: wall clock ns since UNIX epoch at receipt/send; "
-    "publish_time: message time ns since vehicle boot (simulated time in SITL)"
-)
-
+TIME_CONVENTION = T.TIME_CONVENTION
 
 #: Fixed schema of ``/events``: extra fields travel as a nested object (Foxglove's Raw Messages panel shows
 #: them, and plot paths such as ``/events.fields.reason`` work), not as an opaque string.
-EVENTS_SCHEMA: dict[str, Any] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": "events",
-    "type": "object",
-    "properties": {
-        "kind": {"type": "string"},
-        "text": {"type": "string"},
-        "fields": {"type": "object", "additionalProperties": True},
-    },
-}
+EVENTS_SCHEMA: dict[str, Any] = T.DECLARED_SCHEMAS[T.EVENTS]
+
+
+@functools.cache
+def git_commit() -> str:
+    """The git commit of the asd-mav source tree (``+dirty`` if it has uncommitted changes), or
+    ``"unknown"`` outside a git checkout (an installed wheel)."""
+    here = Path(__file__).resolve().parents[2]
+    if not (here / ".git").exists():
+        return "unknown"
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "") if head else "unknown"
 
 
 def library_versions() -> dict[str, str]:
     """Versions of asd-mav and the libraries that shape a session's numbers, for the metadata record."""
-    out = {"asd-mav": __version__, "python": sys.version.split()[0]}
+    out = {"asd-mav": __version__, "asd-mav-commit": git_commit(), "python": sys.version.split()[0]}
     for dist in ("pymavlink", "numpy", "scipy", "control", "mcap"):
         try:
             out[dist] = _importlib_metadata.version(dist)
@@ -72,22 +85,26 @@ def library_versions() -> dict[str, str]:
 
 
 def infer_json_schema(sample: Mapping[str, Any], title: str) -> dict[str, Any]:
-    """A JSON Schema (draft 2020-12) describing ``sample``'s fields, for Foxglove's plot paths."""
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": title,
-        "type": "object",
-        "properties": {k: _schema_of(v) for k, v in sample.items()},
-    }
+    """A JSON Schema (draft 2020-12) for a topic with no declared schema, from ``sample``'s fields: every
+    number (int or float) a nullable number, so later values of either kind, or NaN, still validate."""
+    return T.object_schema(title, {k: _schema_of(v) for k, v in sample.items()})
+
+
+def channel_schema(topic: str, sample: Mapping[str, Any]) -> dict[str, Any]:
+    """The schema a channel is registered with: the declared one (:func:`topics.declared_schema`), plus
+    any field of ``sample`` it does not declare (inferred), or all inferred for an undeclared topic."""
+    declared = T.declared_schema(topic)
+    inferred = infer_json_schema(sample, topic.strip("/").replace("/", ".") or "root")
+    if declared is None:
+        return inferred
+    return {**declared, "properties": {**inferred["properties"], **declared["properties"]}}
 
 
 def _schema_of(v: Any) -> dict[str, Any]:
     if isinstance(v, bool):
         return {"type": "boolean"}
-    if isinstance(v, int):
-        return {"type": "integer"}
-    if isinstance(v, float):
-        return {"type": "number"}
+    if isinstance(v, int | float):
+        return T.NUMBER
     if isinstance(v, str):
         return {"type": "string"}
     if isinstance(v, list | tuple):
@@ -113,6 +130,8 @@ class SessionLog:
         compression: CompressionType = CompressionType.ZSTD,
     ) -> None:
         self._clock: Clock = clock or SystemClock()
+        self._vehicle_clock: Callable[[], int] | None = None
+        self._latest_pub_ns = 0
         if isinstance(path, str | Path):
             self.path = Path(path)
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -136,6 +155,7 @@ class SessionLog:
             "platform": platform.platform(),
             "argv": sys.argv,
             "versions": library_versions(),
+            "asd_mav_commit": git_commit(),
             "start_wall_ns": self._clock.wall_ns(),
             "start_monotonic_ns": self._clock.monotonic_ns(),
             "time_convention": TIME_CONVENTION,
@@ -144,24 +164,33 @@ class SessionLog:
         self._writer.add_metadata("session", {k: _meta_str(v) for k, v in meta.items()})
         self._file.flush()
 
+    def use_vehicle_clock(self, now_ns: Callable[[], int]) -> None:
+        """Take every message's log time from ``now_ns()``: the vehicle's clock, ns since its boot (the
+        SITL's simulated time; the companion's latest accepted vehicle time)."""
+        self._vehicle_clock = now_ns
+
+    def vehicle_time_ns(self) -> int:
+        """The log time of a message written now (see the module docstring)."""
+        clock = self._vehicle_clock
+        return clock() if clock is not None else self._latest_pub_ns
+
     def write(
         self,
         topic: str,
         payload: Mapping[str, Any],
         *,
-        log_time_ns: int | None = None,
         publish_time_ns: int | None = None,
+        wall_ns: int | None = None,
     ) -> None:
-        """Log one JSON message on ``topic``; registers the channel on first use."""
+        """Log one JSON message on ``topic`` (publish time in ns since boot; wall clock now unless given);
+        registers the channel on first use."""
         if self._closed:
             return
         try:
             data = _dumps(payload)
         except ValueError:  # NaN/Inf are not JSON (Foxglove could not parse the message): log them as null
             data = _dumps(_finite_or_none(payload))
-        self.write_encoded(
-            topic, data, sample=payload, log_time_ns=log_time_ns, publish_time_ns=publish_time_ns
-        )
+        self.write_encoded(topic, data, sample=payload, publish_time_ns=publish_time_ns, wall_ns=wall_ns)
 
     def write_encoded(
         self,
@@ -169,22 +198,26 @@ class SessionLog:
         data: bytes,
         *,
         sample: Mapping[str, Any],
-        log_time_ns: int | None = None,
         publish_time_ns: int | None = None,
+        wall_ns: int | None = None,
     ) -> None:
-        """Log one already-encoded strict-JSON message (bulk tools, benchmarks); ``sample`` gives the schema
-        if the channel is new. Same timing and flushing as :meth:`write`; the caller vouches for ``data``."""
+        """Log one already-encoded strict-JSON object (bulk tools, benchmarks); ``sample`` gives the schema's
+        undeclared fields if the channel is new. Same timing and flushing as :meth:`write`; the caller
+        vouches for ``data``."""
         if self._closed:
             return
-        now = self._clock.wall_ns() if log_time_ns is None else log_time_ns
+        if publish_time_ns is not None and publish_time_ns > self._latest_pub_ns:
+            self._latest_pub_ns = publish_time_ns
+        now = self.vehicle_time_ns()
         chan = self._channels.get(topic)
         if chan is None:
             chan = self._register(topic, sample)
         seq = self._seq[topic] = self._seq[topic] + 1
+        wall = self._clock.wall_ns() if wall_ns is None else wall_ns
         self._writer.add_message(
             channel_id=chan,
             log_time=now,
-            data=data,
+            data=_with_wall(data, wall),
             publish_time=now if publish_time_ns is None else publish_time_ns,
             sequence=seq & 0xFFFFFFFF,
         )
@@ -193,16 +226,30 @@ class SessionLog:
         if mono - self._last_flush_ns >= self._flush_interval_ns:
             self.flush(mono)
 
+    def add_record(self, name: str, record: Mapping[str, Any]) -> None:
+        """A metadata record ``name`` (values as JSON strings): the flight record's ``design``,
+        ``autopilot`` (identity, negotiated rates) and ``outcome``."""
+        if self._closed:
+            return
+        self._writer.add_metadata(name, {k: _meta_str(v) for k, v in record.items()})
+        self._file.flush()
+
+    def record_outcome(
+        self, kind: str, text: str, *, exit_code: int, phase: str, sim_time_s: float
+    ) -> None:
+        """The flight's outcome: one ``/outcome`` message and the ``outcome`` metadata record."""
+        rec = {"kind": kind, "text": text, "exit_code": exit_code, "phase": phase, "sim_time_s": sim_time_s}
+        self.write(T.OUTCOME, rec)
+        self.add_record("outcome", rec)
+
     def event(self, kind: str, text: str, *, publish_time_ns: int | None = None, **fields: Any) -> None:
         """Log an event (mode, arming, failsafe, warning, rejected input) on ``/events``."""
-        if "/events" not in self._channels and not self._closed:
-            self._register("/events", {}, schema=EVENTS_SCHEMA)
         try:
             json.dumps(fields, allow_nan=False)
             extra: Mapping[str, Any] = fields
         except (TypeError, ValueError):  # non-JSON values (enums, paths, NaN): as their str()/null
             extra = json.loads(json.dumps(_finite_or_none(fields), default=str))
-        self.write("/events", {"kind": kind, "text": text, "fields": extra}, publish_time_ns=publish_time_ns)
+        self.write(T.EVENTS, {"kind": kind, "text": text, "fields": extra}, publish_time_ns=publish_time_ns)
 
     def flush(self, mono_ns: int | None = None) -> None:
         """Close the open chunk and push everything written so far to the operating system."""
@@ -234,11 +281,8 @@ class SessionLog:
     ) -> None:
         self.close()
 
-    def _register(
-        self, topic: str, sample: Mapping[str, Any], schema: Mapping[str, Any] | None = None
-    ) -> int:
-        if schema is None:
-            schema = infer_json_schema(sample, topic.strip("/").replace("/", ".") or "root")
+    def _register(self, topic: str, sample: Mapping[str, Any]) -> int:
+        schema = channel_schema(topic, sample)
         sid = self._writer.register_schema(
             name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
         )
@@ -255,6 +299,13 @@ _ENCODE = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
 
 def _dumps(payload: Mapping[str, Any]) -> bytes:
     return _ENCODE(payload).encode()
+
+
+def _with_wall(data: bytes, wall_ns: int) -> bytes:
+    """``data`` (a JSON object) with the wall-clock field appended."""
+    if data == b"{}":
+        return b'{"%s":%d}' % (T.WALL_FIELD.encode(), wall_ns)
+    return b'%s,"%s":%d}' % (data[:-1], T.WALL_FIELD.encode(), wall_ns)
 
 
 def _finite_or_none(v: Any) -> Any:

@@ -78,6 +78,8 @@ class Runner:
         self.link = link
         self.opt = options
         self.log = log
+        if log is not None:
+            log.use_vehicle_clock(lambda: sim.plant.t_ns)  # log time = simulated time
         self.clock: Clock = clock or SystemClock()
         self.stats = RunnerStats()
         self._stop = False
