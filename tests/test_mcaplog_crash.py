@@ -69,7 +69,9 @@ def test_cut_in_the_middle_of_chunks_yields_every_message_before_the_cut(closed_
         raw = closed_file[:cut]
         data = load_topics(io.BytesIO(raw))
         assert not data.complete
-        assert data.problem is not None and "cut inside a record" in data.problem and "<stream>" in data.problem
+        assert (
+            data.problem is not None and "cut inside a record" in data.problem and "<stream>" in data.problem
+        )
         ks = data.topics["/controller"]["k"].tolist()
         ref = [m["k"] for cid, m in _mcap_lib_prefix(raw) if "k" in m]
         assert ks == ref  # the same messages the mcap library reads before it fails
@@ -168,12 +170,18 @@ def test_a_corrupt_chunk_is_skipped_with_its_time_span_and_every_later_chunk_rea
     t = data.topics["/controller"]["t_log_ns"]
     inside = (t >= bad.message_start_time) & (t <= bad.message_end_time)
     assert not inside.any()  # nothing of the bad chunk
-    expect = [k for k, tt in zip(range(3000), full_times(closed_file), strict=True)
-              if not bad.message_start_time <= tt <= bad.message_end_time]
+    expect = [
+        k
+        for k, tt in zip(range(3000), full_times(closed_file), strict=True)
+        if not bad.message_start_time <= tt <= bad.message_end_time
+    ]
     assert ks == expect  # everything else, before and after it
 
 
 def full_times(raw: bytes) -> list[int]:
     """Log times of /controller in the intact file (the mcap library's reader)."""
-    return [m.log_time for _, ch, m in make_reader(io.BytesIO(raw)).iter_messages(log_time_order=False)
-            if ch.topic == "/controller"]
+    return [
+        m.log_time
+        for _, ch, m in make_reader(io.BytesIO(raw)).iter_messages(log_time_order=False)
+        if ch.topic == "/controller"
+    ]

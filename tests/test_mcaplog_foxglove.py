@@ -65,10 +65,15 @@ def test_every_plot_path_names_a_logged_field(schemas: dict[str, dict[str, Any]]
             props = schemas[m["topic"]]["properties"]
             prop = props[m["field"]]
             if m["index"] is not None:
-                assert prop["type"] == "array" and prop["items"]["type"] in ("number", "integer"), p["value"]
+                assert prop["type"] == "array" and _numeric(prop["items"]), p["value"]
             else:
-                types = prop["type"] if isinstance(prop["type"], list) else [prop["type"]]
-                assert {"number", "integer"} & set(types), p["value"]
+                assert _numeric(prop), p["value"]
             assert p["timestampMethod"] == "receiveTime" and p["enabled"] is True
             n += 1
     assert n >= 30
+
+
+def _numeric(prop: dict[str, Any]) -> bool:
+    """A number or integer field (nullable numbers are ``["number", "null"]``)."""
+    types = prop.get("type")
+    return bool({"number", "integer"} & set(types if isinstance(types, list) else [types]))

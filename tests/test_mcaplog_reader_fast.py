@@ -18,8 +18,7 @@ import pytest
 import zstandard
 from mcap.reader import make_reader
 
-from asd_mav.mcaplog import SessionLog
-from asd_mav.mcaplog import columns
+from asd_mav.mcaplog import SessionLog, columns
 from asd_mav.mcaplog import reader as rd
 from asd_mav.mcaplog.parallel import parallel_plan
 from asd_mav.mcaplog.reader import decode_json_batch, load_topics

@@ -235,7 +235,10 @@ def test_non_finite_values_are_logged_as_null(tmp_path: Path) -> None:
         log.event("warning", "odd value", value=math.nan, where=Path("/x"))
     with open(path, "rb") as f:
         msgs = [_strict_json(m.data) for _, _, m in make_reader(f).iter_messages()]
-    assert {k: v for k, v in msgs[0].items() if k != "_wall_ns"} == {"u": [None, 1.0, None], "latency_us": None}
+    assert {k: v for k, v in msgs[0].items() if k != "_wall_ns"} == {
+        "u": [None, 1.0, None],
+        "latency_us": None,
+    }
     assert msgs[1]["fields"] == {"value": None, "where": "/x"}
     cols = load_topics(path).topics["/controller"]
     assert np.isnan(cols["u"][0, 0]) and cols["u"][0, 1] == 1.0 and np.isnan(cols["latency_us"][0])

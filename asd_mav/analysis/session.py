@@ -8,11 +8,14 @@
 - true (SITL log): ``/sitl/truth`` (euler_rad, rate_rad_s, rotor_speed_rad_s), counters ``/sitl/stats``;
 - both: ``/events``.
 
-Sample times are publish times (vehicle/simulated ns since boot), never wall time.
+Sample times are publish times (vehicle/simulated ns since boot), never wall time. Only input the companion
+accepted is analysed: received messages whose logged ``_verdict`` is not ``accepted`` (and IMU samples it
+rejected later, by ``time_outlier`` events) are dropped and counted in ``SessionData.rejected``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -37,21 +40,33 @@ from asd_mav.analysis.spectrum import (
     uniform,
     welch_psd,
 )
-from asd_mav.mcaplog.reader import LogData, load_topics
+from asd_mav.mcaplog import topics as T
+from asd_mav.mcaplog.reader import LogData, LogReadError, load_topics
 
 AXES = ("roll", "pitch", "yaw")
 N_HARMONICS = 3
+#: a vibration line is reported only where its power in the band exceeds the noise floor's there this often
+LINE_SNR_MIN = 3.0
 
 #: topics and fields the analysis reads (everything else in the log is skipped without decoding)
 SESSION_TOPICS: dict[str, list[str] | None] = {
-    "/sitl/truth": ["euler_rad", "rate_rad_s", "rotor_speed_rad_s"],
-    "/mavlink/in/ATTITUDE": ["roll", "pitch", "yaw"],
-    "/mavlink/in/HIGHRES_IMU": ["xgyro", "ygyro", "zgyro"],
-    "/mavlink/in/ESC_TELEMETRY_1_TO_4": ["rpm"],
+    T.SITL_TRUTH: ["euler_rad", "rate_rad_s", "rotor_speed_rad_s"],
+    T.IN_ATTITUDE: ["roll", "pitch", "yaw", T.VERDICT_FIELD],
+    T.IN_HIGHRES_IMU: ["xgyro", "ygyro", "zgyro", "time_usec", T.VERDICT_FIELD],
+    T.IN_ESC: ["rpm", T.VERDICT_FIELD],
     # (loop dt comes from the publish times, which are the sample times the controller's dt_s is taken from)
-    "/controller": ["angle_error_rad", "ref_rad", "u", "latency_us", "deadline_miss"],
-    "/events": ["kind"],
-    "/sitl/stats": None,
+    T.CONTROLLER: ["angle_error_rad", "ref_rad", "u", "latency_us", "deadline_miss"],
+    T.EVENTS: ["kind", "text", "fields"],
+    T.OUTCOME: None,
+    T.SITL_STATS: None,
+}
+#: numeric fields the signals are built from: a log where they hold anything else is not ours
+NUMERIC_FIELDS: dict[str, tuple[str, ...]] = {
+    T.SITL_TRUTH: ("euler_rad", "rate_rad_s", "rotor_speed_rad_s"),
+    T.IN_ATTITUDE: ("roll", "pitch", "yaw"),
+    T.IN_HIGHRES_IMU: ("xgyro", "ygyro", "zgyro"),
+    T.IN_ESC: ("rpm",),
+    T.CONTROLLER: ("angle_error_rad", "ref_rad", "u", "latency_us"),
 }
 #: fields read in a second pass only when the first pass lacks what they stand in for (parsing is the cost)
 FALLBACK_FIELDS: dict[str, list[str]] = {
@@ -79,6 +94,9 @@ class SessionData:
     log: LogData
     signals: dict[str, Signals]  #: by source, "true" and/or "measured"
     kind: str  #: "sitl", "companion", "both" or "unknown"
+    #: received messages left out of the analysis: "TOPIC: verdict" -> count
+    rejected: dict[str, int] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()  #: topics or fields ignored (not JSON, not numbers)
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,12 +128,29 @@ class SessionReport:
     compare_path: str | None = None
     attenuation_db: dict[str, float] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    #: how the flight ended (kind, text, exit_code, phase, sim_time_s); {} when the log has no record
+    outcome: dict[str, Any] = field(default_factory=dict)
+    rejected_by_reason: dict[str, int] = field(default_factory=dict)  #: "MSG: verdict" -> messages left out
+    scenario_start_s: float | None = None  #: step times count from here (s since boot)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (NaN becomes None)."""
+        """JSON-ready dict (NaN becomes None; a vibration line not above the noise floor is "≤ floor")."""
         d = {name: getattr(self, name) for name in self.__dataclass_fields__}
         d["steps"] = [s.to_dict() for s in self.steps]
+        d["vibration_amplitude"] = {k: _floor(v) for k, v in self.vibration_amplitude.items()}
+        d["harmonics"] = {
+            src: {kind: {a: [_floor(x) for x in xs] for a, xs in ax.items()} for kind, ax in h.items()}
+            for src, h in self.harmonics.items()
+        }
         return _json_clean(d)
+
+
+#: what a line not resolved above the spectrum's noise floor is reported as (never 0 or null)
+BELOW_FLOOR = "≤ floor"
+
+
+def _floor(v: float) -> float | str:
+    return BELOW_FLOOR if isinstance(v, float) and v == 0.0 else v
 
 
 def _json_clean(v: Any) -> Any:
@@ -131,10 +166,13 @@ def _json_clean(v: Any) -> Any:
 
 
 def load_session(source: str | Path | IO[bytes], *, progress: bool = False) -> SessionData:
-    """Read the topics the analysis needs and build uniform attitude signals and their spectra."""
+    """Read the topics the analysis needs, keep the accepted input only, and build uniform attitude signals
+    and their spectra. LogReadError for a log with none of the topics an asd-mav session has."""
     start = None if isinstance(source, str | Path) else source.tell()
     log = load_topics(source, SESSION_TOPICS, progress=progress)
+    notes = _drop_foreign(log)
     _second_pass(source, log, start)
+    rejected = accepted_only(log)
     signals: dict[str, Signals] = {}
     truth = log.topic("/sitl/truth")
     if len(truth.get("t_pub_ns", ())) > 1 and "euler_rad" in truth and "rate_rad_s" in truth:
@@ -166,7 +204,64 @@ def load_session(source: str | Path | IO[bytes], *, progress: bool = False) -> S
         kind = "companion"
     else:
         kind = "unknown"
-    return SessionData(log.path, log, signals, kind)
+    if kind == "unknown" and T.OUTCOME not in log.topics:
+        found = sorted(log.channels)
+        raise LogReadError(
+            f"{log.path}: not an asd-mav session log: none of its topics is one the analysis reads "
+            f"({', '.join(found[:8]) or 'no channels'}{' …' if len(found) > 8 else ''})"
+            + (f"; {'; '.join(notes)}" if notes else "")
+        )
+    return SessionData(log.path, log, signals, kind, rejected, tuple(notes))
+
+
+def _drop_foreign(log: LogData) -> list[str]:
+    """Leave out topics whose messages are not JSON or whose signal fields are not numbers; say which."""
+    notes = [f"{t}: message encoding {e!r}, not JSON: ignored" for t, e in log.foreign.items()]
+    for topic, names in NUMERIC_FIELDS.items():
+        cols = log.topics.get(topic)
+        if cols is None:
+            continue
+        bad = [k for k in names if k in cols and cols[k].dtype.kind not in "fiub"]
+        if bad:
+            notes.append(
+                f"{topic}: field {bad[0]} holds {cols[bad[0]].dtype.kind!r}-kind values, not numbers: ignored"
+            )
+            del log.topics[topic]
+    return notes
+
+
+def accepted_only(log: LogData) -> dict[str, int]:
+    """Drop, in place, received messages the companion did not accept (their ``_verdict``) and the IMU
+    samples it rejected afterwards (``time_outlier`` events); the dropped counts, "TOPIC: verdict" -> n."""
+    out: dict[str, int] = {}
+    for topic, cols in log.topics.items():
+        v = cols.get(T.VERDICT_FIELD)
+        if v is None or not len(v):
+            continue
+        verdicts = np.asarray(v).astype(str)
+        keep = verdicts == T.ACCEPTED
+        if topic == T.IN_HIGHRES_IMU and "time_usec" in cols:
+            keep &= ~np.isin(np.asarray(cols["time_usec"]), _outlier_stamps(log))
+            verdicts = np.where(verdicts == T.ACCEPTED, "future_time (found later)", verdicts)
+        if keep.all():
+            continue
+        names, counts = np.unique(verdicts[~keep], return_counts=True)
+        for name, n in zip(names.tolist(), counts.tolist(), strict=True):
+            out[f"{topic.rsplit('/', 1)[-1]}: {name}"] = int(n)
+        log.topics[topic] = {k: c[keep] for k, c in cols.items()}
+    return out
+
+
+def _outlier_stamps(log: LogData) -> np.ndarray:
+    ev = log.topic(T.EVENTS)
+    if "kind" not in ev or "fields" not in ev:
+        return np.zeros(0, np.int64)
+    stamps = [
+        f.get("time_usec")
+        for k, f in zip(ev["kind"].tolist(), ev["fields"].tolist(), strict=True)
+        if k == "time_outlier" and isinstance(f, dict) and isinstance(f.get("time_usec"), int)
+    ]
+    return np.asarray(stamps, np.int64)
 
 
 def _second_pass(source: str | Path | IO[bytes], log: LogData, start: int | None) -> None:
@@ -207,32 +302,62 @@ def _signals(
     )
 
 
+def scenario_window_s(data: SessionData) -> tuple[float, float] | None:
+    """(start, end) in s since boot of the scenario phase from the companion's ``phase`` events, or None."""
+    ev = data.log.topic(T.EVENTS)
+    if "kind" not in ev or "text" not in ev:
+        return None
+    t = ev["t_pub_ns"] * 1e-9
+    kinds, texts = ev["kind"].astype(str), ev["text"].astype(str)
+    phase = kinds == "phase"
+    start = t[phase & (texts == "scenario")]
+    if not len(start):
+        return None
+    later = t[phase & (texts != "scenario") & (t > start[0])]
+    return float(start[0]), float(later[0]) if len(later) else math.inf
+
+
 def rotor_frequency(data: SessionData, given_hz: float | None = None) -> tuple[float | None, str, float]:
-    """Rotor frequency (Hz), where it came from, and half its spread (Hz; the peak's width).
+    """Rotor frequency (Hz), where it came from, and half its spread (Hz; the peak's width), over the
+    scenario window when the log has one (take-off and landing left out), else the whole log.
 
     Order: ``given_hz``; ESC telemetry rpm (mean of the four rotors, median over time); SITL truth
     rotor_speed_rad_s; the controller's logged ω0 / rotor speed. Frequency = ϖ / 2π = rpm / 60.
     """
     if given_hz is not None:
         return float(given_hz), "given", 0.0
-    esc = data.log.topic("/mavlink/in/ESC_TELEMETRY_1_TO_4")
-    candidates: list[tuple[str, np.ndarray]] = []
+    esc = data.log.topic(T.IN_ESC)
+    window = scenario_window_s(data)
+    candidates: list[tuple[str, np.ndarray, np.ndarray]] = []
     if "rpm" in esc and len(esc["rpm"]):
         candidates.append(
             (
                 "ESC_TELEMETRY_1_TO_4 rpm",
+                esc["t_pub_ns"],
                 np.asarray(esc["rpm"], float).reshape(len(esc["rpm"]), -1).mean(axis=1) / 60.0,
             )
         )
-    truth = data.log.topic("/sitl/truth")
+    truth = data.log.topic(T.SITL_TRUTH)
     if "rotor_speed_rad_s" in truth and len(truth["rotor_speed_rad_s"]):
         w = np.asarray(truth["rotor_speed_rad_s"], float)
-        candidates.append(("/sitl/truth rotor_speed_rad_s", w.reshape(len(w), -1).mean(axis=1) / (2 * np.pi)))
-    ctrl = data.log.topic("/controller")
+        candidates.append(
+            (
+                "/sitl/truth rotor_speed_rad_s",
+                truth["t_pub_ns"],
+                w.reshape(len(w), -1).mean(axis=1) / (2 * np.pi),
+            )
+        )
+    ctrl = data.log.topic(T.CONTROLLER)
     for key in ("rotor_speed_rad_s", "omega0_rad_s"):
         if key in ctrl and np.asarray(ctrl[key]).dtype.kind in "fi" and len(ctrl[key]):
-            candidates.append((f"/controller {key}", np.asarray(ctrl[key], float) / (2 * np.pi)))
-    for name, f in candidates:
+            candidates.append(
+                (f"/controller {key}", ctrl["t_pub_ns"], np.asarray(ctrl[key], float) / (2 * np.pi))
+            )
+    for name, t_ns, f in candidates:
+        if window is not None:
+            inside = (t_ns * 1e-9 >= window[0]) & (t_ns * 1e-9 <= window[1])
+            if inside.any():
+                f, name = f[inside], f"{name}, scenario window"
         f = f[np.isfinite(f) & (f > 1.0)]
         if len(f):
             lo, mid, hi = np.percentile(f, [5, 50, 95])
@@ -249,6 +374,7 @@ def analyze(
 ) -> SessionReport:
     """Metrics of a loaded session (see :class:`SessionReport`); ``compare`` adds ``attenuation_db``."""
     log = data.log
+    window = scenario_window_s(data)
     f_rot, f_src, f_spread = rotor_frequency(data, rotor_freq_hz)
     harmonics = _harmonics(data, f_rot, f_spread)
     vib_src = "true" if "true" in harmonics else ("measured" if "measured" in harmonics else None)
@@ -280,6 +406,8 @@ def analyze(
         mask = settled_mask(t_c, settle_s, steps)
         rms_err = {a: math.degrees(rms(err[mask, i])) for i, a in enumerate(AXES)}
         rms_ref = "/controller angle_error_rad (measured - reference)"
+        if window is not None:  # step times count from the scenario start, as the scenario file does
+            steps = [dataclasses.replace(st, t_s=st.t_s - window[0]) for st in steps]
     elif "true" in data.signals:
         sig = data.signals["true"]
         for a in AXES:
@@ -287,7 +415,7 @@ def analyze(
             tt = s.t0_s + np.arange(len(s.x)) / s.fs_hz
             mask = settled_mask(tt, settle_s, [])
             rms_err[a] = math.degrees(rms(s.x[mask]))
-        rms_ref = "/sitl/truth euler_rad vs zero"
+        rms_ref = "SITL truth attitude vs level (0°): this log has no reference; not a tracking error"
 
     effort: dict[str, float] = {}
     for key in ("u", "torque_cmd_nm", "rate_cmd_rad_s"):
@@ -296,9 +424,11 @@ def analyze(
             effort = {a: control_effort(t_c, col[:, i]) for i, a in enumerate(AXES[: col.shape[1]])}
             effort["total"] = float(sum(effort.values()))
             effort_src = key
+            effort_unit = _effort_unit(key, log)
             break
     else:
         effort_src = None
+        effort_unit = ""
 
     lat = Stats.of(ctrl["latency_us"]) if "latency_us" in ctrl else Stats.of(np.zeros(0))
     if "dt_s" in ctrl:
@@ -340,11 +470,15 @@ def analyze(
         deadline_misses=misses,
         event_counts=event_counts,
         sitl_stats=stats,
-        rejected_inputs=int(rejected),
+        rejected_inputs=int(max(rejected, sum(data.rejected.values()))),
+        outcome=log.record("outcome") or _last_row(log.topic(T.OUTCOME)),
+        rejected_by_reason=dict(data.rejected),
+        scenario_start_s=window[0] if window is not None else None,
         compare_path=compare.path if compare is not None else None,
         attenuation_db=atten,
         extra={
             "control_effort_source": effort_src,
+            "control_effort_unit": effort_unit,
             "settle_s": settle_s,
             "attenuation_source": attenuation_source(data, compare) if compare is not None else None,
         },
@@ -362,14 +496,18 @@ def _harmonics(
             "angle_deg": {
                 a: [
                     math.degrees(x)
-                    for x in harmonic_amplitudes(p, f_rot, n_harmonics=N_HARMONICS, half_width_hz=spread_hz)
+                    for x in harmonic_amplitudes(
+                        p, f_rot, n_harmonics=N_HARMONICS, half_width_hz=spread_hz, min_snr=LINE_SNR_MIN
+                    )
                 ]
                 for a, p in sig.angle_psd.items()
             },
             "rate_deg_s": {
                 a: [
                     math.degrees(x)
-                    for x in harmonic_amplitudes(p, f_rot, n_harmonics=N_HARMONICS, half_width_hz=spread_hz)
+                    for x in harmonic_amplitudes(
+                        p, f_rot, n_harmonics=N_HARMONICS, half_width_hz=spread_hz, min_snr=LINE_SNR_MIN
+                    )
                 ]
                 for a, p in sig.rate_psd.items()
             },
@@ -415,6 +553,29 @@ def rejected_inputs(event_counts: Mapping[str, int], stats: Mapping[str, float])
     if counters:
         return int(sum(counters))
     return int(sum(n for k, n in event_counts.items() if "reject" in k.lower()))
+
+
+def _effort_unit(key: str, log: LogData) -> str:
+    """The unit of ∫|u̇|dt of a /controller field: u is N·m (actuator output) or rad/s (rates output)."""
+    if key == "torque_cmd_nm":
+        return "N·m"
+    if key == "rate_cmd_rad_s":
+        return "rad/s"
+    meta = log.session_meta()
+    design = meta.get("design")
+    output = design.get("output") if isinstance(design, dict) else meta.get("output")
+    return {"actuator": "N·m", "rates": "rad/s"}.get(str(output), "controller units")
+
+
+def _last_row(topic: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """The last message of a topic as a dict of plain values ({} if none)."""
+    if not topic or not len(topic.get("t_pub_ns", ())):
+        return {}
+    return {
+        k: (v[-1].item() if isinstance(v[-1], np.generic) else v[-1])
+        for k, v in topic.items()
+        if k not in ("t_log_ns", "t_pub_ns", T.WALL_FIELD)
+    }
 
 
 def _last_numbers(topic: Mapping[str, np.ndarray]) -> dict[str, float]:

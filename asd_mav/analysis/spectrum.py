@@ -82,8 +82,12 @@ def welch_psd(x: np.ndarray, fs_hz: float, *, segment_s: float = 8.0) -> Spectru
     return Spectrum(f, p, fs_hz, len(x))
 
 
-def sine_amplitude(spec: Spectrum, freq_hz: float, *, half_width_hz: float = 0.0) -> float:
-    """Peak amplitude of a sinusoid at ``freq_hz`` (see the module docstring), NaN if beyond Nyquist."""
+def sine_amplitude(
+    spec: Spectrum, freq_hz: float, *, half_width_hz: float = 0.0, min_snr: float = 0.0
+) -> float:
+    """Peak amplitude of a sinusoid at ``freq_hz`` (see the module docstring), NaN if beyond Nyquist; 0.0
+    when the line's power in the band is not more than ``min_snr`` times the noise floor's there (no line
+    resolved: "≤ floor")."""
     f, p = spec.freq_hz, spec.psd
     df = spec.df_hz
     if not np.isfinite(freq_hz) or freq_hz <= 0 or freq_hz >= f[-1] - df or len(f) < 3:
@@ -92,16 +96,20 @@ def sine_amplitude(spec: Spectrum, freq_hz: float, *, half_width_hz: float = 0.0
     band = np.abs(f - freq_hz) <= hw
     near = (np.abs(f - freq_hz) <= 6 * hw + 10 * df) & ~band
     floor = float(np.median(p[near])) if near.any() else 0.0
-    power = float(np.sum(p[band]) * df) - floor * float(np.count_nonzero(band)) * df
-    return float(np.sqrt(2.0 * max(power, 0.0)))
+    noise = floor * float(np.count_nonzero(band)) * df
+    power = float(np.sum(p[band]) * df) - noise
+    if power <= min_snr * noise:
+        return 0.0
+    return float(np.sqrt(2.0 * power))
 
 
 def harmonic_amplitudes(
-    spec: Spectrum, freq_hz: float, *, n_harmonics: int = 3, half_width_hz: float = 0.0
+    spec: Spectrum, freq_hz: float, *, n_harmonics: int = 3, half_width_hz: float = 0.0, min_snr: float = 0.0
 ) -> list[float]:
-    """Amplitudes at ``k · freq_hz`` for k = 1..n_harmonics (NaN where above Nyquist)."""
+    """Amplitudes at ``k · freq_hz`` for k = 1..n_harmonics (NaN where above Nyquist, 0.0 ≤ floor)."""
     return [
-        sine_amplitude(spec, k * freq_hz, half_width_hz=k * half_width_hz) for k in range(1, n_harmonics + 1)
+        sine_amplitude(spec, k * freq_hz, half_width_hz=k * half_width_hz, min_snr=min_snr)
+        for k in range(1, n_harmonics + 1)
     ]
 
 

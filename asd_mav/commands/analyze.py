@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from asd_mav.analysis.session import AXES, SessionReport, analyze, load_session
+from asd_mav.analysis.session import AXES, BELOW_FLOOR, SessionReport, analyze, load_session
 from asd_mav.errors import ConfigError
 
 
@@ -41,6 +41,8 @@ def run(args: argparse.Namespace) -> int:
     for d in (data, other):
         if d is not None and d.log.problem:
             print(f"asd-mav analyze: warning: {d.log.problem}", file=sys.stderr)
+        for note in d.notes if d is not None else ():
+            print(f"asd-mav analyze: warning: {d.path if d else ''}: {note}", file=sys.stderr)
     plots: list[Path] = []
     if args.out is not None:
         from asd_mav.analysis.plots import plot_session
@@ -61,32 +63,53 @@ def _f(v: Any, fmt: str = ".3g") -> str:
     return format(v, fmt) if isinstance(v, int | float) and math.isfinite(v) else "-"
 
 
+def _amp(v: Any) -> str:
+    """An amplitude; 0.0 means no line resolved above the noise floor."""
+    return BELOW_FLOOR if isinstance(v, float) and v == 0.0 else _f(v)
+
+
 def format_report(r: SessionReport) -> str:
-    """The terminal table of a report."""
-    lines = [f"{r.path}  ({r.kind} log, {r.duration_s:.1f} s, {sum(r.message_counts.values())} messages)"]
+    """The terminal table of a report: the outcome first."""
+    o = r.outcome
+    if o:
+        head = f"outcome: {o.get('kind', '?')}: {o.get('text', '')}"
+        head += f"  (exit code {o.get('exit_code', '?')}, phase {o.get('phase', '?')}"
+        head += f", at {_f(o.get('sim_time_s'), '.2f')} s)" if o.get("sim_time_s") is not None else ")"
+    else:
+        head = "outcome: not recorded (a SITL log, or the process ended before it could write one)"
+    lines = [head]
+    lines.append(f"{r.path}  ({r.kind} log, {r.duration_s:.1f} s, {sum(r.message_counts.values())} messages)")
     if r.problem:
         lines.append(f"  note: {r.problem}")
     src = f" [{r.rotor_freq_source}]" if r.rotor_freq_hz else ""
     lines.append(f"  rotor frequency        {_f(r.rotor_freq_hz, '.2f')} Hz{src}")
     lines.append(f"  {'':22} {'roll':>10} {'pitch':>10} {'yaw':>10}")
 
-    def row(name: str, vals: dict[str, Any], suffix: str = "") -> None:
-        lines.append(f"  {name:<22} " + " ".join(f"{_f(vals.get(a + suffix)):>10}" for a in AXES))
+    def row(name: str, vals: dict[str, Any], suffix: str = "", fmt: Any = _f) -> None:
+        lines.append(f"  {name:<22} " + " ".join(f"{fmt(vals.get(a + suffix)):>10}" for a in AXES))
 
     if r.vibration_source:
-        row(f"vib. angle deg ({r.vibration_source[:4]})", r.vibration_amplitude, "_deg")
-        row(f"vib. rate deg/s ({r.vibration_source[:4]})", r.vibration_amplitude, "_rate_deg_s")
-    if r.attenuation_db:
-        row("attenuation angle dB", r.attenuation_db)
-        row("attenuation rate dB", r.attenuation_db, "_rate")
+        row(f"vib. angle deg ({r.vibration_source[:4]})", r.vibration_amplitude, "_deg", _amp)
+        row(f"vib. rate deg/s ({r.vibration_source[:4]})", r.vibration_amplitude, "_rate_deg_s", _amp)
+    if r.attenuation_db and r.compare_path:
+        lines.append(f"  attenuation vs {r.compare_path} (reference; positive: this log vibrates less)")
+        row("  angle dB", r.attenuation_db)
+        row("  rate dB", r.attenuation_db, "_rate")
     if r.rms_attitude_error_deg:
-        row("RMS att. error deg", r.rms_attitude_error_deg)
+        if r.rms_reference.startswith("/controller"):
+            row("RMS att. error deg", r.rms_attitude_error_deg)
+        else:
+            row("RMS tilt vs level deg", r.rms_attitude_error_deg)
+            lines.append(f"    ({r.rms_reference})")
     if r.control_effort:
-        row(f"effort ∫|u̇|dt ({r.extra.get('control_effort_source')})", r.control_effort)
+        unit = r.extra.get("control_effort_unit") or "controller units"
+        row(f"effort ∫|u̇|dt {unit}", r.control_effort)
+        lines.append(f"    (of /controller {r.extra.get('control_effort_source')})")
+    origin = "scenario start" if r.scenario_start_s is not None else "boot"
     for s in r.steps:
         lines.append(
-            f"  step {s.axis:<5} t={s.t_s:7.2f} s  {s.size_deg:+.1f} deg  settle {_f(s.settling_time_s)} s  "
-            f"overshoot {_f(s.overshoot_pct, '.1f')} %"
+            f"  step {s.axis:<5} t={s.t_s:7.2f} s (since {origin})  {s.size_deg:+.1f} deg  "
+            f"settle {_f(s.settling_time_s)} s  overshoot {_f(s.overshoot_pct, '.1f')} %"
         )
     lat, dt = r.latency_us, r.loop_dt_ms
     if lat.get("n"):
@@ -99,7 +122,9 @@ def format_report(r: SessionReport) -> str:
             f"  loop dt ms             mean {_f(dt['mean'])}  std {_f(dt['std'])}  p99 {_f(dt['p99'])}"
             f"  max {_f(dt['max'])}"
         )
-    lines.append(f"  rejected inputs        {r.rejected_inputs}")
+    lines.append(f"  rejected inputs        {r.rejected_inputs} (left out of the analysis)")
+    for reason, n in sorted(r.rejected_by_reason.items()):
+        lines.append(f"    {reason}: {n}")
     if r.event_counts:
         lines.append(
             "  events                 " + ", ".join(f"{k}: {n}" for k, n in sorted(r.event_counts.items()))

@@ -53,9 +53,9 @@ class CompanionPlan:
             limits=ControlLimits(torque_max_nm=lim.torque_max_nm, rate_max_rad_s=lim.rate_max_rad_s),
         )
 
-    def metadata(self, controller: AttitudeController | None = None) -> dict[str, object]:
-        """The session metadata of a flight of this plan, with the resolved ``design`` of ``controller``
-        (built from the plan when not given)."""
+    def metadata(self) -> dict[str, object]:
+        """The session metadata of a flight of this plan, with the resolved ``design`` (the controller this
+        plan builds, its coefficients included)."""
         return {
             "component": "companion",
             "design": design_record(
@@ -63,7 +63,7 @@ class CompanionPlan:
                 output=self.output.value,
                 loop_period_s=self.config.loop_period_s,
                 config=load_controller_config(self.controller_path),
-                controller=controller if controller is not None else self.build_controller(),
+                controller=self.build_controller(),
                 source=self.controller_path,
             ),
             "controller": self.controller_kind,

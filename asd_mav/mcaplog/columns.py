@@ -72,7 +72,9 @@ def _loads_one(raw: bytes) -> Any:
         return None
 
 
-def columns_of(msgs: list[Any], fields: Iterable[str] | None, schema: Mapping[str, Any]) -> dict[str, np.ndarray]:
+def columns_of(
+    msgs: list[Any], fields: Iterable[str] | None, schema: Mapping[str, Any]
+) -> dict[str, np.ndarray]:
     """One column per field of the decoded messages ``msgs`` (None for a message without it)."""
     props: Mapping[str, Any] = schema.get("properties", {}) if isinstance(schema, Mapping) else {}
     if not isinstance(props, Mapping):

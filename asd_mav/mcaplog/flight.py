@@ -12,19 +12,13 @@ import inspect
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from asd_mav.mav import mavlink
 
 #: nesting depth and list length up to which a controller's runtime coefficients are recorded
 _MAX_DEPTH = 6
 _MAX_LIST = 256
-
-
-class _Stream(Protocol):
-    msg_id: int
-    rate_hz: float
-    optional: bool
 
 
 def _enum_name(prefix: str, value: int) -> str:
@@ -48,7 +42,7 @@ def autopilot_record(
     }
 
 
-def streams_record(streams: Sequence[_Stream], refused: Sequence[str]) -> dict[str, Any]:
+def streams_record(streams: Sequence[Any], refused: Sequence[str]) -> dict[str, Any]:
     """The message rates asked for (Hz) and the optional requests the autopilot refused."""
     names = {m_id: cls.msgname for m_id, cls in mavlink.mavlink_map.items()}
     return {

@@ -1,25 +1,26 @@
-"""Columnar reader for session logs that survives damage: chosen topics into one dict of numpy arrays per topic.
+"""Columnar reader for session logs that survives damage: chosen topics into one dict of numpy arrays per
+topic.
 
 ``load_topics(path, {"/controller": ["u", "latency_us"], "/mavlink/in/ATTITUDE": None})`` returns a
-:class:`LogData` whose ``topics[topic]`` maps ``t_log_ns`` and ``t_pub_ns`` (the vehicle clock, ns since boot:
-see :data:`asd_mav.mcaplog.topics.TIME_CONVENTION`) and every requested field to an array with one row per
-message; fixed-length arrays become 2-D ``(n, k)``, numbers ``float64``, integers ``int64``, booleans ``bool``,
-strings ``str`` and anything else an ``object`` array.
+:class:`LogData` whose ``topics[topic]`` maps ``t_log_ns`` and ``t_pub_ns`` (the vehicle clock, ns since
+boot: see :data:`asd_mav.mcaplog.topics.TIME_CONVENTION`) and every requested field to an array with one row
+per message; fixed-length arrays become 2-D ``(n, k)``, numbers ``float64``, integers ``int64``, booleans
+``bool``, strings ``str`` and anything else an ``object`` array.
 
-Damage: every chunk's CRC is checked; a chunk that does not decompress, fails its CRC or whose records do not
-parse is skipped and listed in :attr:`LogData.damage` with its byte range and log-time span (from the summary's
-chunk index when the file has an intact one, else from the chunk's header or its neighbours); a record header
-that makes no sense is resynchronised on the next chunk (the summary's chunk index, or the next self-consistent
-chunk header); every later chunk is still read. A file cut anywhere is read up to the cut. Channels and schemas
-come from the summary too, so a damaged chunk that held a channel's definition loses no later messages.
-Messages that are not JSON objects are dropped and counted; channels whose message encoding is not JSON are
-listed in :attr:`LogData.foreign` and not decoded. Only a missing file or one that is not MCAP at all raises
-:class:`LogReadError`; no byte sequence raises anything else.
+Damage: every chunk's CRC is checked; a chunk that does not decompress, fails its CRC or whose records do
+not parse is skipped and listed in :attr:`LogData.damage` with its byte range and log-time span (from the
+summary's chunk index when the file has an intact one, else from the chunk's header or its neighbours); a
+record header that makes no sense is resynchronised on the next chunk (the summary's chunk index, or the
+next self-consistent chunk header); every later chunk is still read. A file cut anywhere is read up to the
+cut. Channels and schemas come from the summary too, so a damaged chunk that held a channel's definition
+loses no later messages. Messages that are not JSON objects are dropped and counted; channels whose message
+encoding is not JSON are listed in :attr:`LogData.foreign` and not decoded. Only a missing file or one that
+is not MCAP at all raises :class:`LogReadError`; no byte sequence raises anything else.
 
-Speed: chunks are located through their message indexes (validated against the chunk) and gathered about
-1 MiB at a time; JSON is decoded only for the topics asked for (:mod:`asd_mav.mcaplog.columns`); complete logs
-over 128 MiB are split among worker processes (:mod:`asd_mav.mcaplog.parallel`). The cyclic garbage collector
-is off while reading (the parsed objects hold no cycles; its scans cost as much as the parsing).
+Speed: chunks are located through their message indexes (validated against the chunk) and gathered about 1
+MiB at a time; JSON is decoded only for the topics asked for (:mod:`asd_mav.mcaplog.columns`); complete logs
+over 128 MiB are split among worker processes (:mod:`asd_mav.mcaplog.parallel`). The cyclic garbage
+collector is off while reading (the parsed objects hold no cycles; its scans cost as much as the parsing).
 """
 
 from __future__ import annotations
@@ -272,7 +273,9 @@ class _Reader:
         self.unknown: dict[int, int] = {}  #: messages of channels never defined, by channel id
         #: indexed chunks whose messages are not yet gathered: (chunk data, [(channel, record offsets)],
         #: message count per channel, byte range, log-time span)
-        self.queue: list[tuple[bytes, list[tuple[int, np.ndarray]], dict[int, int], tuple[int, int, int, int]]]
+        self.queue: list[
+            tuple[bytes, list[tuple[int, np.ndarray]], dict[int, int], tuple[int, int, int, int]]
+        ]
         self.queue = []
         self.queue_bytes = 0
         self.metadata: dict[str, dict[str, str]] = {}
@@ -336,7 +339,9 @@ class _Reader:
                     self.schemas[sc.id] = _parse_schema_data(sc.encoding, sc.data)
                 elif op == R.OP_CHANNEL:
                     ch = R.parse_channel(self.buf, body, nxt)
-                    self._add_channel(ch.id, ch.topic, self.schemas.get(ch.schema_id, {}), ch.message_encoding)
+                    self._add_channel(
+                        ch.id, ch.topic, self.schemas.get(ch.schema_id, {}), ch.message_encoding
+                    )
                 elif op == R.OP_MESSAGE:
                     self._flush_queue()
                     self._walk(bytes(self.buf[p:nxt]), (p, nxt, 0, 0))
@@ -374,20 +379,28 @@ class _Reader:
         parts: list[str] = []
         if self.damage:
             parts.append(
-                f"{len(self.damage)} damaged stretch(es) skipped: " + "; ".join(d.describe() for d in self.damage)
+                f"{len(self.damage)} damaged stretch(es) skipped: "
+                + "; ".join(d.describe() for d in self.damage)
             )
         if cut is not None:
             parts.append(cut)
         elif not complete and self.span is None:
-            parts.append("no intact footer: the file was not closed (killed or still being written) or was cut")
+            parts.append(
+                "no intact footer: the file was not closed (killed or still being written) or was cut"
+            )
         if foreign:
             parts.append(
-                "not decoded (not JSON): " + ", ".join(f"{t} ({e or 'no encoding'})" for t, e in foreign.items())
+                "not decoded (not JSON): "
+                + ", ".join(f"{t} ({e or 'no encoding'})" for t, e in foreign.items())
             )
         if dropped:
-            parts.append("messages that are not JSON objects: " + ", ".join(f"{t} {n}" for t, n in dropped.items()))
+            parts.append(
+                "messages that are not JSON objects: " + ", ".join(f"{t} {n}" for t, n in dropped.items())
+            )
         if self.unknown:
-            parts.append(f"{sum(self.unknown.values())} messages of undefined channels {sorted(self.unknown)}")
+            parts.append(
+                f"{sum(self.unknown.values())} messages of undefined channels {sorted(self.unknown)}"
+            )
         problem = None
         if parts:
             n = sum(self.counts.values())
@@ -494,7 +507,11 @@ class _Reader:
             counted[cid] = len(entries)
             if cid in self.accums and len(entries):
                 offs = np.sort(entries[:, 1].astype(np.int64))
-                if offs[0] < 0 or int(offs[-1]) + R.MESSAGE_HDR.itemsize > len(data) or (np.diff(offs) <= 0).any():
+                if (
+                    offs[0] < 0
+                    or int(offs[-1]) + R.MESSAGE_HDR.itemsize > len(data)
+                    or (np.diff(offs) <= 0).any()
+                ):
                     raise R.Corrupt("a message index points outside its chunk")
                 groups.append((cid, offs))
         self.queue.append((data, groups, counted, where))
@@ -598,7 +615,9 @@ class _Reader:
             return []
         offsets = np.concatenate([g[1] for g in groups])
         arr = np.frombuffer(data, dtype=np.uint8)
-        if len(offsets) and (int(offsets.min()) < 0 or int(offsets.max()) + R.MESSAGE_HDR.itemsize > len(arr)):
+        if len(offsets) and (
+            int(offsets.min()) < 0 or int(offsets.max()) + R.MESSAGE_HDR.itemsize > len(arr)
+        ):
             raise R.Corrupt("a message index points past the end of its chunk")
         hdr = arr[offsets[:, None] + np.arange(R.MESSAGE_HDR.itemsize)].view(R.MESSAGE_HDR).ravel()
         starts = offsets + R.RECORD_HEAD
@@ -624,7 +643,9 @@ class _Reader:
             i = j
         return out
 
-    def _commit(self, gathered: list[tuple[_Accum, bytes, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]) -> None:
+    def _commit(
+        self, gathered: list[tuple[_Accum, bytes, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+    ) -> None:
         for acc, data, starts, ends, t_log, t_pub in gathered:
             self._add(acc, data, starts, ends, t_log, t_pub)
 
@@ -686,4 +707,3 @@ R_NAMES = {
     R.OP_METADATA: "metadata",
     R.OP_DATA_END: "data end",
 }
-

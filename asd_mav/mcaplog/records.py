@@ -1,10 +1,10 @@
 """MCAP record layouts and checked parsing: every opcode, field layout and limit in one place.
 
-Everything here reads from a buffer (``bytes``, ``memoryview`` or ``mmap``) at explicit offsets and checks every
-length against the bytes it has; damaged input raises :class:`Corrupt` (nothing else), so a reader can skip the
-record and go on. :func:`read_summary` reads the summary section (channels, schemas, chunk index) of a file that
-was closed, checked by the footer's CRC; :func:`next_record` finds the next plausible chunk or metadata record
-after damage (resynchronisation).
+Everything here reads from a buffer (``bytes``, ``memoryview`` or ``mmap``) at explicit offsets and checks
+every length against the bytes it has; damaged input raises :class:`Corrupt` (nothing else), so a reader can
+skip the record and go on. :func:`read_summary` reads the summary section (channels, schemas, chunk index)
+of a file that was closed, checked by the footer's CRC; :func:`next_record` finds the next plausible chunk
+or metadata record after damage (resynchronisation).
 """
 
 from __future__ import annotations
@@ -169,7 +169,7 @@ def decompress(buf: Any, h: ChunkHeader, *, validate_crc: bool = True) -> bytes:
             data = importlib.import_module("lz4.frame").decompress(bytes(comp))
         else:
             data = bytes(comp)
-    except Exception as exc:  # noqa: BLE001 - any decompressor error on damaged bytes is "corrupt"
+    except Exception as exc:
         raise Corrupt(f"cannot decompress ({type(exc).__name__}: {exc})") from None
     if len(data) != h.uncompressed_size:
         raise Corrupt(f"decompressed to {len(data)} bytes, the header says {h.uncompressed_size}")

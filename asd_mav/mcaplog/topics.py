@@ -196,5 +196,5 @@ def declared_schema(topic: str) -> dict[str, Any] | None:
     if topic.startswith(MAVLINK_PREFIX):
         parts = topic[len(MAVLINK_PREFIX) :].split("/")
         if len(parts) == 2 and parts[0] in ("in", "out"):
-            return mavlink_schema(parts[0], parts[1])  # type: ignore[arg-type]
+            return mavlink_schema(parts[0], parts[1])
     return None

@@ -59,7 +59,11 @@ def git_commit() -> str:
         return "unknown"
     try:
         head = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+            ["git", "-C", str(here), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
         ).stdout.strip()
         dirty = subprocess.run(
             ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
@@ -234,9 +238,7 @@ class SessionLog:
         self._writer.add_metadata(name, {k: _meta_str(v) for k, v in record.items()})
         self._file.flush()
 
-    def record_outcome(
-        self, kind: str, text: str, *, exit_code: int, phase: str, sim_time_s: float
-    ) -> None:
+    def record_outcome(self, kind: str, text: str, *, exit_code: int, phase: str, sim_time_s: float) -> None:
         """The flight's outcome: one ``/outcome`` message and the ``outcome`` metadata record."""
         rec = {"kind": kind, "text": text, "exit_code": exit_code, "phase": phase, "sim_time_s": sim_time_s}
         self.write(T.OUTCOME, rec)
