@@ -69,7 +69,8 @@ def test_compare_gives_attenuation(logs: dict[str, Path], capsys: pytest.Capture
     np.testing.assert_allclose(d["attenuation_db"]["pitch_rate"], 20.0, atol=0.1)
     assert d["compare_path"] == str(logs["companion"])
     assert main(["analyze", str(logs["quiet"]), "--compare", str(logs["companion"])]) == 0
-    assert "attenuation angle dB" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"attenuation vs {logs['companion']} (reference" in out and "angle dB" in out
 
 
 def test_sitl_log_and_given_rotor_frequency(

@@ -29,7 +29,7 @@ def plot_session(
     """Write ``timeseries.png``, ``spectrum.png`` and (with controller data) ``latency.png``; their paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [_timeseries(data, out / "timeseries.png")]
+    paths = [_timeseries(data, report, out / "timeseries.png")]
     if data.signals:
         paths.append(_spectrum(data, report, out / "spectrum.png", compare))
     lat = data.log.topic("/controller").get("latency_us")
@@ -38,7 +38,7 @@ def plot_session(
     return paths
 
 
-def _timeseries(data: SessionData, path: Path) -> Path:
+def _timeseries(data: SessionData, report: SessionReport, path: Path) -> Path:
     ctrl = data.log.topic("/controller")
     has_ctrl = "u" in ctrl and len(ctrl["u"]) > 1
     nrows = 3 if has_ctrl else 2
@@ -78,7 +78,7 @@ def _timeseries(data: SessionData, path: Path) -> Path:
         for i, a in enumerate(AXES):
             tt, u = _thin(t_c, ctrl["u"][:, i])
             ax_u.plot(tt, u, lw=0.8, color=colors[a], label=f"u {a}")
-        ax_u.set_ylabel("controller u")
+        ax_u.set_ylabel(f"controller u ({report.extra.get('control_effort_unit') or 'u units'})")
     for ax in axs[:, 0]:
         ax.grid(True, alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
@@ -125,7 +125,9 @@ def _spectrum(data: SessionData, report: SessionReport, path: Path, compare: Ses
             key = f"{a}_deg" if kind == "angle" else f"{a}_rate_deg_s"
             amp = vib.get(key)
             title = f"{a} {kind}"
-            if amp is not None and math.isfinite(amp):
+            if amp == 0.0:
+                title += f": ≤ floor at rotor ({report.vibration_source}: no line resolved)"
+            elif amp is not None and math.isfinite(amp):
                 title += f": {amp:.3g} {unit} at rotor ({report.vibration_source})"
             ax.set_title(title, fontsize=10)
             ax.set_xlabel("frequency (Hz)")

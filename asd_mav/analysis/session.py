@@ -46,7 +46,7 @@ from asd_mav.mcaplog.reader import LogData, LogReadError, load_topics
 AXES = ("roll", "pitch", "yaw")
 N_HARMONICS = 3
 #: a vibration line is reported only where its power in the band exceeds the noise floor's there this often
-LINE_SNR_MIN = 3.0
+LINE_SNR_MIN = 10.0
 
 #: topics and fields the analysis reads (everything else in the log is skipped without decoding)
 SESSION_TOPICS: dict[str, list[str] | None] = {
@@ -153,6 +153,15 @@ def _floor(v: float) -> float | str:
     return BELOW_FLOOR if isinstance(v, float) and v == 0.0 else v
 
 
+def amplitude_text(v: Any, unit: str) -> str:
+    """A vibration amplitude for people: "≤ floor" (no line resolved), "-" (none computed) or the number."""
+    if v == BELOW_FLOOR or (isinstance(v, float) and v == 0.0):
+        return BELOW_FLOOR
+    if isinstance(v, int | float) and math.isfinite(v):
+        return f"{v:.3g} {unit}"
+    return "-"
+
+
 def _json_clean(v: Any) -> Any:
     if isinstance(v, float | np.floating):
         return float(v) if math.isfinite(v) else None
@@ -236,9 +245,9 @@ def accepted_only(log: LogData) -> dict[str, int]:
     out: dict[str, int] = {}
     for topic, cols in log.topics.items():
         v = cols.get(T.VERDICT_FIELD)
-        if v is None or not len(v):
-            continue
-        verdicts = np.asarray(v).astype(str)
+        if v is None or not len(v) or v.dtype.kind not in "UO":
+            continue  # (a log that does not judge its input: a SITL log, a synthetic one)
+        verdicts = np.asarray([x if isinstance(x, str) else T.ACCEPTED for x in v.tolist()], dtype=str)
         keep = verdicts == T.ACCEPTED
         if topic == T.IN_HIGHRES_IMU and "time_usec" in cols:
             keep &= ~np.isin(np.asarray(cols["time_usec"]), _outlier_stamps(log))
@@ -564,7 +573,7 @@ def _effort_unit(key: str, log: LogData) -> str:
     meta = log.session_meta()
     design = meta.get("design")
     output = design.get("output") if isinstance(design, dict) else meta.get("output")
-    return {"actuator": "N·m", "rates": "rad/s"}.get(str(output), "controller units")
+    return {"actuator": "N·m", "rates": "rad/s"}.get(str(output), "u units")
 
 
 def _last_row(topic: Mapping[str, np.ndarray]) -> dict[str, Any]:

@@ -76,7 +76,7 @@ def format_report(r: SessionReport) -> str:
         head += f"  (exit code {o.get('exit_code', '?')}, phase {o.get('phase', '?')}"
         head += f", at {_f(o.get('sim_time_s'), '.2f')} s)" if o.get("sim_time_s") is not None else ")"
     else:
-        head = "outcome: not recorded (a SITL log, or the process ended before it could write one)"
+        head = "outcome: not recorded (not a companion log, or it ended before it could write one)"
     lines = [head]
     lines.append(f"{r.path}  ({r.kind} log, {r.duration_s:.1f} s, {sum(r.message_counts.values())} messages)")
     if r.problem:
@@ -102,9 +102,9 @@ def format_report(r: SessionReport) -> str:
             row("RMS tilt vs level deg", r.rms_attitude_error_deg)
             lines.append(f"    ({r.rms_reference})")
     if r.control_effort:
-        unit = r.extra.get("control_effort_unit") or "controller units"
-        row(f"effort ∫|u̇|dt {unit}", r.control_effort)
-        lines.append(f"    (of /controller {r.extra.get('control_effort_source')})")
+        unit = r.extra.get("control_effort_unit") or "u units"
+        row(f"effort ∫|u̇|dt {unit}"[:22], r.control_effort)
+        lines.append(f"    (of /controller {r.extra.get('control_effort_source')}, in {unit})")
     origin = "scenario start" if r.scenario_start_s is not None else "boot"
     for s in r.steps:
         lines.append(

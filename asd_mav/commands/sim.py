@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from asd_mav.analysis import analyze_session
+from asd_mav.analysis.session import amplitude_text
 from asd_mav.commands.fly import add_companion_options, plan_from_args
 from asd_mav.companion.setup import StopOnSignal, set_realtime_priority
 from asd_mav.companion.sim import SimOptions, SimResult, run_sim
@@ -28,7 +29,7 @@ def summarize(res: SimResult) -> dict[str, Any]:
     comp = analyze_session(res.companion_log)
     sitl = analyze_session(res.sitl_log)
     r = res.companion
-    vib = sitl.vibration_amplitude
+    vib = sitl.to_dict()["vibration_amplitude"]  # ("≤ floor" where no line is resolved)
     return {
         "outcome": r.outcome.value,
         "text": r.text,
@@ -97,8 +98,8 @@ def run(args: argparse.Namespace) -> int:
         if f_hz:
             print(
                 f"vibration      at {f_hz:.1f} Hz (rotor, {s['vibration_source']}): roll rate "
-                f"{vib.get('roll_rate_deg_s', float('nan')):.3g} °/s, pitch rate "
-                f"{vib.get('pitch_rate_deg_s', float('nan')):.3g} °/s"
+                f"{amplitude_text(vib.get('roll_rate_deg_s'), '°/s')}, pitch rate "
+                f"{amplitude_text(vib.get('pitch_rate_deg_s'), '°/s')}"
             )
         print(
             f"loop latency   p50 {lat['p50']:.0f} µs, p99 {lat['p99']:.0f} µs, max {lat['max']:.0f} µs; "
