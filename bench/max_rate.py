@@ -80,7 +80,10 @@ class SitlView:
 
 def sitl_view(path: Path, rate_hz: float) -> SitlView:
     """Samples sent and answered, the streamed rate and the round trip, from the SITL's MCAP log."""
-    d = load_topics(path, {IMU: ["time_usec"], SETPOINT: ["time_usec"], STATS: ["realtime_overruns"]})
+    wall = "_wall_ns"  # (log times are simulated; the wall clock is a field of every message)
+    d = load_topics(
+        path, {IMU: ["time_usec", wall], SETPOINT: ["time_usec", wall], STATS: ["realtime_overruns"]}
+    )
     imu = d.topics.get(IMU, {})
     sp = d.topics.get(SETPOINT, {})
     stats = d.topics.get(STATS, {})
@@ -88,9 +91,9 @@ def sitl_view(path: Path, rate_hz: float) -> SitlView:
     nan = float("nan")
     if "time_usec" not in imu or "time_usec" not in sp:
         return SitlView(0, 0, nan, nan, nan, nan, overruns)
-    t_imu, log_imu = imu["time_usec"], imu["t_log_ns"]
+    t_imu, log_imu = imu["time_usec"], imu[wall].astype(np.int64)
     sp_t, first = np.unique(sp["time_usec"], return_index=True)  # the first answer to each stamp
-    sp_log = sp["t_log_ns"][first]
+    sp_log = sp[wall].astype(np.int64)[first]
     answered = np.isin(t_imu, sp_t)
     if not answered.any():
         return SitlView(len(t_imu), len(t_imu), nan, nan, nan, nan, overruns)

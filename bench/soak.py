@@ -128,8 +128,8 @@ def main() -> int:
             else (b - a) / ((t_end - 60) / 60),
         }
     # deadline misses per wall second from the companion's /controller records (columnar reader: fast)
-    ctl = load_topics(res.companion_log, {"/controller": ["deadline_miss"]}).topic("/controller")
-    secs = (ctl["t_log_ns"] // 1_000_000_000).astype(np.int64)
+    ctl = load_topics(res.companion_log, {"/controller": ["deadline_miss", "_wall_ns"]}).topic("/controller")
+    secs = (ctl["_wall_ns"].astype(np.int64) // 1_000_000_000).astype(np.int64)
     miss = ctl["deadline_miss"].astype(bool)
     per_s = np.bincount(secs - secs.min(), weights=miss) if len(secs) else np.zeros(1)
     worst = int(per_s.max())

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import signal
 import subprocess
@@ -123,7 +124,7 @@ def test_sigkill_leaves_a_readable_log_missing_at_most_the_last_second(tmp_path:
     assert not data.complete
     out = data.topic("/mavlink/out/SET_ACTUATOR_CONTROL_TARGET")
     ctrl = data.topic("/controller")
-    last_ns = int(out["t_log_ns"].max())
+    last_ns = int(out["_wall_ns"].max())  # (log times are the vehicle clock; the wall clock is a field)
     print(f"last setpoint in the killed log: {(kill_ns - last_ns) / 1e9:.3f} s before SIGKILL")
     assert kill_ns - last_ns <= 1_000_000_000
     assert len(ctrl["t_pub_ns"]) > 1000
@@ -133,7 +134,7 @@ def test_sigkill_leaves_a_readable_log_missing_at_most_the_last_second(tmp_path:
     cutoff = kill_ns - 1_000_000_000
     with open(f.sitl_log, "rb") as fh:
         received = [
-            (m.log_time, m.publish_time)
+            (json.loads(m.data)["_wall_ns"], m.publish_time)
             for _s, ch, m in make_reader(fh).iter_messages(topics=["/mavlink/in/SET_ACTUATOR_CONTROL_TARGET"])
         ]
     assert sitl and len(received) > 1000

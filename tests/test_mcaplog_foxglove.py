@@ -14,7 +14,9 @@ from asd_mav.mcaplog.reader import load_topics
 
 LAYOUT = Path(__file__).resolve().parents[1] / "configs" / "foxglove_layout.json"
 PATH_RE = re.compile(
-    r"^(?P<topic>/[A-Za-z0-9_/]+)\.(?P<field>[A-Za-z_][A-Za-z0-9_]*)(?:\[(?P<index>\d+)\])?$"
+    r"^(?P<topic>/[A-Za-z0-9_/]+)"
+    r'(?:\{(?P<filter>[A-Za-z_]+)=="(?P<value>[a-z_]+)"\})?'
+    r"\.(?P<field>[A-Za-z_][A-Za-z0-9_]*)(?:\[(?P<index>\d+)\])?$"
 )
 
 
@@ -64,6 +66,8 @@ def test_every_plot_path_names_a_logged_field(schemas: dict[str, dict[str, Any]]
             assert m, p["value"]
             props = schemas[m["topic"]]["properties"]
             prop = props[m["field"]]
+            if m["topic"].startswith("/mavlink/in/"):  # received input: plotted only where it was accepted
+                assert (m["filter"], m["value"]) == ("_verdict", "accepted") and m["filter"] in props, p["value"]
             if m["index"] is not None:
                 assert prop["type"] == "array" and _numeric(prop["items"]), p["value"]
             else:

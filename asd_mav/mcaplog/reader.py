@@ -281,6 +281,7 @@ class _Reader:
         self.metadata: dict[str, dict[str, str]] = {}
         self.damage: list[Damage] = []
         self.summary: R.Summary | None = None
+        self.offsets: np.ndarray | None = None  #: chunk offsets in the buffer, from the summary
         self.chunk_times: dict[int, tuple[int, int]] = {}
         self._good: list[tuple[int, int, int]] = []  #: chunks read: (byte offset, first, last log time ns)
         self.bar: Any = None
@@ -304,6 +305,7 @@ class _Reader:
                 self._add_channel(ch.id, ch.topic, self.schemas.get(ch.schema_id, {}), ch.message_encoding)
             self.chunk_times = {c.offset: (c.start_ns, c.end_ns) for c in summ.chunks}
         offsets = np.asarray(sorted(self.chunk_times), np.int64) + b if self.chunk_times else None
+        self.offsets = offsets
         start, end = (len(MAGIC), size) if self.span is None else self.span
         end = min(end, summ.data_end if summ is not None and self.span is None else end)
         cut: str | None = None
@@ -330,9 +332,20 @@ class _Reader:
             if op == R.OP_CHUNK:
                 p = self._chunk(p, body, nxt, stop)
                 continue
-            if op == R.OP_DATA_END:
+            if op == R.OP_DATA_END and self._real_data_end(p, body, nxt, stop):
                 data_end = True
                 break
+            if op not in _DATA_OPCODES or (op == R.OP_HEADER and p != b + len(MAGIC)):
+                # (a message index that follows no chunk, a summary record in the data section: a damaged
+                # opcode; its length cannot be trusted either)
+                q = R.next_record(self.buf, p + 1, stop, offsets)
+                self._damaged(
+                    p, q if q is not None else stop, f"unexpected {R_NAMES.get(op, 'record')} record"
+                )
+                if q is None:
+                    break
+                p = q
+                continue
             try:
                 if op == R.OP_SCHEMA:
                     sc = R.parse_schema(self.buf, body, nxt)
@@ -349,13 +362,29 @@ class _Reader:
                     mname, rec = R.parse_metadata(self.buf, body, nxt)
                     self.metadata[mname] = rec
             except R.Corrupt as exc:
-                self._damaged(p, nxt, f"damaged {R_NAMES.get(op, 'record')} record: {exc}")
+                q = R.next_record(self.buf, p + 1, stop, offsets)
+                self._damaged(
+                    p, q if q is not None else stop, f"damaged {R_NAMES.get(op, 'record')} record: {exc}"
+                )
+                if q is None:
+                    break
+                p = q
+                continue
             p = nxt
         self._flush_queue()
         if self.bar is not None:
             self.bar.close()
         complete = summ is not None and (data_end or self.span is not None)
         return self._result(complete, cut, p - b)
+
+    def _real_data_end(self, p: int, body: int, nxt: int, stop: int) -> bool:
+        """Whether a Data End record at ``p`` really ends the data section (not a damaged opcode): where the
+        summary says the data ends, or (no summary) with no chunk after it."""
+        if nxt - body != 4:
+            return False
+        if self.summary is not None and self.span is None:
+            return nxt == self.base + self.summary.data_end
+        return R.next_record(self.buf, nxt, stop, None) is None
 
     def _runs_past(self, p: int, stop: int) -> bool:
         """Whether the record at ``p`` has a sane header but more bytes than the file has (a cut file)."""
@@ -479,6 +508,12 @@ class _Reader:
         span = self.chunk_times.get(p - self.base)
         try:
             h = R.parse_chunk(self.buf, body, nxt)
+        except R.Corrupt as exc:  # a header that does not add up: its length cannot be trusted either
+            self._flush_queue()
+            r = R.next_record(self.buf, p + 1, stop, self.offsets)
+            self._damaged(p, r if r is not None else stop, f"damaged chunk header: {exc}")
+            return r if r is not None else stop
+        try:
             data = R.decompress(self.buf, h, validate_crc=self.validate)
         except R.Corrupt as exc:
             self._flush_queue()
@@ -695,6 +730,11 @@ class _Reader:
             out = {k: v[keep] for k, v in out.items()}
         return out
 
+
+#: opcodes a data section may hold at the top level (message indexes are read with their chunk)
+_DATA_OPCODES = frozenset(
+    {R.OP_HEADER, R.OP_SCHEMA, R.OP_CHANNEL, R.OP_MESSAGE, R.OP_CHUNK, R.OP_METADATA, R.OP_ATTACHMENT}
+)
 
 R_NAMES = {
     R.OP_HEADER: "header",
