@@ -146,13 +146,19 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
         flush=True,
     )
+    ended = ("fault", "ended by an error", 1)
     try:
         stats = runner.run()
+        reached = args.duration_s is not None and sim.plant.t_us + 1 >= round(args.duration_s * 1e6)
+        ended = ("completed", "ran its --duration-s", 0) if reached else ("stopped", "stopped by a signal", 0)
     finally:
         link.close()
         if log is not None:
             if guard is not None:
                 log.event("signing", "MAVLink 2 signing counters", **guard.counts.as_dict())
+            mode = sim.autopilot.mode.name.lower()
+            t_s = sim.plant.t_us / 1e6
+            log.record_outcome(ended[0], ended[1], exit_code=ended[2], phase=mode, sim_time_s=t_s)
             log.close()
     print(
         f"sitl-plant: stopped at t = {sim.plant.t_us / 1e6:.3f} s simulated; "

@@ -1,20 +1,20 @@
-"""The log as the flight's record, on real flights (companion + lockstep SITL processes, every scenario, short):
-declared schemas that every message validates, one clock, the design and outcome inside, analysis of accepted
-input only under fuzz, and a reader that survives ≥ 1000 damaged copies of these logs (checked against the
-``mcap`` library's own reader on every undamaged chunk)."""
+"""The log as the flight's record, on real flights (companion + lockstep SITL processes, every scenario,
+short): declared schemas that every message validates, one clock, the design and outcome inside, analysis of
+accepted input only under fuzz, and a reader that survives ≥ 1000 damaged copies of these logs (checked
+against the ``mcap`` library's own reader on every undamaged chunk)."""
 
 from __future__ import annotations
 
 import dataclasses
 import io
 import json
+import math
 import os
 import signal
 import socket
 import subprocess
 import threading
 import time
-import zlib
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -23,6 +23,7 @@ from typing import Any
 import jsonschema
 import numpy as np
 import pytest
+from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
 from mcap.records import Chunk
 from mcap.stream_reader import breakup_chunk
@@ -47,8 +48,10 @@ SEED = 5
 def _short(plan: CompanionPlan, duration_s: float = 0.3) -> CompanionPlan:
     """The plan with a short scenario and a quick take-off/settle (a few simulated seconds in all)."""
     f = dataclasses.replace(plan.config.flight, settle_s=0.2, takeoff_altitude_m=0.4, climb_rate_m_s=2.0)
+    link = dataclasses.replace(plan.config.link, heartbeat_wait_s=60.0)  # (a SITL starting on a busy machine)
     sc = dataclasses.replace(plan.scenario, duration_s=duration_s, altitude_m=None)
-    return dataclasses.replace(plan, config=dataclasses.replace(plan.config, flight=f), scenario=sc)
+    cfg = dataclasses.replace(plan.config, flight=f, link=link)
+    return dataclasses.replace(plan, config=cfg, scenario=sc)
 
 
 class _Fuzz(threading.Thread):
@@ -101,7 +104,7 @@ def _kill_sitl_when_flying(comp: Companion) -> None:
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, SimResult]:
     """One short lockstep flight per scenario, a fuzzed hover, and a hover whose SITL is killed mid-flight
-    (three at a time: each is a companion thread and a SITL process)."""
+    (two at a time: each is a companion thread and a SITL process)."""
     fuzz: list[_Fuzz] = []
 
     def start_fuzz(comp: Companion) -> None:
@@ -119,15 +122,34 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, SimResult]:
         opts = SimOptions(tmp_path_factory.mktemp(name), seed=SEED, max_wall_s=120.0)
         return run_sim(plan, opts, on_companion=hook)
 
-    with ThreadPoolExecutor(max_workers=3) as pool:
+    with ThreadPoolExecutor(max_workers=2) as pool:
         out = dict(zip(jobs, pool.map(fly, jobs), strict=True))
     fuzz[0].join(10)
     return out
 
 
 def _logs(flights: dict[str, SimResult]) -> list[Path]:
+    """Every closed log (the killed SITL's is cut, which the mcap library does not read)."""
     paths = [p for r in flights.values() for p in (r.companion_log, r.sitl_log)]
-    return [p for p in paths if p.exists() and p.stat().st_size > 0]
+    return [p for p in paths if p != flights["killed"].sitl_log]
+
+
+def _shape(v: Any) -> Any:
+    """What the schema keywords used here (type, properties, items, minItems, maxItems) see of a value: its
+    JSON type, recursively, with array lengths. Values of one shape validate alike against these schemas."""
+    if isinstance(v, bool):
+        return "b"
+    if isinstance(v, int):
+        return "i"
+    if isinstance(v, float):
+        return "f"
+    if isinstance(v, str):
+        return "s"
+    if v is None:
+        return "n"
+    if isinstance(v, list):
+        return ("a", *map(_shape, v))
+    return ("o", *sorted((k, _shape(x)) for k, x in v.items()))
 
 
 def _messages(path: Path) -> list[tuple[str, dict[str, Any], int, int, dict[str, Any]]]:
@@ -149,7 +171,10 @@ def test_every_flight_completed_except_the_killed_one(flights: dict[str, SimResu
 
 
 def test_every_message_validates_against_its_declared_schema(flights: dict[str, SimResult]) -> None:
+    """Every message of every log, through ``jsonschema`` (once per distinct shape of message and schema: the
+    schemas use only type/properties/items/length keywords, which see nothing but the shape)."""
     validators: dict[str, Any] = {}
+    seen: set[tuple[str, Any]] = set()
     n = 0
     for path in _logs(flights):
         for topic, schema, _, _, msg in _messages(path):
@@ -157,8 +182,12 @@ def test_every_message_validates_against_its_declared_schema(flights: dict[str, 
             v = validators.get(key)
             if v is None:
                 jsonschema.Draft202012Validator.check_schema(schema)
+                assert '"minimum"' not in key and '"pattern"' not in key  # (shape-only keywords)
                 v = validators[key] = jsonschema.Draft202012Validator(schema)
-            v.validate(msg)
+            shape = (key, _shape(msg))
+            if shape not in seen:
+                v.validate(msg)
+                seen.add(shape)
             # every field is declared (Foxglove offers it as a plot path), with the wall clock in each
             assert set(msg) <= set(schema["properties"]), (
                 path.name,
@@ -215,8 +244,12 @@ def test_the_log_holds_the_design_the_autopilot_and_the_outcome(flights: dict[st
     assert design["config"]["tracked"]["delay_samples"] in (0, 1, 2)  # the [tracked] section that flew
     assert design["config"]["filter"]["q"] > 0 and design["config"]["discrete"]["method"] in ("tustin", "zoh")
     assert len(design["runtime"]["coefficients"]["axes"]) == 3  # the discretised matrices, per axis
-    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False).stdout
-    assert meta["asd_mav_commit"].split("+")[0] in (head.strip(), "unknown")
+    commit = meta["asd_mav_commit"].split("+")[0]
+    if commit != "unknown":  # a commit of this repository (the tree may have moved on since the flight)
+        found = subprocess.run(
+            ["git", "cat-file", "-e", f"{commit}^{{commit}}"], capture_output=True, check=False
+        )
+        assert len(commit) == 40 and found.returncode == 0, commit
     ap = log.record("autopilot")
     assert ap["system_id"] == 1 and ap["autopilot"].startswith("MAV_AUTOPILOT_") and ap["dialect"]
     streams = log.record("streams")
@@ -234,6 +267,8 @@ def test_a_faulted_flight_says_so_first(flights: dict[str, SimResult]) -> None:
     assert "heartbeat lost" in report.outcome["text"] and report.outcome["phase"] == "scenario"
     first = format_report(report).splitlines()[0]
     assert first.startswith("outcome: fault: autopilot heartbeat lost")
+    cut = load_topics(res.sitl_log, [T.SITL_TRUTH])  # the killed SITL's own log: read up to the kill
+    assert not cut.complete and cut.problem is not None and len(cut.topic(T.SITL_TRUTH)["t_pub_ns"]) > 100
 
 
 def test_analysis_of_a_fuzzed_flight_uses_accepted_input_only(flights: dict[str, SimResult]) -> None:
@@ -247,10 +282,12 @@ def test_analysis_of_a_fuzzed_flight_uses_accepted_input_only(flights: dict[str,
     att = data.log.topic(T.IN_ATTITUDE)
     sent = load_topics(res.sitl_log, {T.mavlink_topic("out", "ATTITUDE"): ["time_boot_ms", "roll", "pitch"]})
     out = sent.topic(T.mavlink_topic("out", "ATTITUDE"))
-    by_t = dict(zip(out["time_boot_ms"].tolist(), zip(out["roll"].tolist(), out["pitch"].tolist())))
+    pairs = zip(out["roll"].tolist(), out["pitch"].tolist(), strict=True)
+    by_t = dict(zip(out["time_boot_ms"].tolist(), pairs, strict=True))
     t_in = (att["t_pub_ns"] // 1_000_000).tolist()
     assert len(t_in) > 500 and all(t in by_t for t in t_in)
-    np.testing.assert_array_equal(np.c_[att["roll"], att["pitch"]], np.array([by_t[t] for t in t_in]))
+    sent_f32 = np.array([by_t[t] for t in t_in], dtype=np.float32).astype(np.float64)  # (as on the wire)
+    np.testing.assert_array_equal(np.c_[att["roll"], att["pitch"]], sent_f32)
     # so the measured signal spans the flight, not the forged clocks, and shows the calm hover it was
     meas = data.signals["measured"]
     span_s = len(meas.angle["roll"].x) / meas.angle["roll"].fs_hz
@@ -262,7 +299,9 @@ def test_analysis_of_a_fuzzed_flight_uses_accepted_input_only(flights: dict[str,
 def test_analysis_of_the_fuzzed_flight_shows_the_clean_flights_vehicle_state(
     flights: dict[str, SimResult], tmp_path: Path
 ) -> None:
-    """The same seed without fuzz, cut at the fuzzed flight's length: the same vehicle state where both fly."""
+    """The same seed without fuzz, stopped where the fuzzed one was: the same calm hover where both fly (the
+    handshake runs on the wall clock, so the two flights arm at slightly different simulated times and their
+    sensor noise differs sample by sample: equal within the hover's own sub-degree motion)."""
     fz = load_session(flights["fuzzed"].companion_log)
     plan = _short(make_plan(scenario="hover"), duration_s=600.0)
     stop_at = flights["fuzzed"].companion.sim_time_s
@@ -283,8 +322,17 @@ def test_analysis_of_the_fuzzed_flight_shows_the_clean_flights_vehicle_state(
     takeoff = common[: len(common) // 3]  # take-off and hover, before either flight was asked to land
     assert len(takeoff) > 300
     k = len(takeoff)
-    np.testing.assert_allclose(a["roll"][ia[:k]], b["roll"][ib[:k]], atol=1e-6)
-    np.testing.assert_allclose(a["pitch"][ia[:k]], b["pitch"][ib[:k]], atol=1e-6)
+    np.testing.assert_allclose(a["roll"][ia[:k]], b["roll"][ib[:k]], atol=math.radians(0.5))
+    np.testing.assert_allclose(a["pitch"][ia[:k]], b["pitch"][ib[:k]], atol=math.radians(0.5))
+    # and the analysis of each: no rejected frame in the vehicle state (without the filter, forged 1e30 and
+    # ±1 rad samples would be here), the same tilt statistics to a tenth of a degree
+    for src in (fz, clean):
+        assert np.abs(np.degrees(src.signals["measured"].angle["roll"].x)).max() < 2.0
+    for axis in ("roll", "pitch"):
+        spread = [math.degrees(float(np.std(src[axis][idx[:k]]))) for src, idx in ((a, ia), (b, ib))]
+        assert abs(spread[0] - spread[1]) < 0.1, (axis, spread)
+    ra, rb = analyze(fz), analyze(clean)
+    assert ra.rejected_by_reason and not rb.rejected_by_reason
 
 
 def test_a_foreign_log_is_named_not_a_traceback(tmp_path: Path) -> None:
@@ -324,7 +372,7 @@ def _chunks(raw: bytes) -> list[tuple[int, int, list[tuple[str, int, int, bytes]
     out = []
     for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         rec = raw[ci.chunk_start_offset : ci.chunk_start_offset + ci.chunk_length]
-        chunk = Chunk.read(io.BytesIO(rec[9:]))  # (the record body after opcode and length)
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(rec[9:])))  # (the body after opcode and length)
         msgs = [
             (topics[m.channel_id], m.log_time, m.publish_time, m.data)
             for m in breakup_chunk(chunk, validate_crc=True)

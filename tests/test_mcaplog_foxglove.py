@@ -67,7 +67,8 @@ def test_every_plot_path_names_a_logged_field(schemas: dict[str, dict[str, Any]]
             props = schemas[m["topic"]]["properties"]
             prop = props[m["field"]]
             if m["topic"].startswith("/mavlink/in/"):  # received input: plotted only where it was accepted
-                assert (m["filter"], m["value"]) == ("_verdict", "accepted") and m["filter"] in props, p["value"]
+                assert (m["filter"], m["value"]) == ("_verdict", "accepted"), p["value"]
+                assert m["filter"] in props, p["value"]
             if m["index"] is not None:
                 assert prop["type"] == "array" and _numeric(prop["items"]), p["value"]
             else:

@@ -59,6 +59,7 @@ SESSION_TOPICS: dict[str, list[str] | None] = {
     T.EVENTS: ["kind", "text", "fields"],
     T.OUTCOME: None,
     T.SITL_STATS: None,
+    T.mavlink_topic("in", "*"): [T.VERDICT_FIELD],  # every other input: counted when rejected
 }
 #: numeric fields the signals are built from: a log where they hold anything else is not ours
 NUMERIC_FIELDS: dict[str, tuple[str, ...]] = {

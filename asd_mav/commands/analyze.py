@@ -76,7 +76,7 @@ def format_report(r: SessionReport) -> str:
         head += f"  (exit code {o.get('exit_code', '?')}, phase {o.get('phase', '?')}"
         head += f", at {_f(o.get('sim_time_s'), '.2f')} s)" if o.get("sim_time_s") is not None else ")"
     else:
-        head = "outcome: not recorded (not a companion log, or it ended before it could write one)"
+        head = "outcome: not recorded (the process was killed or the log is cut before its end)"
     lines = [head]
     lines.append(f"{r.path}  ({r.kind} log, {r.duration_s:.1f} s, {sum(r.message_counts.values())} messages)")
     if r.problem:

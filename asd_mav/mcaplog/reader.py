@@ -312,6 +312,7 @@ class _Reader:
         data_end = False
         p = b + start
         stop = b + end
+        prev = p - 1  # the start of the last record read (a wrong length there puts p in the wrong place)
         while p < stop:
             if self.bar is not None:
                 self.bar.n = p - b
@@ -319,18 +320,19 @@ class _Reader:
             try:
                 op, body, nxt = R.record_at(self.buf, p, stop)
             except R.Corrupt as exc:
-                q = R.next_record(self.buf, p + 1, stop, offsets)
+                q = R.next_record(self.buf, prev + 1, stop, offsets)
                 if q is None:
                     if stop - p < R.RECORD_HEAD or self._runs_past(p, stop):
                         cut = f"cut inside a record at byte {p - b}"
                     else:
                         self._damaged(p, stop, f"unreadable record: {exc}")
                     break
-                self._damaged(p, q, f"unreadable record header ({exc}); resynchronised at byte {q - b}")
-                p = q
+                at = p if q > p else prev  # (q before p: the previous record's length was wrong)
+                self._damaged(at, q, f"unreadable record header ({exc}); resynchronised at byte {q - b}")
+                prev, p = q - 1, q
                 continue
             if op == R.OP_CHUNK:
-                p = self._chunk(p, body, nxt, stop)
+                prev, p = p, self._chunk(p, body, nxt, stop)
                 continue
             if op == R.OP_DATA_END and self._real_data_end(p, body, nxt, stop):
                 data_end = True
@@ -370,7 +372,7 @@ class _Reader:
                     break
                 p = q
                 continue
-            p = nxt
+            prev, p = p, nxt
         self._flush_queue()
         if self.bar is not None:
             self.bar.close()
@@ -502,8 +504,10 @@ class _Reader:
                 break
             if op != R.OP_MESSAGE_INDEX:
                 break
-            if inxt - ib >= 2:
-                indexes[int.from_bytes(self.buf[ib : ib + 2], "little")] = bytes(self.buf[ib:inxt])
+            nbytes = int.from_bytes(self.buf[ib + 2 : ib + 6], "little") if inxt - ib >= 6 else -1
+            if nbytes < 0 or nbytes % 16 or 6 + nbytes != inxt - ib:
+                break  # (a damaged index: its length cannot be trusted; the main loop resynchronises)
+            indexes[int.from_bytes(self.buf[ib : ib + 2], "little")] = bytes(self.buf[ib:inxt])
             q = inxt
         span = self.chunk_times.get(p - self.base)
         try:

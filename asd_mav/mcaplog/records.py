@@ -102,14 +102,19 @@ def parse_schema(buf: Any, p: int, end: int) -> Schema:
     (sid,) = _u("<H", buf, p, end)
     name, p = read_str(buf, p + 2, end)
     enc, p = read_str(buf, p, end)
-    data, _ = read_bytes(buf, p, end)
+    data, p = read_bytes(buf, p, end)
+    if p != end:
+        raise Corrupt(f"schema record ends at byte {p}, its length says {end}")
     return Schema(sid, name, enc, data)
 
 
 def parse_channel(buf: Any, p: int, end: int) -> Channel:
     cid, sid = _u("<HH", buf, p, end)
     topic, p = read_str(buf, p + 4, end)
-    enc, _ = read_str(buf, p, end)
+    enc, p = read_str(buf, p, end)
+    (n,) = _u("<I", buf, p, end)  # (its metadata map)
+    if p + 4 + n != end:
+        raise Corrupt(f"channel record ends at byte {p + 4 + n}, its length says {end}")
     return Channel(cid, sid, topic, enc)
 
 
@@ -117,8 +122,8 @@ def parse_metadata(buf: Any, p: int, end: int) -> tuple[str, dict[str, str]]:
     name, p = read_str(buf, p, end)
     (n,) = _u("<I", buf, p, end)
     stop = p + 4 + n
-    if stop > end:
-        raise Corrupt(f"metadata map at byte {p} runs past its record")
+    if stop != end:
+        raise Corrupt(f"metadata map at byte {p} does not end with its record")
     p += 4
     out: dict[str, str] = {}
     while p < stop:
