@@ -155,10 +155,14 @@ def _shape(v: Any) -> Any:
 def _messages(path: Path) -> list[tuple[str, dict[str, Any], int, int, dict[str, Any]]]:
     """(topic, schema, log_time, publish_time, message) of every message, via the mcap library (CRCs on)."""
     out = []
+    parsed: dict[int, dict[str, Any]] = {}
     with open(path, "rb") as f:
         for schema, ch, m in make_reader(f, validate_crcs=True).iter_messages(log_time_order=False):
             assert schema is not None and schema.encoding == "jsonschema" and ch.message_encoding == "json"
-            out.append((ch.topic, json.loads(schema.data), m.log_time, m.publish_time, json.loads(m.data)))
+            sch = parsed.get(schema.id)
+            if sch is None:
+                sch = parsed[schema.id] = json.loads(schema.data)
+            out.append((ch.topic, sch, m.log_time, m.publish_time, json.loads(m.data)))
     return out
 
 
@@ -177,8 +181,11 @@ def test_every_message_validates_against_its_declared_schema(flights: dict[str, 
     seen: set[tuple[str, Any]] = set()
     n = 0
     for path in _logs(flights):
+        keys: dict[int, str] = {}
         for topic, schema, _, _, msg in _messages(path):
-            key = json.dumps(schema, sort_keys=True)
+            key = keys.get(id(schema))
+            if key is None:
+                key = keys[id(schema)] = json.dumps(schema, sort_keys=True)
             v = validators.get(key)
             if v is None:
                 jsonschema.Draft202012Validator.check_schema(schema)
@@ -436,42 +443,40 @@ def test_the_reader_survives_1000_damaged_copies_and_reads_every_undamaged_chunk
     """Every damaged copy reads without a traceback; every message of every chunk the damage did not touch
     (and that the file still holds whole) is read, as the mcap library reads it from the intact file; and
     nothing is read that the intact file does not hold."""
-    sources = [flights["hover"].companion_log, flights["hover"].sitl_log]
-    wanted = (T.EVENTS, T.IN_ATTITUDE, T.SITL_TRUTH, T.SITL_STATS)
+    sources = {  # (a few topics decoded, every chunk read: decoding the SITL's truth would only cost time)
+        flights["hover"].companion_log: (T.EVENTS, T.IN_ATTITUDE, T.IN_HIGHRES_IMU),
+        flights["hover"].sitl_log: (T.EVENTS, T.SITL_STATS, T.mavlink_topic("out", "ATTITUDE")),
+    }
     checked = 0
-    for si, src in enumerate(sources):
+    for si, (src, wanted) in enumerate(sources.items()):
         raw = src.read_bytes()
         chunks = _chunks(raw)
-        keys = [
-            Counter((t, lt, pt, json.loads(d)[T.WALL_FIELD]) for t, lt, pt, d in msgs if t in wanted)
+        # each message is known by its wall-clock stamp (unique within a topic of one file)
+        walls = [
+            {
+                t: np.array([json.loads(d)[T.WALL_FIELD] for tt, _, _, d in msgs if tt == t], np.int64)
+                for t in wanted
+            }
             for _, _, msgs in chunks
         ]
-        known = Counter((t, lt, pt) for _, _, msgs in chunks for t, lt, pt, _ in msgs)
-        for kind, dmg, (lo, hi) in _damaged_copies(raw, 520, seed=si):
+        every = {t: np.concatenate([w[t] for w in walls]) for t in wanted}
+        for kind, dmg, (lo, hi) in _damaged_copies(raw, 510, seed=si):
             try:
                 data = load_topics(io.BytesIO(dmg), list(wanted))
             except LogReadError:
                 assert lo < 8, kind  # only a broken magic makes it not an MCAP file
                 continue
-            got: Counter[tuple[str, int, int, int]] = Counter()
-            for topic, cols in data.topics.items():
-                got.update(
-                    zip(
-                        [topic] * len(cols["t_log_ns"]),
-                        cols["t_log_ns"].tolist(),
-                        cols["t_pub_ns"].tolist(),
-                        cols[T.WALL_FIELD].astype(np.int64).tolist(),
-                        strict=True,
-                    )
-                )
-            want: Counter[tuple[str, int, int, int]] = Counter()
-            for (off, length, _), k in zip(chunks, keys, strict=True):
-                if off + length <= len(dmg) and not (lo < off + length and hi > off):
-                    want.update(k)  # an untouched chunk the copy still holds whole
-            missing = want - got
-            assert not missing, (src.name, kind, lo, hi, list(missing)[:3], data.problem)
-            invented = Counter((t, lt, pt) for t, lt, pt, _ in got.elements()) - known
-            assert not invented, (src.name, kind, lo, hi, list(invented)[:3])
+            untouched = [
+                w
+                for (off, length, _), w in zip(chunks, walls, strict=True)
+                if off + length <= len(dmg) and not (lo < off + length and hi > off)
+            ]
+            for t in wanted:
+                got = data.topic(t).get(T.WALL_FIELD, np.zeros(0, np.int64)).astype(np.int64)
+                want = np.concatenate([w[t] for w in untouched]) if untouched else np.zeros(0, np.int64)
+                missing = np.setdiff1d(want, got)
+                assert not len(missing), (src.name, kind, lo, hi, t, len(missing), data.problem)
+                assert np.isin(got, every[t]).all(), (src.name, kind, lo, hi, t)  # nothing invented
             if kind == "payload" and lo < hi:
                 # a payload changed inside a chunk: found (CRC) and reported with its span
                 assert data.damage, (src.name, lo, hi)

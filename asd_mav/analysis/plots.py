@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from asd_mav.analysis.session import AXES, SessionData, SessionReport
+from asd_mav.mcaplog import topics as T
 
 MAX_POINTS = 20_000
 _COLORS = {"true": "tab:blue", "measured": "tab:orange"}
@@ -32,14 +33,14 @@ def plot_session(
     paths = [_timeseries(data, report, out / "timeseries.png")]
     if data.signals:
         paths.append(_spectrum(data, report, out / "spectrum.png", compare))
-    lat = data.log.topic("/controller").get("latency_us")
+    lat = data.log.topic(T.CONTROLLER).get("latency_us")
     if lat is not None and len(lat):
         paths.append(_latency(np.asarray(lat, float), report, out / "latency.png"))
     return paths
 
 
 def _timeseries(data: SessionData, report: SessionReport, path: Path) -> Path:
-    ctrl = data.log.topic("/controller")
+    ctrl = data.log.topic(T.CONTROLLER)
     has_ctrl = "u" in ctrl and len(ctrl["u"]) > 1
     nrows = 3 if has_ctrl else 2
     fig, axs = plt.subplots(nrows, 1, figsize=(11, 2.6 * nrows + 0.6), sharex=True, squeeze=False)

@@ -71,8 +71,8 @@ NUMERIC_FIELDS: dict[str, tuple[str, ...]] = {
 }
 #: fields read in a second pass only when the first pass lacks what they stand in for (parsing is the cost)
 FALLBACK_FIELDS: dict[str, list[str]] = {
-    "/mavlink/in/ATTITUDE": ["rollspeed", "pitchspeed", "yawspeed"],  # no HIGHRES_IMU
-    "/controller": ["torque_cmd_nm", "rate_cmd_rad_s", "omega0_rad_s", "rotor_speed_rad_s"],  # no u / rpm
+    T.IN_ATTITUDE: ["rollspeed", "pitchspeed", "yawspeed"],  # no HIGHRES_IMU
+    T.CONTROLLER: ["torque_cmd_nm", "rate_cmd_rad_s", "omega0_rad_s", "rotor_speed_rad_s"],  # no u / rpm
 }
 
 
@@ -184,7 +184,7 @@ def load_session(source: str | Path | IO[bytes], *, progress: bool = False) -> S
     _second_pass(source, log, start)
     rejected = accepted_only(log)
     signals: dict[str, Signals] = {}
-    truth = log.topic("/sitl/truth")
+    truth = log.topic(T.SITL_TRUTH)
     if len(truth.get("t_pub_ns", ())) > 1 and "euler_rad" in truth and "rate_rad_s" in truth:
         t = truth["t_pub_ns"]
         signals["true"] = _signals(
@@ -194,8 +194,8 @@ def load_session(source: str | Path | IO[bytes], *, progress: bool = False) -> S
             t,
             {a: truth["rate_rad_s"][:, i] for i, a in enumerate(AXES)},
         )
-    att = log.topic("/mavlink/in/ATTITUDE")
-    imu = log.topic("/mavlink/in/HIGHRES_IMU")
+    att = log.topic(T.IN_ATTITUDE)
+    imu = log.topic(T.IN_HIGHRES_IMU)
     if len(att.get("t_pub_ns", ())) > 1 and "roll" in att:
         angles = {a: att[a] for a in AXES}
         if len(imu.get("t_pub_ns", ())) > 1 and "xgyro" in imu:
@@ -206,11 +206,11 @@ def load_session(source: str | Path | IO[bytes], *, progress: bool = False) -> S
         else:
             rt, rates = att["t_pub_ns"], {a: att[a + "speed"] for a in AXES}
         signals["measured"] = _signals("measured", att["t_pub_ns"], angles, rt, rates)
-    if "true" in signals and "/controller" in log.topics:
+    if "true" in signals and T.CONTROLLER in log.topics:
         kind = "both"
     elif "true" in signals:
         kind = "sitl"
-    elif "/controller" in log.topics or "measured" in signals:
+    elif T.CONTROLLER in log.topics or "measured" in signals:
         kind = "companion"
     else:
         kind = "unknown"
@@ -278,12 +278,12 @@ def _second_pass(source: str | Path | IO[bytes], log: LogData, start: int | None
     """Read the fallback fields that this log needs (no gyro, no u, no rotor telemetry) and merge them."""
     t = log.topics
     want: dict[str, list[str]] = {}
-    if "/mavlink/in/ATTITUDE" in t and "/mavlink/in/HIGHRES_IMU" not in t:
-        want["/mavlink/in/ATTITUDE"] = FALLBACK_FIELDS["/mavlink/in/ATTITUDE"]
-    ctrl = t.get("/controller")
-    no_rpm = "rpm" not in t.get("/mavlink/in/ESC_TELEMETRY_1_TO_4", {}) and "/sitl/truth" not in t
+    if T.IN_ATTITUDE in t and T.IN_HIGHRES_IMU not in t:
+        want[T.IN_ATTITUDE] = FALLBACK_FIELDS[T.IN_ATTITUDE]
+    ctrl = t.get(T.CONTROLLER)
+    no_rpm = "rpm" not in t.get(T.IN_ESC, {}) and T.SITL_TRUTH not in t
     if ctrl is not None and ("u" not in ctrl or no_rpm):
-        want["/controller"] = FALLBACK_FIELDS["/controller"]
+        want[T.CONTROLLER] = FALLBACK_FIELDS[T.CONTROLLER]
     if not want:
         return
     if not isinstance(source, str | Path):
@@ -395,7 +395,7 @@ def analyze(
             vib[f"{a}_deg"] = h["angle_deg"][a][0]
             vib[f"{a}_rate_deg_s"] = h["rate_deg_s"][a][0]
 
-    ctrl = log.topic("/controller")
+    ctrl = log.topic(T.CONTROLLER)
     t_c = ctrl.get("t_pub_ns", np.zeros(0, np.int64)) * 1e-9
     steps: list[StepResponse] = []
     rms_err: dict[str, float] = {}
@@ -447,12 +447,12 @@ def analyze(
         dts = Stats.of(np.diff(ctrl["t_pub_ns"]) * 1e-6 if len(t_c) > 1 else np.zeros(0))
     misses = int(np.count_nonzero(ctrl["deadline_miss"])) if "deadline_miss" in ctrl else 0
 
-    ev = log.topic("/events")
+    ev = log.topic(T.EVENTS)
     event_counts: dict[str, int] = {}
     if "kind" in ev and len(ev["kind"]):
         kinds, counts = np.unique(ev["kind"].astype(str), return_counts=True)
         event_counts = {str(k): int(n) for k, n in zip(kinds.tolist(), counts.tolist(), strict=True)}
-    stats = _last_numbers(log.topic("/sitl/stats"))
+    stats = _last_numbers(log.topic(T.SITL_STATS))
     rejected = rejected_inputs(event_counts, stats)
 
     t_all = [c["t_pub_ns"] for c in log.topics.values() if len(c.get("t_pub_ns", ()))]

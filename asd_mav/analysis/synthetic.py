@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from asd_mav.mav import mavlink
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.mavlink import log_mavlink
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import ManualClock
@@ -96,13 +97,13 @@ def write_synthetic_session(
                     log_mavlink(log, "in", imu)
                 else:
                     log.write(
-                        "/mavlink/in/ATTITUDE",
+                        T.IN_ATTITUDE,
                         {"time_boot_ms": t_us // 1000, "roll": r, "pitch": p, "yaw": yy,
                          "rollspeed": pr, "pitchspeed": qr, "yawspeed": rr},
                         publish_time_ns=(t_us // 1000) * 1_000_000,
                     )  # fmt: skip
                     log.write(
-                        "/mavlink/in/HIGHRES_IMU",
+                        T.IN_HIGHRES_IMU,
                         {"time_usec": t_us, "xacc": 0.0, "yacc": 0.0, "zacc": -9.80665,
                          "xgyro": pr, "ygyro": qr, "zgyro": rr},
                         publish_time_ns=t_us * 1000,
@@ -116,7 +117,7 @@ def write_synthetic_session(
                 uk = [float(v) for v in u[k]]
                 torque = [max(-1.0, min(1.0, v)) for v in uk]
                 log.write(
-                    "/controller",
+                    T.CONTROLLER,
                     {
                         "t_ns": t_ns,
                         "dt_s": dt_ns * 1e-9,
@@ -145,7 +146,7 @@ def write_synthetic_session(
                     log_mavlink(log, "out", sp)
                 else:
                     log.write(
-                        "/mavlink/out/SET_ACTUATOR_CONTROL_TARGET",
+                        T.mavlink_topic("out", "SET_ACTUATOR_CONTROL_TARGET"),
                         {"time_usec": t_us, "group_mlx": 0, "target_system": 1, "target_component": 1,
                          "controls": [*torque, 0.343, 0.0, 0.0, 0.0, 0.0]},
                         publish_time_ns=t_us * 1000,
@@ -153,7 +154,7 @@ def write_synthetic_session(
             else:
                 qw, qx, qy, qz = _quat(*(float(v) for v in angle[k]))
                 log.write(
-                    "/sitl/truth",
+                    T.SITL_TRUTH,
                     {
                         "t_ns": t_ns,
                         "quat_wxyz": [qw, qx, qy, qz],
@@ -173,7 +174,7 @@ def write_synthetic_session(
                 )
                 if k % stats_every == 0:
                     log.write(
-                        "/sitl/stats",
+                        T.SITL_STATS,
                         {
                             "t_ns": t_ns,
                             "rejected": {"non_finite": n_rejected, "out_of_range": 0},

@@ -43,7 +43,7 @@ from asd_mav.link.sensors import check_imu, decode_attitude, decode_imu, decode_
 from asd_mav.link.transport import RawDatagram, UdpTransport
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.mavlink import set_verdict
-from asd_mav.mcaplog.topics import ACCEPTED
+from asd_mav.mcaplog.topics import ACCEPTED, CONTROLLER
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
 
@@ -778,5 +778,5 @@ class Companion:
         self.link.flush_log()
         if self._log is not None:
             for t_ns, rec in self._records:
-                self._log.write("/controller", rec, publish_time_ns=t_ns)
+                self._log.write(CONTROLLER, rec, publish_time_ns=t_ns)
         self._records.clear()

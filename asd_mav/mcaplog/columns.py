@@ -45,8 +45,8 @@ def _decode_array(
 def decode_rows(
     raw: list[bytes], fields: Iterable[str] | None, schema: Mapping[str, Any]
 ) -> tuple[dict[str, np.ndarray], list[int]]:
-    """Columns of the JSON messages ``raw`` and the indexes of those that are not JSON objects (their rows
-    hold no values). One parse for the batch; message by message only when the batch does not parse."""
+    """Columns of the JSON messages ``raw`` that are JSON objects, and the indexes of those that are not (left
+    out of the columns). One parse for the batch; message by message only when the batch does not parse."""
     if not raw:
         return {}, []
     try:
@@ -56,8 +56,8 @@ def decode_rows(
     if not isinstance(msgs, list) or len(msgs) != len(raw):  # (a message holding "1],[2": one at a time)
         msgs = [_loads_one(r) for r in raw]
     bad = [i for i, m in enumerate(msgs) if type(m) is not dict]
-    for i in bad:
-        msgs[i] = {}
+    if bad:
+        msgs = [m for m in msgs if type(m) is dict]
     return columns_of(msgs, fields, schema), bad
 
 

@@ -283,6 +283,7 @@ class _Reader:
         self.summary: R.Summary | None = None
         self.offsets: np.ndarray | None = None  #: chunk offsets in the buffer, from the summary
         self.chunk_times: dict[int, tuple[int, int]] = {}
+        self.chunk_indexed: dict[int, frozenset[int]] = {}  #: chunk offset -> channels the summary indexes
         self._good: list[tuple[int, int, int]] = []  #: chunks read: (byte offset, first, last log time ns)
         self.bar: Any = None
         if progress and sys.stderr.isatty():
@@ -304,6 +305,7 @@ class _Reader:
             for ch in summ.channels.values():
                 self._add_channel(ch.id, ch.topic, self.schemas.get(ch.schema_id, {}), ch.message_encoding)
             self.chunk_times = {c.offset: (c.start_ns, c.end_ns) for c in summ.chunks}
+            self.chunk_indexed = {c.offset: c.indexed_channels for c in summ.chunks}
         offsets = np.asarray(sorted(self.chunk_times), np.int64) + b if self.chunk_times else None
         self.offsets = offsets
         start, end = (len(MAGIC), size) if self.span is None else self.span
@@ -497,16 +499,20 @@ class _Reader:
         """Read the chunk record at ``p`` and the message indexes after it; the offset after them."""
         indexes: dict[int, bytes] = {}
         q = nxt
+        complete = True  # the indexes end where a sound record (or the data) begins: none was lost
         while q < stop:
             try:
                 op, ib, inxt = R.record_at(self.buf, q, stop)
             except R.Corrupt:
+                complete = False
                 break
             if op != R.OP_MESSAGE_INDEX:
+                complete = self._sound_after_indexes(op, q, stop)
                 break
             nbytes = int.from_bytes(self.buf[ib + 2 : ib + 6], "little") if inxt - ib >= 6 else -1
             if nbytes < 0 or nbytes % 16 or 6 + nbytes != inxt - ib:
-                break  # (a damaged index: its length cannot be trusted; the main loop resynchronises)
+                complete = False  # (a damaged index: its length cannot be trusted; the main loop resyncs)
+                break
             indexes[int.from_bytes(self.buf[ib : ib + 2], "little")] = bytes(self.buf[ib:inxt])
             q = inxt
         span = self.chunk_times.get(p - self.base)
@@ -525,7 +531,10 @@ class _Reader:
             return q
         t0, t1 = span if span is not None else (h.start_ns, h.end_ns)
         where = (p, nxt, t0, t1)
-        if indexes and all(cid in self.channels for cid in indexes):
+        expected = self.chunk_indexed.get(p - self.base)
+        if expected is not None:
+            complete = set(indexes) == expected  # (the summary lists which indexes follow the chunk)
+        if complete and indexes and all(cid in self.channels for cid in indexes):
             try:
                 self._indexed(data, indexes, where)
                 return q
@@ -534,6 +543,15 @@ class _Reader:
         self._flush_queue()
         self._walk(data, where)
         return q
+
+    def _sound_after_indexes(self, op: int, q: int, stop: int) -> bool:
+        """Whether the record at ``q`` after a chunk's message indexes is one that follows them in a sound
+        file (not an index whose opcode was damaged into another one)."""
+        if op == R.OP_CHUNK:
+            return R.plausible_chunk(self.buf, q, stop)
+        if op == R.OP_METADATA:
+            return R.plausible_metadata(self.buf, q, stop)
+        return op == R.OP_DATA_END
 
     def _indexed(self, data: bytes, indexes: Mapping[int, bytes], where: tuple[int, int, int, int]) -> None:
         groups: list[tuple[int, np.ndarray]] = []
@@ -723,15 +741,15 @@ class _Reader:
             "t_log_ns": np.concatenate(acc.t_log) if acc.t_log else np.zeros(0, np.int64),
             "t_pub_ns": np.concatenate(acc.t_pub) if acc.t_pub else np.zeros(0, np.int64),
         }
+        if acc.bad:  # (the columns hold the JSON objects only: drop the others' times too)
+            keep = np.ones(len(out["t_log_ns"]), bool)
+            keep[acc.bad] = False
+            out = {k: v[keep] for k, v in out.items()}
         n = len(out["t_log_ns"])
         for k, parts in acc.cols.items():
             col = _concat(parts)
             if len(col) == n:
                 out[k] = col
-        if acc.bad:
-            keep = np.ones(n, bool)
-            keep[acc.bad] = False
-            out = {k: v[keep] for k, v in out.items()}
         return out
 
 

@@ -191,6 +191,7 @@ class ChunkIndex:
     end_ns: int
     offset: int
     length: int
+    indexed_channels: frozenset[int] = frozenset()  #: channels with a message index after the chunk
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,7 +206,11 @@ class Summary:
 
 def parse_chunk_index(buf: Any, p: int, end: int) -> ChunkIndex:
     start, stop, offset, length = _u("<QQQQ", buf, p, end)
-    return ChunkIndex(start, stop, offset, length)
+    (n,) = _u("<I", buf, p + 32, end)  # message_index_offsets: channel u16 -> offset u64
+    if n % 10 or p + 36 + n > end:
+        raise Corrupt(f"chunk index at byte {p}: bad message index map")
+    ids = frozenset(struct.unpack_from("<H", buf, p + 36 + i)[0] for i in range(0, n, 10))
+    return ChunkIndex(start, stop, offset, length, ids)
 
 
 def read_summary(buf: Any, base: int, size: int) -> Summary | None:
@@ -240,14 +245,14 @@ def read_summary(buf: Any, base: int, size: int) -> Summary | None:
                 channels[ch.id] = ch
             elif op == OP_CHUNK_INDEX:
                 ci = parse_chunk_index(buf, body, nxt)
-                chunks.append(ChunkIndex(ci.start_ns, ci.end_ns, ci.offset, ci.length))
+                chunks.append(ci)
             p = nxt
     except Corrupt:
         return None
     return Summary(s_start, schemas, channels, tuple(sorted(chunks, key=lambda c: c.offset)))
 
 
-def _plausible_chunk(buf: Any, p: int, end: int) -> bool:
+def plausible_chunk(buf: Any, p: int, end: int) -> bool:
     try:
         op, body, nxt = record_at(buf, p, end)
         if op != OP_CHUNK:
@@ -258,7 +263,7 @@ def _plausible_chunk(buf: Any, p: int, end: int) -> bool:
     return h.start_ns <= h.end_ns
 
 
-def _plausible_metadata(buf: Any, p: int, end: int) -> bool:
+def plausible_metadata(buf: Any, p: int, end: int) -> bool:
     try:
         op, body, nxt = record_at(buf, p, end)
         if op != OP_METADATA:
@@ -276,12 +281,12 @@ def next_record(buf: Any, p: int, end: int, chunk_offsets: np.ndarray | None = N
     cand: list[int] = []
     if chunk_offsets is not None and len(chunk_offsets):
         i = int(np.searchsorted(chunk_offsets, p))
-        while i < len(chunk_offsets) and not _plausible_chunk(buf, int(chunk_offsets[i]), end):
+        while i < len(chunk_offsets) and not plausible_chunk(buf, int(chunk_offsets[i]), end):
             i += 1
         if i < len(chunk_offsets):
             cand.append(int(chunk_offsets[i]))
     limit = min(cand) if cand else end
-    for op, check in ((OP_CHUNK, _plausible_chunk), (OP_METADATA, _plausible_metadata)):
+    for op, check in ((OP_CHUNK, plausible_chunk), (OP_METADATA, plausible_metadata)):
         q = p
         needle = bytes([op])
         while True:
