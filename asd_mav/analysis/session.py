@@ -256,8 +256,10 @@ def accepted_only(log: LogData) -> dict[str, int]:
         if keep.all():
             continue
         names, counts = np.unique(verdicts[~keep], return_counts=True)
+        msg = topic.rsplit("/", 1)[-1]
+        msg = "UNKNOWN_* (ids not in the dialect)" if msg.startswith("UNKNOWN_") else msg
         for name, n in zip(names.tolist(), counts.tolist(), strict=True):
-            out[f"{topic.rsplit('/', 1)[-1]}: {name}"] = int(n)
+            out[f"{msg}: {name}"] = out.get(f"{msg}: {name}", 0) + int(n)
         log.topics[topic] = {k: c[keep] for k, c in cols.items()}
     return out
 

@@ -76,7 +76,8 @@ class ChannelInfo:
 
 @dataclass(frozen=True, slots=True)
 class Damage:
-    """A stretch of the file that could not be read: bytes [start, end) and the log times it covered."""
+    """A stretch of the file found damaged: bytes [start, end), the log times it covered, and why (what it cost:
+    a skipped chunk, or nothing where the summary's index could read around it)."""
 
     byte_start: int
     byte_end: int
@@ -284,6 +285,7 @@ class _Reader:
         self.offsets: np.ndarray | None = None  #: chunk offsets in the buffer, from the summary
         self.chunk_times: dict[int, tuple[int, int]] = {}
         self.chunk_indexed: dict[int, frozenset[int]] = {}  #: chunk offset -> channels the summary indexes
+        self.chunk_len: dict[int, int] = {}  #: chunk offset -> record length, from the summary
         self._good: list[tuple[int, int, int]] = []  #: chunks read: (byte offset, first, last log time ns)
         self.bar: Any = None
         if progress and sys.stderr.isatty():
@@ -306,6 +308,7 @@ class _Reader:
                 self._add_channel(ch.id, ch.topic, self.schemas.get(ch.schema_id, {}), ch.message_encoding)
             self.chunk_times = {c.offset: (c.start_ns, c.end_ns) for c in summ.chunks}
             self.chunk_indexed = {c.offset: c.indexed_channels for c in summ.chunks}
+            self.chunk_len = {c.offset: c.length for c in summ.chunks}
         offsets = np.asarray(sorted(self.chunk_times), np.int64) + b if self.chunk_times else None
         self.offsets = offsets
         start, end = (len(MAGIC), size) if self.span is None else self.span
@@ -321,7 +324,13 @@ class _Reader:
                 self.bar.refresh()
             try:
                 op, body, nxt = R.record_at(self.buf, p, stop)
+                if op != R.OP_CHUNK and p - b in self.chunk_len:
+                    raise R.Corrupt(f"opcode 0x{op:02x} where the summary lists a chunk")
             except R.Corrupt as exc:
+                rescued = self._rescue_chunk(p, stop, str(exc))
+                if rescued is not None:
+                    prev, p = p, rescued
+                    continue
                 q = R.next_record(self.buf, prev + 1, stop, offsets)
                 if q is None:
                     if stop - p < R.RECORD_HEAD or self._runs_past(p, stop):
@@ -381,6 +390,25 @@ class _Reader:
         complete = summ is not None and (data_end or self.span is not None)
         return self._result(complete, cut, p - b)
 
+    def _rescue_chunk(self, p: int, stop: int, why: str) -> int | None:
+        """Read the chunk the summary lists at ``p`` with the summary's length when the record's own opcode or
+        length is damaged (its CRC still vouches for its contents); the offset after it, or None."""
+        length = self.chunk_len.get(p - self.base)
+        if length is None or p + length > stop or length < R.RECORD_HEAD:
+            return None
+        body, nxt = p + R.RECORD_HEAD, p + length
+        try:
+            R.parse_chunk(self.buf, body, nxt)
+        except R.Corrupt:
+            return None
+        n = len(self.damage)
+        q = self._chunk(p, body, nxt, stop)
+        if len(self.damage) == n:  # (its messages were read: say what was damaged all the same)
+            self._damaged(
+                p, p + R.RECORD_HEAD, f"damaged chunk record header ({why}); read by the summary's index"
+            )
+        return q
+
     def _real_data_end(self, p: int, body: int, nxt: int, stop: int) -> bool:
         """Whether a Data End record at ``p`` really ends the data section (not a damaged opcode): where the
         summary says the data ends, or (no summary) with no chunk after it."""
@@ -412,7 +440,7 @@ class _Reader:
         parts: list[str] = []
         if self.damage:
             parts.append(
-                f"{len(self.damage)} damaged stretch(es) skipped: "
+                f"{len(self.damage)} damaged stretch(es): "
                 + "; ".join(d.describe() for d in self.damage)
             )
         if cut is not None:
@@ -519,6 +547,11 @@ class _Reader:
         try:
             h = R.parse_chunk(self.buf, body, nxt)
         except R.Corrupt as exc:  # a header that does not add up: its length cannot be trusted either
+            known = self.chunk_len.get(p - self.base)
+            if known is not None and p + known != nxt:
+                rescued = self._rescue_chunk(p, stop, str(exc))
+                if rescued is not None:
+                    return rescued
             self._flush_queue()
             r = R.next_record(self.buf, p + 1, stop, self.offsets)
             self._damaged(p, r if r is not None else stop, f"damaged chunk header: {exc}")
