@@ -221,7 +221,7 @@ def test_scenarios_name_their_design_and_the_plan_flies_it() -> None:
     assert make_plan(scenario="vib_w500").controller_path == (CONFIGS / "vibration.toml").resolve()
     assert make_plan(scenario="vib_w500_payload").controller_path.name == "vibration.toml"
     assert make_plan(scenario="roll_step").controller_path.name == "qball_x4.toml"  # the config's default
-    assert make_plan(scenario="vib_w500").metadata()["design"] == "vibration.toml"
+    assert make_plan(scenario="vib_w500").metadata()["design_file"] == "vibration.toml"
 
 
 @pytest.mark.slow

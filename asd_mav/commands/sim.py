@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from asd_mav.analysis import analyze_session
+from asd_mav.analysis.session import amplitude_text
 from asd_mav.commands.fly import EXIT_LOG_INCOMPLETE, add_companion_options, plan_from_args
 from asd_mav.companion.setup import Console, StopOnSignal, set_realtime_priority
 from asd_mav.companion.sim import SimOptions, SimResult, run_sim
@@ -40,7 +41,8 @@ def summarize(res: SimResult, design: str = "") -> dict[str, Any]:
         sitl = analyze_session(res.sitl_log)
     except AsdMavError:  # the SITL failed before it wrote a log (its own error is reported)
         sitl = None
-    vib = sitl.vibration_amplitude if sitl is not None else {}
+    # ("≤ floor" where no line is resolved)
+    vib = sitl.to_dict()["vibration_amplitude"] if sitl is not None else {}
     td = r.touchdown
     return {
         "outcome": r.outcome.value,
@@ -125,8 +127,8 @@ def run(args: argparse.Namespace) -> int:
         if f_hz and s["steps"]:
             out(
                 f"vibration      at {f_hz:.1f} Hz (rotor, {s['vibration_source']}): roll rate "
-                f"{vib.get('roll_rate_deg_s', float('nan')):.3g} °/s, pitch rate "
-                f"{vib.get('pitch_rate_deg_s', float('nan')):.3g} °/s"
+                f"{amplitude_text(vib.get('roll_rate_deg_s'), '°/s')}, pitch rate "
+                f"{amplitude_text(vib.get('pitch_rate_deg_s'), '°/s')}"
             )
         if res.companion.latency.count:
             out(

@@ -30,6 +30,7 @@ from asd_mav.control import (
     load_controller_config,
 )
 from asd_mav.errors import AsdMavError, ConfigError
+from asd_mav.mcaplog.flight import design_record
 
 if TYPE_CHECKING:
     from asd_mav.companion.app import Companion
@@ -63,14 +64,24 @@ class CompanionPlan:
         )
 
     def metadata(self) -> dict[str, object]:
+        """The session metadata of a flight of this plan, with the resolved ``design`` (the controller this
+        plan builds, its coefficients included)."""
         return {
             "component": "companion",
+            "design": design_record(
+                kind=self.controller_kind,
+                output=self.output.value,
+                loop_period_s=self.config.loop_period_s,
+                config=load_controller_config(self.controller_path),
+                controller=self.build_controller(),
+                source=self.controller_path,
+            ),
             "controller": self.controller_kind,
             "output": self.output.value,
             "scenario": dataclasses.asdict(self.scenario),
             "scenario_path": str(self.scenario_path),
             "controller_config_path": str(self.controller_path),
-            "design": self.controller_path.name,
+            "design_file": self.controller_path.name,
             "companion_config": dataclasses.asdict(self.config),
         }
 

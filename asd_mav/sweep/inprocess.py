@@ -178,16 +178,14 @@ class FilteredLog(SessionLog):
         topic: str,
         payload: Mapping[str, Any],
         *,
-        log_time_ns: int | None = None,
         publish_time_ns: int | None = None,
+        wall_ns: int | None = None,
     ) -> None:
         if not self._mavlink and topic.startswith("/mavlink/"):
             return
         # orjson writes NaN/Inf as null, as SessionLog does, about ten times faster than the json module
         data = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
-        self.write_encoded(
-            topic, data, sample=payload, log_time_ns=log_time_ns, publish_time_ns=publish_time_ns
-        )
+        self.write_encoded(topic, data, sample=payload, publish_time_ns=publish_time_ns, wall_ns=wall_ns)
 
 
 @dataclass(frozen=True, slots=True)
