@@ -23,7 +23,7 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, P
     d = tmp_path_factory.mktemp("sitlflight")
     scenario = d / "vib_hover.toml"
     scenario.write_text(
-        'name = "vib_hover"\ndescription = "hover with lift fluctuation"\nduration_s = 1.0\n\n'
+        'name = "vib_hover"\ndescription = "hover with lift fluctuation"\nduration_s = 3.0\n\n'
         f'[plant]\nairframe = "{ROOT / "configs" / "airframes" / "vibration.toml"}"\n'
     )
     out: dict[str, tuple[Path, Path]] = {}
