@@ -12,7 +12,7 @@ import pytest
 from asd_mav.companion.config import load_companion_config, load_scenario
 from asd_mav.errors import ConfigError
 from asd_mav.sweep.flight import FlightTask, Mode, plan_for, sitl_config_for, toml_text, write_replay
-from asd_mav.sweep.report import line_db_vs_pi, prcc, wilson
+from asd_mav.sweep.report import line_db_vs_pi, prcc, sensitivity, wilson
 from asd_mav.sweep.sample import apply_sample, column_names, draw_sample
 from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
 from asd_mav.sweep.table import ResultTable
@@ -184,6 +184,15 @@ def test_prcc_finds_the_parameter_that_matters() -> None:
     c = prcc(x, y)
     assert c[1] < -0.95
     assert abs(c[0]) < 0.15 and abs(c[2]) < 0.15
+
+
+def test_sensitivity_falls_back_to_the_marginal_correlation_with_few_rows() -> None:
+    rng = np.random.default_rng(5)
+    x = rng.uniform(size=(12, 6))
+    y = 2.0 * x[:, 3]
+    coef, partial = sensitivity(x, y)
+    assert not partial and coef[3] == pytest.approx(1.0, abs=1e-12)  # monotone: rank correlation 1
+    assert sensitivity(rng.uniform(size=(40, 6)), rng.uniform(size=40))[1]
 
 
 def test_line_relative_to_pi_on_the_same_sample() -> None:

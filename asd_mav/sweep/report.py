@@ -63,6 +63,28 @@ def prcc(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return out
 
 
+def spearman(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Rank correlation of ``y`` with each column of ``x`` on its own (NaN for a constant column)."""
+    ry = _ranks(y)
+    out = np.full(x.shape[1], math.nan)
+    for j in range(x.shape[1]):
+        rx = _ranks(x[:, j])
+        if np.ptp(rx) > 0 and np.ptp(ry) > 0:
+            out[j] = float(np.corrcoef(rx, ry)[0, 1])
+    return out
+
+
+#: the partial correlation needs clearly more flights than parameters; with fewer, the marginal one
+PARTIAL_MIN_EXTRA_ROWS = 10
+
+
+def sensitivity(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, bool]:
+    """(coefficients, partial): PRCC with enough rows, else Spearman per parameter."""
+    if x.shape[0] >= x.shape[1] + PARTIAL_MIN_EXTRA_ROWS:
+        return prcc(x, y), True
+    return spearman(x, y), False
+
+
 @dataclass(frozen=True, slots=True)
 class ControllerSummary:
     """One controller's figures over the sweep (attenuation = dB below pi's line on the same sample)."""
@@ -75,7 +97,8 @@ class ControllerSummary:
     goal_met: int
     goal_ci: tuple[float, float]
     rms_tilt_deg_median: float
-    sensitivity: tuple[tuple[str, float], ...]  # (parameter, PRCC), largest |PRCC| first
+    sensitivity: tuple[tuple[str, float], ...]  # (parameter, coefficient), largest |coefficient| first
+    partial: bool = True  # PRCC (else Spearman: too few flights for the partial correlation)
 
     @property
     def p_goal(self) -> float:
@@ -101,9 +124,10 @@ def summarize(rows: Sequence[dict[str, Any]], varying: Sequence[str]) -> list[Co
         met = int(np.count_nonzero(att >= GOAL_DB))
         tilt = np.array([rows[i]["rms_tilt_error_deg"] for i in idx], float)
         sens: tuple[tuple[str, float], ...] = ()
+        partial = True
         if ok and varying:
             x = np.array([[rows[i][p] for p in varying] for i in ok], float)
-            coef = prcc(x, att)
+            coef, partial = sensitivity(x, att)
             sens = tuple(
                 sorted(
                     zip(varying, coef.tolist(), strict=True),
@@ -121,6 +145,7 @@ def summarize(rows: Sequence[dict[str, Any]], varying: Sequence[str]) -> list[Co
                 wilson(met, len(ok)),
                 float(np.nanmedian(tilt)) if np.isfinite(tilt).any() else math.nan,
                 sens,
+                partial,
             )
         )
     return out
@@ -178,7 +203,8 @@ def plots(summaries: Sequence[ControllerSummary], out: Path) -> list[Path]:
         ax.set_yticks(ypos + 0.4 - h / 2, names, fontsize=7)
         ax.invert_yaxis()
         ax.axvline(0, color="k", lw=0.6)
-        ax.set_xlabel("partial rank correlation with the attenuation")
+        kind = "partial rank" if with_sens[0].partial else "rank (Spearman)"
+        ax.set_xlabel(f"{kind} correlation with the attenuation")
         ax.legend(fontsize=8)
         paths.append(_save(fig, out / "sensitivity.png"))
     return paths
@@ -191,6 +217,13 @@ def _save(fig: Any, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+_PARTIAL_TEXT = "Partial rank correlation of the attenuation with each parameter (the others held, ranks): "
+_MARGINAL_TEXT = (
+    "Rank (Spearman) correlation of the attenuation with each parameter on its own (too few flights for the "
+    "partial correlation; parameters share credit by chance): "
+)
 
 
 def write_summary(
@@ -236,8 +269,8 @@ def write_summary(
         lines += [
             "## Sensitivity",
             "",
-            "Partial rank correlation of the attenuation with each parameter (the others held, on ranks): "
-            "negative = more of it, less attenuation.",
+            (_PARTIAL_TEXT if next(s for s in sums if s.sensitivity).partial else _MARGINAL_TEXT)
+            + "negative = more of it, less attenuation.",
             "",
             "| parameter | " + " | ".join(s.controller for s in sums if s.sensitivity) + " |",
             "| --- |" + " ---: |" * sum(1 for s in sums if s.sensitivity),
