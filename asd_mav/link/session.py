@@ -173,7 +173,7 @@ class LinkSession:
         self._in_log: list[Received] = []
         self._refused: list[str] = []  # optional requests the autopilot refused
         if log is not None:
-            log.use_vehicle_clock(lambda: self._last_time_us * 1000)
+            log.use_vehicle_clock(lambda: self._last_time_us, unit_ns=1000)
 
     # ------------------------------------------------------------------ incoming
 

@@ -76,8 +76,8 @@ class ChannelInfo:
 
 @dataclass(frozen=True, slots=True)
 class Damage:
-    """A stretch of the file found damaged: bytes [start, end), the log times it covered, and why (what it cost:
-    a skipped chunk, or nothing where the summary's index could read around it)."""
+    """A stretch of the file found damaged: bytes [start, end), the log times it covered, and why (what it
+    cost: a skipped chunk, or nothing where the summary's index could read around it)."""
 
     byte_start: int
     byte_end: int

@@ -135,6 +135,7 @@ class SessionLog:
     ) -> None:
         self._clock: Clock = clock or SystemClock()
         self._vehicle_clock: Callable[[], int] | None = None
+        self._vehicle_unit_ns = 1
         self._latest_pub_ns = 0
         if isinstance(path, str | Path):
             self.path = Path(path)
@@ -168,15 +169,16 @@ class SessionLog:
         self._writer.add_metadata("session", {k: _meta_str(v) for k, v in meta.items()})
         self._file.flush()
 
-    def use_vehicle_clock(self, now_ns: Callable[[], int]) -> None:
-        """Take every message's log time from ``now_ns()``: the vehicle's clock, ns since its boot (the
-        SITL's simulated time; the companion's latest accepted vehicle time)."""
-        self._vehicle_clock = now_ns
+    def use_vehicle_clock(self, now: Callable[[], int], *, unit_ns: int = 1) -> None:
+        """Take every message's log time from ``now() * unit_ns``: the vehicle's clock since its boot (the
+        SITL's simulated time in ns; the companion's latest accepted vehicle time in µs, ``unit_ns=1000``)."""
+        self._vehicle_clock = now
+        self._vehicle_unit_ns = unit_ns
 
     def vehicle_time_ns(self) -> int:
         """The log time of a message written now (see the module docstring)."""
         clock = self._vehicle_clock
-        return clock() if clock is not None else self._latest_pub_ns
+        return clock() * self._vehicle_unit_ns if clock is not None else self._latest_pub_ns
 
     def write(
         self,
