@@ -44,8 +44,10 @@ BENCH_FLAGS: dict[str, set[str]] = {
     f"bench/{p.name}": set(re.findall(r"[\"'](--[a-z][a-z0-9-]*)[\"']", p.read_text(encoding="utf-8")))
     for p in sorted((ROOT / "bench").glob("*.py"))
 }
-#: flags of other tools the docs quote (pytest, duplicates, MAVProxy)
-FOREIGN = {"--strict-markers", "--change", "--base", "--master", "--console", "--out"}
+#: flags of other tools the docs quote (pytest, duplicates, MAVProxy, dask worker)
+FOREIGN = {
+    "--strict-markers", "--change", "--base", "--master", "--console", "--out", "--nthreads", "--nworkers"
+}
 ALL_FLAGS = set().union(*PARSERS.values(), *BENCH_FLAGS.values()) | {"--help", "--version"}
 
 
