@@ -7,7 +7,7 @@
 1. Logging cost: the companion's per-step logging (HIGHRES_IMU and ATTITUDE in, /controller, the setpoint out)
    through the real SessionLog and log_mavlink on real pymavlink messages, timed per call (µs). Timed chunk
    flushes (zstd) fall inside, so p99/max show them.
-2. Writes a synthetic companion log with the agreed topics at --rate-hz for --duration-s (vibration at the
+2. Writes a synthetic companion log with the declared topics at --rate-hz for --duration-s (vibration at the
    rotor frequency, reference steps, ESC telemetry at 50 Hz) through SessionLog.write_encoded (pre-encoded
    JSON, same channels, schemas, chunking and flushing as write(); only the per-message json.dumps is skipped
    to keep the setup short).

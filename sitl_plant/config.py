@@ -2,7 +2,7 @@
 
 Sections: ``[airframe]``, ``[payload]``, ``[[harmonics]]``, ``[disturbance]``, ``[actuator]``, ``[sensors]``,
 ``[autopilot]`` (with ``[autopilot.inner]`` and ``[autopilot.streams]``) and ``[sim]``. Every field has the
-Qball-X4 default, so a missing section means the agreed airframe.
+Qball-X4 default, so a missing section means the Qball-X4 airframe.
 """
 
 from __future__ import annotations

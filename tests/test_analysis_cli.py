@@ -1,4 +1,4 @@
-"""``asd-mav analyze`` end to end on logs written through the real writer with the agreed topics."""
+"""``asd-mav analyze`` end to end on logs written through the real writer with the declared topics."""
 
 from __future__ import annotations
 

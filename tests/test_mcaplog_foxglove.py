@@ -30,7 +30,7 @@ def _leaves(node: Any) -> list[str]:
 
 @pytest.fixture(scope="module")
 def schemas(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
-    """Channel schemas of a companion log and a SITL log written with the agreed topics."""
+    """Channel schemas of a companion log and a SITL log written with the declared topics."""
     d = tmp_path_factory.mktemp("fox")
     f = SyntheticFlight(duration_s=0.2)
     out: dict[str, dict[str, Any]] = {}

@@ -1,4 +1,4 @@
-"""Synthetic session logs written through the real :class:`SessionLog` with the agreed topics.
+"""Synthetic session logs written through the real :class:`SessionLog` with the declared topics.
 
 For tests, benchmarks and demos: a hovering vehicle whose roll/pitch carry a sinusoidal vibration at the
 rotor frequency (known amplitude), plus reference steps followed by a first-order response and seeded noise.

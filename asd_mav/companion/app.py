@@ -12,7 +12,7 @@ and tilt are measured; beyond the configured limits the outcome is a hard landin
 slower than the design's rate is re-requested and meanwhile flown on a design for the delivered rate (or
 landed).
 
-Logged per loop step on ``/controller`` (team agreement fields plus ``ref_rad``, ``altitude_m``,
+Logged per loop step on ``/controller`` (the controller's fields plus ``ref_rad``, ``altitude_m``,
 ``altitude_ref_m``), every MAVLink message in and out, and events (phases, rejected inputs, late samples).
 """
 

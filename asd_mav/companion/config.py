@@ -31,7 +31,7 @@ def _pos(name: str, v: float) -> None:
 
 @dataclass(frozen=True, slots=True)
 class LimitsConfig:
-    """Actuator scaling (team agreement) and command limits."""
+    """Actuator scaling (normalised controls ↔ N·m and N) and command limits."""
 
     roll_torque_max_nm: float = 1.0
     pitch_torque_max_nm: float = 1.0

@@ -1,4 +1,4 @@
-"""Runtime controller interface: samples in, commands out (team agreement; see README.md)."""
+"""Runtime controller interface: samples in, commands out (see README.md)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Setpoints on the wire: SET_ACTUATOR_CONTROL_TARGET (group 0) and SET_ATTITUDE_TARGET (body rates).
 
-Scaling (team agreement): actuator controls[0..2] are roll/pitch/yaw torque normalised to [-1, 1]
+Scaling: actuator controls[0..2] are roll/pitch/yaw torque normalised to [-1, 1]
 by the configured maxima, controls[3] collective thrust in [0, 1] of ``thrust_max_n``; the attitude target
 carries body rates (rad/s, FRD) and the same [0, 1] thrust. Stamping: the actuator target's ``time_usec``
 is the answered HIGHRES_IMU's ``time_usec``; the attitude target's ``time_boot_ms`` is that // 1000.
