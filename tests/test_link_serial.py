@@ -48,10 +48,10 @@ class PtyBridge(threading.Thread):
         self.slave_speed: int | None = None
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
-        self._stop = threading.Event()
+        self._halt = threading.Event()
 
     def run(self) -> None:
-        while not self._stop.is_set():
+        while not self._halt.is_set():
             ready, _, _ = select.select([self.master, self.sock], [], [], 0.05)
             if self.sock in ready:
                 data, self.sitl = self.sock.recvfrom(65535)
@@ -70,7 +70,7 @@ class PtyBridge(threading.Thread):
                         self.sock.sendto(msg.get_msgbuf(), self.sitl)
 
     def close(self) -> None:
-        self._stop.set()
+        self._halt.set()
         self.join(5)
         self.sock.close()
         os.close(self.master)

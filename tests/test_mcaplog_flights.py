@@ -271,9 +271,11 @@ def test_a_faulted_flight_says_so_first(flights: dict[str, SimResult]) -> None:
     res = flights["killed"]
     report = analyze(load_session(res.companion_log))
     assert report.outcome["kind"] == "fault" and report.outcome["exit_code"] == 1
-    assert "heartbeat lost" in report.outcome["text"] and report.outcome["phase"] == "scenario"
+    # the sim watches its SITL process: a killed SITL is named as such (else: the heartbeat is lost)
+    assert "the SITL exited with status -9" in report.outcome["text"]
+    assert report.outcome["phase"] == "scenario"
     first = format_report(report).splitlines()[0]
-    assert first.startswith("outcome: fault: autopilot heartbeat lost")
+    assert first.startswith("outcome: fault: the SITL exited with status -9")
     cut = load_topics(res.sitl_log, [T.SITL_TRUTH])  # the killed SITL's own log: read up to the kill
     assert not cut.complete and cut.problem is not None and len(cut.topic(T.SITL_TRUTH)["t_pub_ns"]) > 100
 

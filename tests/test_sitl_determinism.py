@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -18,11 +19,12 @@ from mcap.reader import make_reader
 from asd_mav.companion.app import Outcome
 from asd_mav.companion.setup import make_plan
 from asd_mav.companion.sim import SimOptions, SimResult, run_sim
+from asd_mav.mcaplog.topics import WALL_FIELD
 
 pytestmark = pytest.mark.slow
 
 #: /controller fields measured on the wall clock: they differ between runs by nature
-WALL_FIELDS = ("latency_us", "deadline_miss")
+WALL_FIELDS = ("latency_us", "deadline_miss")  # (payloads() drops the writer's WALL_FIELD itself)
 
 
 def fly(out: Path, seed: int) -> SimResult:
@@ -36,9 +38,12 @@ def fly(out: Path, seed: int) -> SimResult:
 
 
 def payloads(path: Path, topic: str) -> list[tuple[int, bytes]]:
-    """(publish time ns, raw message bytes) of every message on ``topic``, in log order."""
+    """(publish time ns, raw message bytes without the wall-clock field the writer appends) of every message
+    on ``topic``, in log order."""
+    tail = re.compile(rb',?"%s":\d+\}$' % WALL_FIELD.encode())
     with open(path, "rb") as f:
-        return [(m.publish_time, m.data) for _, _, m in make_reader(f).iter_messages(topics=[topic])]
+        msgs = make_reader(f).iter_messages(topics=[topic])
+        return [(m.publish_time, tail.sub(b"}", m.data)) for _, _, m in msgs]
 
 
 def commands(path: Path) -> list[tuple[int, dict[str, object]]]:

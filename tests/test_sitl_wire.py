@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 from sitl_helpers import SitlClient, read_mcap, running_sitl
 
 from asd_mav.mav import mavlink
+from asd_mav.mcaplog.topics import WALL_FIELD
 from sitl_plant.autopilot import FlightMode
 
 HOVER = 1.4 * 9.80665 / 40.0
@@ -200,7 +201,10 @@ def _closed_loop_run(log: Path, seed: int) -> list[tuple[int, dict[str, Any]]]:
         r = Responder(c, policy, before)
         c.actuator_setpoint(0, [0, 0, 0, 0])
         r.until_imu(1_200_000)
-    return read_mcap(log, ["/sitl/truth"])["/sitl/truth"]
+    truth = read_mcap(log, ["/sitl/truth"])["/sitl/truth"]
+    for _, m in truth:
+        m.pop(WALL_FIELD)  # the wall clock at writing: not part of the simulated record
+    return truth
 
 
 @pytest.mark.slow

@@ -22,7 +22,7 @@ def test_a_flight_is_reproduced_and_keeps_its_logs_when_asked(tmp_path: Path) ->
     kept = fly_task(dataclasses.replace(task, keep_logs=True, log_dir=str(tmp_path)))
     assert lean["outcome"] == "completed" and lean["stable"], lean["problem"]
     assert lean["lockstep_timeouts"] == 0.0
-    assert 7.0 < lean["sim_time_s"] < 8.0  # 3 s scenario + take-off, settle, landing, disarm
+    assert 7.0 < lean["sim_time_s"] < 10.0  # 3 s scenario + take-off, settle, braking, landing, disarm
     for k, v in lean.items():  # the same flight, bit for bit, whether or not its logs are kept
         if k not in RUN_COLUMNS:
             assert v == kept[k] or (isinstance(v, float) and math.isnan(v) and math.isnan(kept[k])), k
