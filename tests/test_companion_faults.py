@@ -42,6 +42,8 @@ class Recording:
 class Rig:
     """A Companion and a FakeAutopilot stepped in turn on a manual wall clock (2 ms per step)."""
 
+    height_m = 0.0  #: the height the scripted autopilot reports, m (LOCAL_POSITION_NED)
+
     def __init__(self, tmp_path: Path) -> None:
         self.clock = ManualClock()
         plan = make_plan(scenario="hover")
@@ -67,7 +69,7 @@ class Rig:
         if f.time_us % 1_000_000 < dt_us:
             f.heartbeat()
         f._send(f.mav.attitude_encode(f.time_us // 1000, roll, 0.0, 0.0, 0.0, 0.0, 0.0))
-        f._send(f.mav.local_position_ned_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        f._send(f.mav.local_position_ned_encode(f.time_us // 1000, 0.0, 0.0, -self.height_m, 0.0, 0.0, 0.0))
         f.imu(gyro)
         while self.comp.poll(0.0) and self._pending():
             pass

@@ -103,32 +103,10 @@ def test_another_controllers_setpoints_for_our_vehicle_are_named_once(tmp_path: 
     ]
 
 
-class HoveringRig(Rig):
-    """The scripted autopilot reports the vehicle at ``height_m`` whatever it is told: a landing that never
-    ends (a stuck altitude estimate, or a vehicle that cannot descend)."""
-
-    height_m = 0.0
-
-    def step(
-        self, gyro: tuple[float, float, float] = (0.0, 0.0, 0.0), roll: float = 0.0, dt_us: int = 2000
-    ) -> None:
-        f = self.fake
-        f.time_us += dt_us
-        if f.time_us % 1_000_000 < dt_us:
-            f.heartbeat()
-        f._send(f.mav.attitude_encode(f.time_us // 1000, roll, 0.0, 0.0, 0.0, 0.0, 0.0))
-        f._send(f.mav.local_position_ned_encode(f.time_us // 1000, 0.0, 0.0, -self.height_m, 0.0, 0.0, 0.0))
-        f.imu(gyro)
-        while self.comp.poll(0.0) and self._pending():
-            pass
-        f.pump()
-        self.clock.advance_ns(dt_us * 1000)
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_a_landing_past_its_deadline_is_handed_to_the_autopilots_land_mode(tmp_path: Path) -> None:
-    rig = HoveringRig(tmp_path)
+    rig = Rig(tmp_path)  # reports the height it is given, whatever it is told: a landing that never ends
     plan = make_plan(scenario="hover", duration_s=0.5)
     flight = dataclasses.replace(plan.config.flight, land_timeout_s=2.0, settle_s=0.2)
     cfg = dataclasses.replace(plan.config, flight=flight)

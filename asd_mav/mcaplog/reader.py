@@ -351,10 +351,7 @@ class _Reader:
             if op not in _DATA_OPCODES or (op == R.OP_HEADER and p != b + len(MAGIC)):
                 # (a message index that follows no chunk, a summary record in the data section: a damaged
                 # opcode; its length cannot be trusted either)
-                q = R.next_record(self.buf, p + 1, stop, offsets)
-                self._damaged(
-                    p, q if q is not None else stop, f"unexpected {R_NAMES.get(op, 'record')} record"
-                )
+                q = self._skip_damaged(p, stop, offsets, f"unexpected {R_NAMES.get(op, 'record')} record")
                 if q is None:
                     break
                 p = q
@@ -375,10 +372,7 @@ class _Reader:
                     mname, rec = R.parse_metadata(self.buf, body, nxt)
                     self.metadata[mname] = rec
             except R.Corrupt as exc:
-                q = R.next_record(self.buf, p + 1, stop, offsets)
-                self._damaged(
-                    p, q if q is not None else stop, f"damaged {R_NAMES.get(op, 'record')} record: {exc}"
-                )
+                q = self._skip_damaged(p, stop, offsets, f"damaged {R_NAMES.get(op, 'record')} record: {exc}")
                 if q is None:
                     break
                 p = q
@@ -481,6 +475,12 @@ class _Reader:
         )
 
     # -- damage ---------------------------------------------------------------------------------------
+    def _skip_damaged(self, p: int, stop: int, offsets: np.ndarray | None, why: str) -> int | None:
+        """Report the record at ``p`` damaged up to the next sound record; that record's offset, or None."""
+        q = R.next_record(self.buf, p + 1, stop, offsets)
+        self._damaged(p, q if q is not None else stop, why)
+        return q
+
     def _damaged(self, start: int, end: int, why: str, t0: int | None = None, t1: int | None = None) -> None:
         b = self.base
         span = self.chunk_times.get(start - b)
