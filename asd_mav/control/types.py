@@ -27,6 +27,10 @@ class AttitudeSample:
     angle_error_rad: tuple[float, float, float]  # (roll, pitch, yaw) measured − reference, rad
     rate_rad_s: tuple[float, float, float]  # body FRD rates p, q, r, rad/s (HIGHRES_IMU gyro)
     rotor_speed_rad_s: float | None = None  # mean measured rotor speed (ESC telemetry), if known
+    #: estimated time from the sample (t_s) to when the command answering it takes effect at the vehicle, s
+    #: (the companion's hold time plus the link's one-way delay, vehicle clock); None = unknown: the
+    #: controller assumes the delay it was designed for
+    delay_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)

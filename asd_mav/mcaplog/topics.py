@@ -27,6 +27,7 @@ CONTROLLER = "/controller"
 OUTCOME = "/outcome"  #: the flight's final record (also the ``outcome`` metadata record)
 SITL_TRUTH = "/sitl/truth"
 SITL_STATS = "/sitl/stats"
+SITL_APPLIED = "/sitl/applied"  #: one record per setpoint the SITL applied: the sample it answered, when
 MAVLINK_PREFIX = "/mavlink/"
 
 
@@ -131,6 +132,16 @@ SITL_TRUTH_FIELDS: dict[str, dict[str, Any]] = {
     "mode": STRING,
 }
 
+#: ``/sitl/applied``: one record per setpoint the SITL applied to its actuators (vehicle clock, µs since boot):
+#: ``answers_us`` is the HIGHRES_IMU sample the setpoint answers (its stamp; -1 when it carries none),
+#: ``applied_us`` when the SITL applied it, ``delay_us`` their difference (the loop delay seen by the vehicle)
+SITL_APPLIED_FIELDS: dict[str, dict[str, Any]] = {
+    "kind": STRING,  # "actuator" | "rates" | "attitude"
+    "answers_us": INTEGER,
+    "applied_us": INTEGER,
+    "delay_us": INTEGER,
+}
+
 SITL_STATS_FIELDS: dict[str, dict[str, Any]] = {
     "t_ns": INTEGER,
     "rejected": {"type": "object", "additionalProperties": INTEGER},
@@ -158,6 +169,7 @@ DECLARED_SCHEMAS: dict[str, dict[str, Any]] = {
     OUTCOME: object_schema("outcome", OUTCOME_FIELDS),
     SITL_TRUTH: object_schema("sitl.truth", SITL_TRUTH_FIELDS),
     SITL_STATS: object_schema("sitl.stats", SITL_STATS_FIELDS),
+    SITL_APPLIED: object_schema("sitl.applied", SITL_APPLIED_FIELDS),
 }
 
 _FLOAT_TYPES = frozenset({"float", "double"})
