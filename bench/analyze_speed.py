@@ -31,6 +31,7 @@ import numpy as np
 
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog import SessionLog
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.mavlink import log_mavlink
 from asd_mav.timebase import ManualClock
 
@@ -42,7 +43,7 @@ def logging_cost(n_steps: int = 20_000) -> dict[str, dict[str, float]]:
     times: dict[str, list[int]] = {
         "HIGHRES_IMU in": [],
         "ATTITUDE in": [],
-        "/controller": [],
+        T.CONTROLLER: [],
         "setpoint out": [],
     }
     with (
@@ -75,7 +76,7 @@ def logging_cost(n_steps: int = 20_000) -> dict[str, dict[str, float]]:
             t1 = clock()
             log_mavlink(log, "in", att)
             t2 = clock()
-            log.write("/controller", ctrl, publish_time_ns=t_us * 1000)
+            log.write(T.CONTROLLER, ctrl, publish_time_ns=t_us * 1000)
             t3 = clock()
             log_mavlink(log, "out", sp)
             t4 = clock()
@@ -112,17 +113,19 @@ def write_log(path: Path, duration_s: float, rate_hz: float, seed: int = 1) -> t
         )
         esc.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
         samples: dict[str, dict[str, object]] = {
-            "/mavlink/in/ATTITUDE": {"time_boot_ms": 0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0,
+            T.IN_ATTITUDE: {"time_boot_ms": 0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0,
                                      "rollspeed": 0.0, "pitchspeed": 0.0, "yawspeed": 0.0,
                                      "_src_system": 1, "_src_component": 1},
-            "/mavlink/in/HIGHRES_IMU": {"time_usec": 0, "xacc": 0.0, "yacc": 0.0, "zacc": 0.0, "xgyro": 0.0,
+            T.IN_HIGHRES_IMU: {"time_usec": 0, "xacc": 0.0, "yacc": 0.0, "zacc": 0.0, "xgyro": 0.0,
                                         "ygyro": 0.0, "zgyro": 0.0, "_src_system": 1, "_src_component": 1},
-            "/controller": {"t_ns": 0, "dt_s": 0.0, "mode": "offboard", "angle_error_rad": [0.0] * 3,
+            T.CONTROLLER: {"t_ns": 0, "dt_s": 0.0, "mode": "offboard", "angle_error_rad": [0.0] * 3,
                             "rate_rad_s": [0.0] * 3, "u": [0.0] * 3, "torque_cmd_nm": [0.0] * 3,
                             "saturated": [False] * 3, "omega0_rad_s": 0.0, "thrust_norm": 0.0,
                             "latency_us": 0.0, "deadline_miss": False},
-            "/mavlink/out/SET_ACTUATOR_CONTROL_TARGET": {"time_usec": 0, "group_mlx": 0, "target_system": 1,
-                                                         "target_component": 1, "controls": [0.0] * 8},
+            T.mavlink_topic("out", "SET_ACTUATOR_CONTROL_TARGET"): {
+                "time_usec": 0, "group_mlx": 0, "target_system": 1, "target_component": 1,
+                "controls": [0.0] * 8,
+            },
         }  # fmt: skip
         log.event("mode", "OFFBOARD", publish_time_ns=0, mode="OFFBOARD")
         count = 1
@@ -144,35 +147,35 @@ def write_log(path: Path, duration_s: float, rate_hz: float, seed: int = 1) -> t
                 t_us = t_ns // 1000
                 clock.advance_ns(dt_ns)
                 log.write_encoded(
-                    "/mavlink/in/HIGHRES_IMU",
+                    T.IN_HIGHRES_IMU,
                     f'{{"time_usec":{t_us},"xacc":0.0,"yacc":0.0,"zacc":-9.80665,"xgyro":{pr!r},"ygyro":{qr!r},'
                     f'"zgyro":0.0,"_src_system":1,"_src_component":1}}'.encode(),
-                    sample=samples["/mavlink/in/HIGHRES_IMU"],
+                    sample=samples[T.IN_HIGHRES_IMU],
                     publish_time_ns=t_us * 1000,
                 )
                 log.write_encoded(
-                    "/mavlink/in/ATTITUDE",
+                    T.IN_ATTITUDE,
                     f'{{"time_boot_ms":{t_us // 1000},"roll":{r_!r},"pitch":{p_!r},"yaw":0.0,'
                     f'"rollspeed":{pr!r},"pitchspeed":{qr!r},"yawspeed":0.0,"_src_system":1,'
                     f'"_src_component":1}}'.encode(),
-                    sample=samples["/mavlink/in/ATTITUDE"],
+                    sample=samples[T.IN_ATTITUDE],
                     publish_time_ns=(t_us // 1000) * 1_000_000,
                 )
                 log.write_encoded(
-                    "/controller",
+                    T.CONTROLLER,
                     f'{{"t_ns":{t_ns},"dt_s":{dt_ns * 1e-9!r},"mode":"offboard",'
                     f'"angle_error_rad":[{er!r},{p_!r},0.0],'
                     f'"rate_rad_s":[{pr!r},{qr!r},0.0],"u":[{uu!r},0.0,0.0],"torque_cmd_nm":[{uu!r},0.0,0.0],'
                     f'"saturated":[false,false,false],"omega0_rad_s":500.0,"thrust_norm":0.343,'
                     f'"latency_us":{la!r},"deadline_miss":false}}'.encode(),
-                    sample=samples["/controller"],
+                    sample=samples[T.CONTROLLER],
                     publish_time_ns=t_ns,
                 )
                 log.write_encoded(
-                    "/mavlink/out/SET_ACTUATOR_CONTROL_TARGET",
+                    T.mavlink_topic("out", "SET_ACTUATOR_CONTROL_TARGET"),
                     f'{{"time_usec":{t_us},"group_mlx":0,"target_system":1,"target_component":1,'
                     f'"controls":[{uu!r},0.0,0.0,0.343,0.0,0.0,0.0,0.0]}}'.encode(),
-                    sample=samples["/mavlink/out/SET_ACTUATOR_CONTROL_TARGET"],
+                    sample=samples[T.mavlink_topic("out", "SET_ACTUATOR_CONTROL_TARGET")],
                     publish_time_ns=t_us * 1000,
                 )
                 count += 4

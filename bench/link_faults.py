@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.reader import load_topics
 from asd_mav.testing import Direction, Impairment
 from asd_mav.testing.rig import Rig
@@ -48,7 +49,7 @@ def point(loss: float, direction: str, duration_s: float, out: Path, realtime: b
     ph = dict(res.phases)
     tilt = alt = float("nan")
     if "scenario" in ph:
-        cols = load_topics(rig.sitl_log, {"/sitl/truth": ["euler_rad", "pos_ned_m"]}).topic("/sitl/truth")
+        cols = load_topics(rig.sitl_log, {T.SITL_TRUTH: ["euler_rad", "pos_ned_m"]}).topic(T.SITL_TRUTH)
         t = cols["t_pub_ns"] / 1e9
         m = (t >= ph["scenario"]) & (t <= ph.get("land", t[-1]))
         if m.any():

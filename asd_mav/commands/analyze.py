@@ -11,6 +11,7 @@ from typing import Any
 
 from asd_mav.analysis.session import AXES, BELOW_FLOOR, SessionReport, analyze, load_session
 from asd_mav.errors import ConfigError
+from asd_mav.mcaplog import topics as T
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -96,7 +97,7 @@ def format_report(r: SessionReport) -> str:
         row("  angle dB", r.attenuation_db)
         row("  rate dB", r.attenuation_db, "_rate")
     if r.rms_attitude_error_deg:
-        if r.rms_reference.startswith("/controller"):
+        if r.rms_reference.startswith(T.CONTROLLER):
             row("RMS att. error deg", r.rms_attitude_error_deg)
         else:
             row("RMS tilt vs level deg", r.rms_attitude_error_deg)
