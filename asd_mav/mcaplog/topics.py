@@ -132,7 +132,8 @@ SITL_TRUTH_FIELDS: dict[str, dict[str, Any]] = {
     "mode": STRING,
 }
 
-#: ``/sitl/applied``: one record per setpoint the SITL applied to its actuators (vehicle clock, µs since boot):
+#: ``/sitl/applied``: one record per setpoint the SITL applied to its actuators (vehicle clock, µs since
+#: boot):
 #: ``answers_us`` is the HIGHRES_IMU sample the setpoint answers (its stamp; -1 when it carries none),
 #: ``applied_us`` when the SITL applied it, ``delay_us`` their difference (the loop delay seen by the vehicle)
 SITL_APPLIED_FIELDS: dict[str, dict[str, Any]] = {
