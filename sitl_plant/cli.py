@@ -14,6 +14,7 @@ from types import FrameType
 from asd_mav.errors import AsdMavError, ConfigError
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.signing import SigningGuard, load_signing_key
+from sitl_plant.autopilot.profile import ProfileName
 from sitl_plant.config import SitlConfig, config_to_dict, load_sitl_config
 from sitl_plant.dynamics.config import RotorHarmonic
 from sitl_plant.link.runner import Pacing, Runner, RunnerOptions
@@ -24,11 +25,44 @@ from sitl_plant.session import Simulation
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sitl-plant",
-        description="Qball-X4-class quadrotor SITL speaking MAVLink 2 over UDP like a PX4 autopilot "
-        "(sysid 1, compid 1). Sends to REMOTE_HOST:UDP and answers whoever replies.",
+        description="Qball-X4-class quadrotor SITL speaking MAVLink 2 over UDP like a PX4 (or ArduPilot "
+        "Copter) autopilot (sysid 1, compid 1). Two links, like PX4 SITL: the ground-station link sends to "
+        "REMOTE_HOST:UDP, the offboard-API link to REMOTE_HOST:API_UDP; each answers whoever last wrote "
+        "to it.",
     )
     p.add_argument(
-        "--udp", type=int, default=14550, metavar="PORT", help="remote UDP port to send to (14550)"
+        "--udp",
+        type=int,
+        default=14550,
+        metavar="PORT",
+        help="ground-station link: remote UDP port to send to (14550: QGroundControl, MAVProxy)",
+    )
+    p.add_argument(
+        "--api-udp",
+        type=int,
+        default=14540,
+        metavar="PORT",
+        help="offboard-API link: remote UDP port to send to (14540: a companion, MAVSDK); 0 = no API link",
+    )
+    p.add_argument(
+        "--api-bind-port", type=int, default=0, help="local UDP port of the API link (0: any free port)"
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=[n.value for n in ProfileName],
+        help="look like this autopilot on the wire (config [autopilot] profile; default px4): ardupilot = "
+        "HEARTBEAT autopilot 3, Copter modes (GUIDED_NOGPS 20, LAND 9), fast stream requests DENIED, pre-arm "
+        "checks failing for 20 s after boot, disarm only when landed",
+    )
+    p.add_argument(
+        "--prearm-delay-s",
+        type=float,
+        help="arming refused (PreArm: STATUSTEXT) for this long after boot, simulated s (profile default)",
+    )
+    p.add_argument(
+        "--peers",
+        metavar="SYS:COMP,...",
+        help="obey only these senders, e.g. 1:191,255:190 (default: anyone, as PX4; signing is the boundary)",
     )
     p.add_argument("--remote-host", default="127.0.0.1", help="remote host to send to (127.0.0.1)")
     p.add_argument("--bind-host", default="127.0.0.1", help="local address to bind (127.0.0.1)")
@@ -81,6 +115,17 @@ def apply_overrides(cfg: SitlConfig, args: argparse.Namespace) -> SitlConfig:
         if not (math.isfinite(d) and 0.0 <= d <= 0.1):
             raise ConfigError("--actuator-delay-s", f"must be in [0, 0.1] s, got {d}")
         cfg = dataclasses.replace(cfg, autopilot=dataclasses.replace(cfg.autopilot, actuator_delay_s=d))
+    ap = cfg.autopilot
+    if args.autopilot is not None:
+        ap = dataclasses.replace(ap, profile=ProfileName(args.autopilot))
+    if args.prearm_delay_s is not None:
+        d = args.prearm_delay_s
+        if not (math.isfinite(d) and d >= 0.0):
+            raise ConfigError("--prearm-delay-s", f"must be finite and >= 0 s, got {d}")
+        ap = dataclasses.replace(ap, prearm_delay_s=d)
+    if args.peers is not None:
+        ap = dataclasses.replace(ap, peers=parse_peers(args.peers))
+    cfg = dataclasses.replace(cfg, autopilot=ap)
     if args.payload_kg is not None:
         if not math.isfinite(args.payload_kg):
             raise ConfigError("--payload-kg", "must be finite")
@@ -94,14 +139,32 @@ def apply_overrides(cfg: SitlConfig, args: argparse.Namespace) -> SitlConfig:
     return cfg
 
 
+def parse_peers(text: str) -> tuple[tuple[int, int], ...]:
+    """``1:191,255:190`` → ((1, 191), (255, 190)); a bad entry is a one-line error naming ``--peers``."""
+    out: list[tuple[int, int]] = []
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        sysid, sep, compid = item.partition(":")
+        try:
+            pair = (int(sysid), int(compid))
+        except ValueError:
+            pair = (-1, -1)
+        if not sep or not all(0 <= v <= 255 for v in pair):
+            raise ConfigError("--peers", f"each entry is SYSID:COMPID with ids 0..255, got {item!r}")
+        out.append(pair)
+    return tuple(out)
+
+
 def check_network(args: argparse.Namespace) -> None:
     """Ports in range, a host that resolves, a seed numpy accepts (one-line errors naming the option)."""
     if args.seed < 0:
         raise ConfigError("--seed", f"must be ≥ 0, got {args.seed}")
     if not 1 <= args.udp <= 65535:
         raise ConfigError("--udp", f"must be a UDP port 1..65535, got {args.udp}")
-    if not 0 <= args.bind_port <= 65535:
-        raise ConfigError("--bind-port", f"must be 0 (any) or a UDP port 1..65535, got {args.bind_port}")
+    if not 0 <= args.api_udp <= 65535:
+        raise ConfigError("--api-udp", f"must be 0 (no API link) or a UDP port 1..65535, got {args.api_udp}")
+    for option, port in (("--bind-port", args.bind_port), ("--api-bind-port", args.api_bind_port)):
+        if not 0 <= port <= 65535:
+            raise ConfigError(option, f"must be 0 (any) or a UDP port 1..65535, got {port}")
     for option, host in (("--remote-host", args.remote_host), ("--bind-host", args.bind_host)):
         try:
             socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
@@ -138,17 +201,18 @@ def run(args: argparse.Namespace) -> int:
         truth_log_hz=cfg.sim.truth_log_hz,
     )
     guard = SigningGuard(load_signing_key(args.signing_key)) if args.signing_key else None
-    try:
-        link = UdpLink(
-            remote=(args.remote_host, args.udp),
-            bind=(args.bind_host, args.bind_port),
-            system_id=cfg.autopilot.system_id,
-            component_id=cfg.autopilot.component_id,
-        )
-    except OSError as exc:
-        raise AsdMavError(f"cannot bind {args.bind_host}:{args.bind_port}: {exc.strerror}") from None
+    link = open_link(args.remote_host, args.udp, args.bind_host, args.bind_port, cfg)
+    api_link = None
+    if args.api_udp:
+        try:
+            api_link = open_link(args.remote_host, args.api_udp, args.bind_host, args.api_bind_port, cfg)
+        except AsdMavError:
+            link.close()
+            raise
     if guard is not None:
-        guard.install(link.mav)
+        for lk in (link, api_link):
+            if lk is not None:
+                guard.install(lk.mav)
     log = None
     if args.log:
         log = SessionLog(
@@ -162,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
                 "signing_key_fingerprint": guard.fingerprint if guard is not None else None,
             },
         )
-    runner = Runner(sim, link, opts, log)
+    runner = Runner(sim, link, opts, log, api_link=api_link)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         runner.stop()
@@ -170,10 +234,15 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     host, port = link.local_address
+    api = (
+        f"; offboard API link to {args.remote_host}:{args.api_udp} from {api_link.local_address[1]}"
+        if api_link is not None
+        else ""
+    )
     print(
-        f"sitl-plant: {pacing.value}, physics {cfg.sim.physics_hz} Hz, "
-        f"sending to {args.remote_host}:{args.udp} "
-        f"from {host}:{port}, seed {args.seed}",
+        f"sitl-plant: {cfg.autopilot.profile.value}, {pacing.value}, physics {cfg.sim.physics_hz} Hz, "
+        f"ground-station link to {args.remote_host}:{args.udp} "
+        f"from {host}:{port}{api}, seed {args.seed}",
         file=sys.stderr,
         flush=True,
     )
@@ -184,6 +253,8 @@ def run(args: argparse.Namespace) -> int:
         ended = ("completed", "ran its --duration-s", 0) if reached else ("stopped", "stopped by a signal", 0)
     finally:
         link.close()
+        if api_link is not None:
+            api_link.close()
         if log is not None:
             if guard is not None:
                 log.event("signing", "MAVLink 2 signing counters", **guard.counts.as_dict())
@@ -199,6 +270,19 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     return 0
+
+
+def open_link(remote_host: str, remote_port: int, bind_host: str, bind_port: int, cfg: SitlConfig) -> UdpLink:
+    """One link's socket; a port in use is a one-line error."""
+    try:
+        return UdpLink(
+            remote=(remote_host, remote_port),
+            bind=(bind_host, bind_port),
+            system_id=cfg.autopilot.system_id,
+            component_id=cfg.autopilot.component_id,
+        )
+    except OSError as exc:
+        raise AsdMavError(f"cannot bind {bind_host}:{bind_port}: {exc.strerror}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

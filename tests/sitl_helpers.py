@@ -150,7 +150,7 @@ def running_sitl(
     Waits (bounded) for the first HEARTBEAT before yielding. On exit: SIGTERM, wait, and assert exit status 0.
     """
     cl = client or SitlClient()
-    extra = [*args]
+    extra = [*args] if "--api-udp" in args else ["--api-udp", "0", *args]  # one link unless a test wants two
     if log_path is not None:
         extra += ["--log", str(log_path)]
     err = tempfile.NamedTemporaryFile(prefix="sitl-", suffix=".stderr", delete=False)  # noqa: SIM115

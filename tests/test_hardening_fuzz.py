@@ -69,7 +69,9 @@ def test_sitl_survives_fuzz_applies_nothing_and_counts_every_frame(tmp_path: Pat
     sent: Counter[str] = Counter()
     kinds: Counter[FuzzKind] = Counter()
     fuzzer = DatagramFuzzer(np.random.default_rng(20261213), Profile.SITL, peer_ids=(1, 191))
-    with running_sitl("--lockstep", "--seed", "5", "--lockstep-timeout-ms", "2000", log_path=log) as c:
+    # only the peer is obeyed, so the strangers' frames are refused
+    args = ("--lockstep", "--peers", "1:191", "--seed", "5", "--lockstep-timeout-ms", "2000")
+    with running_sitl(*args, log_path=log) as c:
         p = Peer(c)
         arm_offboard(c, p)
         t_start_us = p.last_imu_us

@@ -12,7 +12,14 @@ from numpy.testing import assert_allclose
 from scipy import signal
 
 from asd_mav.mav import mavlink
-from sitl_plant.autopilot import FlightMode, HandleResult, RejectReason, SetpointKind, rate_gains
+from sitl_plant.autopilot import (
+    AutopilotConfig,
+    FlightMode,
+    HandleResult,
+    RejectReason,
+    SetpointKind,
+    rate_gains,
+)
 from sitl_plant.config import SitlConfig
 from sitl_plant.dynamics import InitialState
 from sitl_plant.dynamics.config import RotorHarmonic
@@ -137,17 +144,20 @@ def test_mode_and_arming_acks_follow_px4() -> None:
     assert ack_result(command(sim, a.MAV_CMD_COMPONENT_ARM_DISARM, 3)) == a.MAV_RESULT_UNSUPPORTED
     assert ack_result(command(sim, a.MAV_CMD_COMPONENT_ARM_DISARM, 0)) == a.MAV_RESULT_ACCEPTED
     assert not sim.autopilot.armed
-    assert ack_result(command(sim, a.MAV_CMD_NAV_TAKEOFF)) == a.MAV_RESULT_UNSUPPORTED
-    # a ground station may command too; an unknown sender may not (no ACK, counted)
-    assert (
-        ack_result(command(sim, a.MAV_CMD_COMPONENT_ARM_DISARM, 1, sysid=255, compid=190))
-        == a.MAV_RESULT_ACCEPTED
-    )
-    assert not [
-        m
-        for m in command(sim, a.MAV_CMD_COMPONENT_ARM_DISARM, 0, sysid=7, compid=1)
-        if m.get_type() == "COMMAND_ACK"
-    ]
+    assert ack_result(command(sim, a.MAV_CMD_NAV_TAKEOFF)) == a.MAV_RESULT_TEMPORARILY_REJECTED  # disarmed
+    assert ack_result(command(sim, a.MAV_CMD_DO_SET_SERVO, 1, 1500)) == a.MAV_RESULT_UNSUPPORTED
+    # any sender may command, as PX4 obeys any ground station (MAVSDK is 245/190, MAVProxy 255/230)
+    for sysid, compid in ((255, 190), (245, 190), (255, 230), (7, 0)):
+        assert ack_result(command(sim, ARM, 1, sysid=sysid, compid=compid)) == a.MAV_RESULT_ACCEPTED
+    assert sim.autopilot.armed and sim.autopilot.rejects[RejectReason.UNKNOWN_PEER] == 0
+
+
+def test_configured_peers_restrict_who_is_obeyed() -> None:
+    cfg = SitlConfig(autopilot=AutopilotConfig(peers=((1, 191), (255, 190))))
+    sim = Simulation(cfg, 1)
+    a = mavlink
+    assert ack_result(command(sim, ARM, 1, sysid=255, compid=190)) == a.MAV_RESULT_ACCEPTED
+    assert not [m for m in command(sim, ARM, 0, sysid=7, compid=1) if m.get_type() == "COMMAND_ACK"]
     assert sim.autopilot.armed and sim.autopilot.rejects[RejectReason.UNKNOWN_PEER] == 1
 
 
@@ -244,7 +254,8 @@ def test_default_streams_and_time_fields_are_simulated_time() -> None:
 def test_bad_actuator_setpoints_are_dropped_counted_and_never_applied(
     controls: list[float], kw: dict[str, int], reason: RejectReason
 ) -> None:
-    sim = Simulation(SitlConfig(), 1, initial=hover_initial(SitlConfig()))
+    cfg = SitlConfig(autopilot=AutopilotConfig(peers=((1, 191), (255, 190))))  # so a stranger is refused
+    sim = Simulation(cfg, 1, initial=hover_initial(cfg))
     offboard_hover(sim)
     before = list(sim.plant.w_cmd)
     res = actuator(sim, controls, **kw)

@@ -73,7 +73,7 @@ def test_heartbeat_mode_and_arming_acks_in_real_time() -> None:
         assert c.command(SET_MODE, 1, 4, 3).result == OK
         c.wait_for("HEARTBEAT", 3, lambda m: m.custom_mode == LOITER)
         assert c.command(ARM, 0).result == OK
-        assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF).result == mavlink.MAV_RESULT_UNSUPPORTED
+        assert c.command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500).result == mavlink.MAV_RESULT_UNSUPPORTED
         # a stream of setpoints makes OFFBOARD available
         imu = c.wait_for("HIGHRES_IMU", 3)
         for k in range(3):
@@ -232,7 +232,7 @@ def _unknown_id_datagram(c: SitlClient) -> bytes:
 
 def test_bad_input_is_dropped_counted_and_warned(tmp_path: Path) -> None:
     log = tmp_path / "bad.mcap"
-    with running_sitl("--lockstep", log_path=log) as c:
+    with running_sitl("--lockstep", "--peers", "1:191,255:190", log_path=log) as c:
         r = Responder(c)
         c.actuator_setpoint(0, [0, 0, 0, 0])
         r.until_imu(40_000)

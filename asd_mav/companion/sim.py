@@ -118,6 +118,8 @@ def sitl_command(port: int, plan: CompanionPlan, opts: SimOptions, log: Path) ->
         "sitl_plant",
         "--udp",
         str(port),
+        "--api-udp",  # the companion flies on the link it was given; nothing goes to another port
+        "0",
         "--seed",
         str(opts.seed),
         "--log",

@@ -261,7 +261,10 @@ class DatagramFuzzer:
                 mavlink.MAV_CMD_REQUEST_MESSAGE,
             )[self._int(0, 4)]
             p = [1.0, 6.0]
-            p[self._int(0, 2)] = b
+            # param2 means something to DO_SET_MODE and SET_MESSAGE_INTERVAL only (ARM: unless 21196;
+            # REQUEST_MESSAGE: unless asking for MESSAGE_INTERVAL), and NaN in an unused param is "unused"
+            used = 2 if cmd in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL) else 1
+            p[self._int(0, used)] = b
             return mavlink.MAVLink_command_long_message(ts, tc, cmd, 0, p[0], p[1], 0, 0, 0, 0, 0)
         t_us = self._t_us()
         if r == 0:

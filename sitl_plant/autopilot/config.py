@@ -1,10 +1,12 @@
-"""Autopilot parameters: ids, peers, actuator scaling, offboard/failsafe timing, inner loops, streams."""
+"""Autopilot parameters: profile, ids, peers, actuator scaling, offboard/failsafe timing, loops, streams."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from asd_mav.errors import ConfigError
+from sitl_plant.autopilot.profile import AutopilotProfile, ProfileName, default_profile
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,6 +30,7 @@ class StreamRates:
 
     heartbeat_hz: float = 1.0
     sys_status_hz: float = 1.0
+    extended_sys_state_hz: float = 5.0  # landed state, as PX4 sends it
     attitude_hz: float = 50.0
     highres_imu_hz: float = 50.0
     local_position_ned_hz: float = 10.0
@@ -37,6 +40,7 @@ class StreamRates:
         for name in (
             "heartbeat_hz",
             "sys_status_hz",
+            "extended_sys_state_hz",
             "attitude_hz",
             "highres_imu_hz",
             "local_position_ned_hz",
@@ -70,16 +74,24 @@ class InnerLoopTuning:
 
 @dataclass(frozen=True, slots=True)
 class AutopilotConfig:
-    """The emulated PX4-like autopilot."""
+    """The emulated autopilot: PX4 by default, ArduPilot Copter with ``profile = "ardupilot"``."""
 
+    profile: ProfileName = ProfileName.PX4
+    # the profile's own values unless set (None): see ``profile.default_profile``
+    prearm_delay_s: float | None = None  # arming refused with PreArm: this long after boot (simulated)
+    stream_rate_limit_hz: float | None = None  # SET_MESSAGE_INTERVAL faster than this → DENIED
+    link_rate_max_hz: float | None = None  # each stream delivered at most this often (the link's bandwidth)
+    land_detect_s: float | None = None  # on the ground this long before it counts as landed
     system_id: int = 1
     component_id: int = 1
-    peers: tuple[tuple[int, int], ...] = ((1, 191), (255, 190))  # (sysid, compid) obeyed
+    # (sysid, compid) obeyed; empty = anyone, as PX4 (MAVLink 2 signing, not the id, is the security boundary)
+    peers: tuple[tuple[int, int], ...] = ()
     offboard_loss_timeout_s: float = 1.0  # no valid setpoint for longer → failsafe (PX4 COM_OF_LOSS_T)
     offboard_min_rate_hz: float = 2.0  # setpoint stream needed to enter and stay in OFFBOARD
     failsafe_hold_s: float = 2.0  # level hold before AUTO.LAND
     land_speed_m_s: float = 0.7
     land_disarm_delay_s: float = 0.5  # on the ground this long in AUTO.LAND → disarm
+    takeoff_speed_m_s: float = 1.0  # AUTO.TAKEOFF climb rate (MAV_CMD_NAV_TAKEOFF)
     attitude_gain_rad_s: float = 4.0  # level hold: rate setpoint per rad of angle error
     hold_rate_limit_rad_s: float = 2.0
     vertical_gain_1_s: float = 3.0
@@ -90,7 +102,11 @@ class AutopilotConfig:
     # the autopilot's own output delay (mixer cycle), jitter-free; 0 = on arrival (lockstep: at t)
     actuator_delay_s: float = 0.0
     inner: InnerLoopTuning = InnerLoopTuning()
-    streams: StreamRates = StreamRates()
+    streams: StreamRates = StreamRates()  # the ground-station link
+    # the onboard/offboard-API link: what PX4's onboard link streams unasked (a companion asks for more)
+    api_streams: StreamRates = StreamRates(
+        esc_telemetry_hz=0.0, local_position_ned_hz=10.0, attitude_hz=50.0, highres_imu_hz=50.0
+    )
 
     def __post_init__(self) -> None:
         for name in ("system_id", "component_id"):
@@ -100,6 +116,7 @@ class AutopilotConfig:
             "offboard_loss_timeout_s",
             "offboard_min_rate_hz",
             "land_speed_m_s",
+            "takeoff_speed_m_s",
             "attitude_gain_rad_s",
             "hold_rate_limit_rad_s",
             "max_body_rate_rad_s",
@@ -115,3 +132,14 @@ class AutopilotConfig:
         for i, (s, c) in enumerate(self.peers):
             if not (0 <= s <= 255 and 0 <= c <= 255):
                 raise ConfigError(f"peers[{i}]", "ids must be 0..255")
+        self.resolved_profile()  # checks the overrides
+
+    def resolved_profile(self) -> AutopilotProfile:
+        """The profile with this config's overrides applied."""
+        base = default_profile(self.profile)
+        overrides = {
+            name: getattr(self, name)
+            for name in ("prearm_delay_s", "stream_rate_limit_hz", "link_rate_max_hz", "land_detect_s")
+            if getattr(self, name) is not None
+        }
+        return dataclasses.replace(base, **overrides)

@@ -11,6 +11,7 @@ class FlightMode(enum.Enum):
     MANUAL = (1, 0)
     ALTCTL = (2, 0)
     POSCTL = (3, 0)
+    AUTO_TAKEOFF = (4, 2)
     AUTO_LOITER = (4, 3)
     AUTO_LAND = (4, 6)
     ACRO = (5, 0)

@@ -1,6 +1,12 @@
 """The network loop: real-time pacing or lockstep, message dispatch, truth and stats logging.
 
-Lockstep (the team's agreement):
+Two links, like PX4 SITL: the ground-station link (``link``, index 0) and, optionally, the offboard-API link
+(``api_link``, index 1), each its own socket, remote address and stream rates. Replies go back on the link a
+message came in on; queued messages (STATUSTEXT, HEARTBEAT on a change) go out on both; streams go where
+``Autopilot.routes`` says. Each link answers the address its last accepted message came from (a rejected one,
+or with signing an unsigned or forged one, never moves it).
+
+Lockstep:
 
 1. Frozen start: simulated time stays at 0 until the first valid setpoint arrives from a peer. Meanwhile
    HEARTBEAT goes out at 1 Hz (wall), commands are answered, and each active stream's t = 0 sample is resent
@@ -21,15 +27,17 @@ between batches and take effect when they arrive. All message time fields are si
 from __future__ import annotations
 
 import enum
+import select
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.mavlink import log_mavlink
+from asd_mav.mcaplog.topics import SITL_APPLIED
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
-from sitl_plant.autopilot.autopilot import MSG_HEARTBEAT, MSG_HIGHRES_IMU, SetpointStamp
+from sitl_plant.autopilot.autopilot import API_LINK, GCS_LINK, MSG_HEARTBEAT, MSG_HIGHRES_IMU, SetpointStamp
 from sitl_plant.autopilot.modes import RejectReason
 from sitl_plant.link.udp import Datagram, UdpLink
 from sitl_plant.session import Simulation
@@ -78,9 +86,16 @@ class Runner:
         options: RunnerOptions,
         log: SessionLog | None = None,
         clock: Clock | None = None,
+        api_link: UdpLink | None = None,
     ) -> None:
         self.sim = sim
         self.link = link
+        self.links: tuple[UdpLink, ...] = (link,) if api_link is None else (link, api_link)
+        if api_link is not None:
+            sim.autopilot.open_api_link()
+        sim.autopilot.act.record_applied = log is not None
+        #: the link whose HIGHRES_IMU samples the lockstep gate waits on: the one setpoints last came from
+        self._sp_link = GCS_LINK
         self.opt = options
         self.log = log
         if log is not None:
@@ -88,7 +103,6 @@ class Runner:
         self.clock: Clock = clock or SystemClock()
         self.stats = RunnerStats()
         self._stop = False
-        self._peers = frozenset(sim.cfg.autopilot.peers)
         plant = sim.plant
         self._dt_us = plant.dt_us
         self._truth_every = max(1, round(sim.cfg.sim.physics_hz / options.truth_log_hz))
@@ -103,8 +117,8 @@ class Runner:
         self._anchor_mono_ns = 0
         self._anchor_sim_us = 0
         self._last_truth: tuple[int, bool, object] | None = None
-        #: lockstep: input received after the setpoint that let the plant step, for the next gate
-        self._held: deque[Datagram] = deque()
+        #: lockstep: (link, input) received after the setpoint that let the plant step, for the next gate
+        self._held: deque[tuple[int, Datagram]] = deque()
         self._frozen_start = True
 
     def stop(self) -> None:
@@ -119,78 +133,129 @@ class Runner:
 
     # ------------------------------------------------------------------ message plumbing
 
-    def _send(self, msg: mavlink.MAVLink_message) -> None:
-        self.link.send(msg)
+    def _send(self, msg: mavlink.MAVLink_message, link: int = GCS_LINK) -> None:
+        """A reply on ``link`` (the one its request came in on)."""
+        self.links[link].send(msg)
         if self.log is not None:
             log_mavlink(self.log, "out", msg)
-        if msg.get_msgId() == MSG_HIGHRES_IMU:
+        if link == self._sp_link and msg.get_msgId() == MSG_HIGHRES_IMU:
             self._last_imu_us = msg.time_usec
             self._imu_sent = True
 
-    def _send_all(self, msgs: list[mavlink.MAVLink_message]) -> None:
-        """Messages of one instant go out together, bundled into one datagram where they fit."""
-        if len(msgs) == 1:
-            self._send(msgs[0])
-            return
+    def _send_all(self, msgs: list[mavlink.MAVLink_message], routes: list[int] | None = None) -> None:
+        """Messages of one instant go out together, bundled into one datagram per link where they fit;
+        ``routes`` (``Autopilot.routes``) says which links each goes to (None: all)."""
         if not msgs:
             return
-        self.link.send_many(msgs)
-        for m in msgs:
-            if self.log is not None:
+        for i, link in enumerate(self.links):
+            bit = 1 << i
+            mine = msgs if routes is None else [m for m, r in zip(msgs, routes, strict=True) if r & bit]
+            if not mine:
+                continue
+            if len(mine) == 1:
+                link.send(mine[0])
+            else:
+                link.send_many(mine)
+            if i == self._sp_link:
+                for m in mine:
+                    if m.get_msgId() == MSG_HIGHRES_IMU:
+                        self._last_imu_us = m.time_usec
+                        self._imu_sent = True
+        if self.log is not None:
+            for m in msgs:
                 log_mavlink(self.log, "out", m)
-            if m.get_msgId() == MSG_HIGHRES_IMU:
-                self._last_imu_us = m.time_usec
-                self._imu_sent = True
+
+    def _send_due(self) -> None:
+        ap = self.sim.autopilot
+        msgs = ap.due()
+        self._send_all(msgs, ap.routes)
 
     def _drain(self, *, hold: bool = False, read: bool = True) -> None:
         """Act on held input and then on everything waiting (``read``); notes valid setpoints and whether one
         covers the last IMU. ``hold``: stop at the setpoint that lets the plant step and keep the rest."""
         ap = self.sim.autopilot
-        self._take(self.link.receive() if read else (), hold=hold)
+        self._take(self._receive() if read else (), hold=hold)
         if ap.events:
             self._flush_events()
-        self._send_all(ap.due())
+        self._send_due()
+
+    def _receive(self) -> list[tuple[int, Datagram]]:
+        """Every datagram waiting on every link, with its link's index."""
+        out = [(GCS_LINK, dg) for dg in self.link.receive()]
+        if len(self.links) > 1:
+            out += [(API_LINK, dg) for dg in self.links[API_LINK].receive()]
+        return out
+
+    def _wait(self, timeout_s: float) -> bool:
+        """Block until a datagram is readable on any link or ``timeout_s`` passes."""
+        if len(self.links) == 1:
+            return self.link.wait(timeout_s)
+        r, _, _ = select.select(list(self.links), [], [], max(0.0, timeout_s))
+        return bool(r)
 
     def _gate_open(self) -> bool:
         """Lockstep: the setpoint the plant waits for was handled (at the frozen start: the first one)."""
         return self._got_setpoint if self._frozen_start else self._released
 
-    def _take(self, datagrams: Iterable[Datagram], *, hold: bool) -> None:
+    def _take(self, datagrams: Iterable[tuple[int, Datagram]], *, hold: bool) -> None:
         """Dispatch held datagrams, then ``datagrams``, in order; with ``hold``, what follows the message that
         opens the gate stays held for the next gate."""
         self._held.extend(datagrams)
         while self._held:
             if hold and self._gate_open():
                 return
-            rest = self._dispatch(self._held.popleft(), hold=hold)
+            index, dg = self._held.popleft()
+            rest = self._dispatch(dg, hold=hold, link=index)
             if rest is not None:
-                self._held.appendleft(rest)
+                self._held.appendleft((index, rest))
                 return
 
-    def _dispatch(self, dg: Datagram, *, hold: bool = False) -> Datagram | None:
-        """Act on one datagram; with ``hold``, stop after the message that opens the gate and return the
-        rest (None when all was handled)."""
+    def _dispatch(self, dg: Datagram, *, hold: bool = False, link: int = GCS_LINK) -> Datagram | None:
+        """Act on one datagram from ``link``; with ``hold``, stop after the message that opens the gate and
+        return the rest (None when all was handled)."""
         ap = self.sim.autopilot
         for reason in dg.malformed:
-            self._send_all(list(ap.reject(RejectReason.MALFORMED, reason).replies))
+            for r in ap.reject(RejectReason.MALFORMED, reason).replies:
+                self._send(r, link)
         for mid in dg.unknown_ids:
-            self._send_all(list(ap.reject(RejectReason.UNKNOWN_MESSAGE, f"id {mid}").replies))
+            for r in ap.reject(RejectReason.UNKNOWN_MESSAGE, f"id {mid}").replies:
+                self._send(r, link)
         msgs = dg.messages
         for i, msg in enumerate(msgs):
             if self.log is not None:
                 log_mavlink(self.log, "in", msg)
-            res = ap.handle(msg)
-            if (msg.get_srcSystem(), msg.get_srcComponent()) in self._peers:
-                self.link.remote = dg.sender
+            res = ap.handle(msg, link)
+            if not res.rejected:
+                self.links[link].remote = dg.sender
             for r in res.replies:
-                self._send(r)
+                self._send(r, link)
             if res.setpoint is not None:
-                self._on_setpoint(res.setpoint)
+                self._on_setpoint(res.setpoint, link)
                 if hold and i + 1 < len(msgs) and self._gate_open():
                     return replace(dg, messages=msgs[i + 1 :], malformed=(), unknown_ids=())
+        if ap.act.applied:
+            self._write_applied()
         return None
 
-    def _on_setpoint(self, stamp: SetpointStamp) -> None:
+    def _write_applied(self) -> None:
+        """``/sitl/applied``: each setpoint that took effect, the sample it answered and when (simulated)."""
+        act = self.sim.autopilot.act
+        if self.log is not None:
+            for a in act.applied:
+                self.log.write(
+                    SITL_APPLIED,
+                    {
+                        "kind": a.kind.value,
+                        "answers_us": a.answers_us,
+                        "applied_us": a.applied_us,
+                        "delay_us": a.applied_us - a.answers_us,
+                    },
+                    publish_time_ns=a.applied_us * 1000,
+                )
+        act.applied.clear()
+
+    def _on_setpoint(self, stamp: SetpointStamp, link: int) -> None:
+        self._sp_link = link
         self._got_setpoint = True
         if self._last_imu_us is not None and stamp.covers(self._last_imu_us):
             self._released = True
@@ -207,6 +272,7 @@ class Runner:
             return
         ap = self.sim.autopilot
         c = self.link.counters
+        api = self.links[API_LINK].counters if len(self.links) > 1 else None
         self.log.write(
             "/sitl/stats",
             {
@@ -222,6 +288,16 @@ class Runner:
                 "messages_in": c.messages_in,
                 "messages_out": c.messages_out,
                 "send_errors": c.send_errors,
+                **(
+                    {}
+                    if api is None
+                    else {
+                        "api_datagrams_in": api.datagrams_in,
+                        "api_messages_in": api.messages_in,
+                        "api_messages_out": api.messages_out,
+                        "api_send_errors": api.send_errors,
+                    }
+                ),
             },
             publish_time_ns=self.sim.plant.t_ns,
         )
@@ -243,7 +319,9 @@ class Runner:
             )
         msgs, n = sim.advance(max(1, max_steps))
         if msgs:
-            self._send_all(msgs)
+            self._send_all(msgs, sim.autopilot.routes)
+        if sim.autopilot.act.applied:
+            self._write_applied()
         if sim.autopilot.events:
             self._flush_events()
         if self.log is not None:
@@ -274,7 +352,7 @@ class Runner:
         next_us = plant.t_us + self.opt.realtime_batch_us
         wake_ns = self._anchor_mono_ns + (next_us - self._anchor_sim_us) * 1000
         timeout = (wake_ns - self.clock.monotonic_ns()) / 1e9
-        if self.link.wait(timeout):
+        if self._wait(timeout):
             self._drain()
 
     # ------------------------------------------------------------------ modes
@@ -286,7 +364,7 @@ class Runner:
             if self.opt.pacing is Pacing.LOCKSTEP:
                 self._run_lockstep()
             else:
-                self._send_all(self.sim.autopilot.due())
+                self._send_due()
                 self._anchor()
                 while not self.finished:
                     self._paced_batch()
@@ -310,33 +388,36 @@ class Runner:
     def _frozen(self) -> None:
         """Lockstep start: t = 0 until the first valid setpoint."""
         ap = self.sim.autopilot
-        cache: dict[int, mavlink.MAVLink_message] = {}
+        cache: dict[int, tuple[mavlink.MAVLink_message, int]] = {}
 
-        def send_and_cache(msgs: list[mavlink.MAVLink_message]) -> None:
-            for m in msgs:
-                self._send(m)
-                if m.get_msgId() in ap.stream_intervals_us() and m.get_msgId() != MSG_HEARTBEAT:
-                    cache[m.get_msgId()] = m
+        def send_and_cache(msgs: list[mavlink.MAVLink_message], routes: list[int]) -> None:
+            for m, r in zip(msgs, routes, strict=True):
+                self._send_all([m], [r])
+                mid = m.get_msgId()
+                streaming = any(mid in ap.stream_intervals_us(i) for i in range(len(self.links)))
+                if mid != MSG_HEARTBEAT and streaming:
+                    cache[mid] = (m, r)
 
-        send_and_cache(ap.due())
+        send_and_cache(ap.due(), ap.routes)
         now = self.clock.monotonic_ns()
         next_resend = now + int(self.opt.frozen_resend_s * 1e9)
         next_hb = now + int(self.opt.frozen_heartbeat_s * 1e9)
         next_stats = now + 1_000_000_000
         while not self._stop and not self._got_setpoint:
             now = self.clock.monotonic_ns()
-            if self.link.wait((min(next_resend, next_hb) - now) / 1e9):
-                self._take(self.link.receive(), hold=True)
+            if self._wait((min(next_resend, next_hb) - now) / 1e9):
+                self._take(self._receive(), hold=True)
                 if ap.events:
                     self._flush_events()
-                send_and_cache(ap.due())
+                send_and_cache(ap.due(), ap.routes)
             now = self.clock.monotonic_ns()
             if now >= next_resend and not self._got_setpoint:
-                active = ap.stream_intervals_us()
-                self._send_all([m for mid, m in cache.items() if mid in active])
+                active = set().union(*(ap.stream_intervals_us(i) for i in range(len(self.links))))
+                again = [mr for mid, mr in cache.items() if mid in active]
+                self._send_all([m for m, _ in again], [r for _, r in again])
                 next_resend = now + int(self.opt.frozen_resend_s * 1e9)
             if now >= next_hb:
-                self._send(ap.heartbeat())
+                self._send_all([ap.heartbeat()])
                 next_hb = now + int(self.opt.frozen_heartbeat_s * 1e9)
             if now >= next_stats:
                 self._write_stats()
@@ -353,7 +434,7 @@ class Runner:
             remaining = (deadline - self.clock.monotonic_ns()) / 1e9
             if remaining <= 0.0:
                 return False
-            if self.link.wait(min(remaining, 0.1)):  # ≤ 0.1 s at a time so stop() is seen promptly
+            if self._wait(min(remaining, 0.1)):  # ≤ 0.1 s at a time so stop() is seen promptly
                 self._drain(hold=True)
         return self._released
 
@@ -382,7 +463,7 @@ class Runner:
                     gated = False
                     self._anchor()
                     continue
-                if MSG_HIGHRES_IMU not in self.sim.autopilot.stream_intervals_us():
+                if MSG_HIGHRES_IMU not in self.sim.autopilot.stream_intervals_us(self._sp_link):
                     gated = False  # the peer turned HIGHRES_IMU off: nothing to key on, real time
                     self._anchor()
                     continue

@@ -1,0 +1,237 @@
+"""Actuation: offboard setpoints checked and held, actuator setpoints delayed, the inner loops to the mixer.
+
+SET_ACTUATOR_CONTROL_TARGET group 0 → torques/thrust via ``ActuatorScaling`` → ``Mixer`` → rotor commands
+(held until the next setpoint, optionally applied ``actuator_delay_s`` after the sample they answer).
+SET_ATTITUDE_TARGET (bit 128: body rates; else quaternion through a P loop) → ``RatePid`` at the physics rate.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, TypeAlias
+
+from asd_mav.mav import mavlink
+from sitl_plant.autopilot.config import ActuatorScaling, AutopilotConfig
+from sitl_plant.autopilot.control import LevelHold, RatePid
+from sitl_plant.autopilot.modes import RejectReason
+from sitl_plant.dynamics.config import AirframeConfig
+from sitl_plant.dynamics.mixer import Mixer
+from sitl_plant.dynamics.model import Quadrotor
+from sitl_plant.dynamics.rotation import quat_to_euler, wrap_pi
+
+Message: TypeAlias = Any  # a pymavlink message: fields are dynamic attributes
+Rotors: TypeAlias = tuple[float, float, float, float]
+
+ATTITUDE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE  # 128
+THRUST_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE  # 64
+RATE_IGNORE = (1, 2, 4)  # body roll / pitch / yaw rate ignore bits
+MAX_DELAYED = 256  # actuator setpoints held for actuator_delay_s at most (a flood drops the oldest)
+
+
+class SetpointKind(enum.Enum):
+    """What the latest valid setpoint asks for."""
+
+    NONE = "none"
+    ACTUATOR = "actuator"  # normalised torques + thrust through the mixer
+    RATES = "rates"  # body rates + thrust through the inner rate PID
+    ATTITUDE = "attitude"  # quaternion + thrust through the attitude P loop and the rate PID
+
+
+@dataclass(frozen=True, slots=True)
+class SetpointStamp:
+    """The sample time a setpoint answers: ``time_us`` at ``resolution_us`` (1 for time_usec, 1000 for ms)."""
+
+    time_us: int
+    resolution_us: int
+
+    def covers(self, t_us: int) -> bool:
+        """True when this setpoint answers the sensor sample stamped ``t_us``."""
+        return (t_us // self.resolution_us) * self.resolution_us == self.time_us
+
+
+@dataclass(frozen=True, slots=True)
+class Refused:
+    """Why a setpoint was not taken (the caller counts it)."""
+
+    reason: RejectReason
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class Applied:
+    """One setpoint taking effect: the sample it answered (µs, its stamp) and when (µs, simulated)."""
+
+    kind: SetpointKind
+    answers_us: int
+    applied_us: int
+
+
+class Actuation:
+    """The latest setpoint, the delayed actuator queue, the inner loops and the mixer."""
+
+    def __init__(
+        self, cfg: AutopilotConfig, scaling: ActuatorScaling, airframe: AirframeConfig, plant: Quadrotor
+    ) -> None:
+        self.cfg = cfg
+        self.scaling = scaling
+        self.plant = plant
+        self.mixer = Mixer(airframe)
+        self.rate_pid = RatePid(airframe, cfg.inner, plant.dt_s)
+        self.hold = LevelHold(airframe, cfg, plant.dt_s)
+        self.kind = SetpointKind.NONE
+        self.rotor: Rotors = (0.0, 0.0, 0.0, 0.0)
+        self.rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+        self.thrust_n = 0.0
+        self.rotors_off = True
+        self.delay_us = round(cfg.actuator_delay_s * 1e6)
+        #: actuator setpoints waiting for their application time (µs, answered stamp µs, rotor commands)
+        self.delayed: deque[tuple[int, int, Rotors]] = deque(maxlen=MAX_DELAYED)
+        #: setpoints that took effect since the owner last drained this (for ``/sitl/applied``)
+        self.applied: list[Applied] = []
+        self.record_applied = False
+        #: an injected motor fault (SIH_FAULT_MOT/EFF): rotor 1-4 whose command is scaled; 0 = none
+        self.fault_rotor = 0
+        self.fault_scale = 1.0
+        plant.set_rotor_commands(0.0, 0.0, 0.0, 0.0)
+
+    def _command(self, w: Rotors) -> None:
+        """Rotor speed commands to the plant, through the injected fault if there is one."""
+        k = self.fault_rotor
+        if k:
+            w = tuple(v * self.fault_scale if i == k - 1 else v for i, v in enumerate(w))  # type: ignore[assignment]
+        self.plant.set_rotor_commands(*w)
+
+    # ------------------------------------------------------------------ setpoints in
+
+    def actuator_target(self, msg: Message, active: bool) -> Refused | SetpointStamp:
+        """Check a SET_ACTUATOR_CONTROL_TARGET (addressed to us) and take it; applied now when ``active``
+        (armed in OFFBOARD), or held for ``actuator_delay_s``."""
+        if msg.group_mlx != 0:
+            return Refused(RejectReason.UNSUPPORTED, f"actuator group {msg.group_mlx}")
+        c = msg.controls
+        roll, pitch, yaw, thrust = c[0], c[1], c[2], c[3]
+        isfinite = math.isfinite
+        if not (isfinite(roll) and isfinite(pitch) and isfinite(yaw) and isfinite(thrust)):
+            return Refused(RejectReason.NON_FINITE, "actuator controls")
+        if abs(roll) > 1.0 or abs(pitch) > 1.0 or abs(yaw) > 1.0 or not 0.0 <= thrust <= 1.0:
+            return Refused(RejectReason.OUT_OF_RANGE, "actuator controls")
+        s = self.scaling
+        cmd = self.mixer.mix(
+            thrust * s.thrust_max_n,
+            roll * s.roll_torque_max_nm,
+            pitch * s.pitch_torque_max_nm,
+            yaw * s.yaw_torque_max_nm,
+        )
+        self.kind = SetpointKind.ACTUATOR
+        t = self.plant.t_us
+        stamp = int(msg.time_usec)
+        if self.delay_us:
+            # at stamp + delay, never later than now + delay (a stamp from the future is not a reason to wait)
+            at = min(stamp + self.delay_us, t + self.delay_us)
+            if at > t:
+                self.delayed.append((at, stamp, cmd.rotor_speed_rad_s))
+                return SetpointStamp(stamp, 1)
+        self.apply_actuator(cmd.rotor_speed_rad_s, active, stamp)
+        return SetpointStamp(stamp, 1)
+
+    def apply_actuator(self, rotor: Rotors, active: bool, answers_us: int) -> None:
+        self.rotor = rotor
+        if active:
+            self._command(rotor)
+            self.rotors_off = False
+            if self.record_applied:
+                self.applied.append(Applied(SetpointKind.ACTUATOR, answers_us, self.plant.t_us))
+
+    def apply_due(self, active: bool) -> None:
+        """Apply the delayed actuator setpoints whose time has come (call before each physics step)."""
+        delayed = self.delayed
+        t = self.plant.t_us
+        while delayed and delayed[0][0] <= t:
+            _, stamp, rotor = delayed.popleft()
+            self.apply_actuator(rotor, active, stamp)
+
+    def attitude_target(self, msg: Message, active: bool) -> Refused | SetpointStamp:
+        """Check a SET_ATTITUDE_TARGET (addressed to us) and take it (used by the next ``control()``)."""
+        mask = msg.type_mask
+        if mask & THRUST_IGNORE:
+            return Refused(RejectReason.UNSUPPORTED, "attitude target without thrust")
+        rates = [
+            0.0 if mask & bit else v
+            for bit, v in zip(
+                RATE_IGNORE, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), strict=True
+            )
+        ]
+        thrust = msg.thrust
+        quat = tuple(msg.q)
+        use_att = not mask & ATTITUDE_IGNORE
+        values = [*rates, thrust, *(quat if use_att else ())]
+        if not all(math.isfinite(v) for v in values):
+            return Refused(RejectReason.NON_FINITE, "attitude target")
+        lim = self.cfg.max_body_rate_rad_s
+        if any(abs(v) > lim for v in rates) or not 0.0 <= thrust <= 1.0:
+            return Refused(RejectReason.OUT_OF_RANGE, "attitude target rates/thrust")
+        if use_att:
+            n = math.sqrt(sum(v * v for v in quat))
+            if not 0.9 <= n <= 1.1:
+                return Refused(RejectReason.OUT_OF_RANGE, "attitude target quaternion")
+            self.quat = (quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n)
+            self.kind = SetpointKind.ATTITUDE
+        else:
+            self.kind = SetpointKind.RATES
+        self.rates = (rates[0], rates[1], rates[2])
+        self.thrust_n = thrust * self.scaling.thrust_max_n
+        stamp_us = msg.time_boot_ms * 1000
+        if active and self.record_applied:
+            self.applied.append(Applied(self.kind, stamp_us, self.plant.t_us))
+        return SetpointStamp(stamp_us, 1000)
+
+    # ------------------------------------------------------------------ per physics step
+
+    def offboard_step(self) -> None:
+        """Armed in OFFBOARD with a live setpoint: rates/attitude through the inner loop (actuator: held)."""
+        kind = self.kind
+        if kind is SetpointKind.ACTUATOR:
+            return
+        if kind is SetpointKind.ATTITUDE:
+            self.rates_to_rotors(self._attitude_rates(), self.thrust_n)
+        else:
+            self.rates_to_rotors(self.rates, self.thrust_n)
+
+    def hold_step(self, climb_down_m_s: float) -> None:
+        """Level hold with a vertical speed (m/s, down positive): loiter (0), land (> 0), take-off (< 0)."""
+        out = self.hold.step(self.plant, climb_down_m_s)
+        self.rates_to_rotors(out.rate_sp_rad_s, out.thrust_n)
+
+    def enter_offboard_actuation(self) -> None:
+        """Armed and in OFFBOARD (again): an actuator setpoint already held takes effect at once."""
+        if self.kind is SetpointKind.ACTUATOR:
+            self._command(self.rotor)
+            self.rotors_off = False
+
+    def rotors_stop(self) -> None:
+        self.plant.set_rotor_commands(0.0, 0.0, 0.0, 0.0)
+        self.rotors_off = True
+
+    def reset_loops(self) -> None:
+        _, _, yaw = quat_to_euler(self.plant.qw, self.plant.qx, self.plant.qy, self.plant.qz)
+        self.hold.reset(yaw)
+        self.rate_pid.reset()
+
+    def _attitude_rates(self) -> tuple[float, float, float]:
+        p = self.plant
+        r, pi, y = quat_to_euler(p.qw, p.qx, p.qy, p.qz)
+        rs, ps, ys = quat_to_euler(*self.quat)
+        k = self.cfg.attitude_gain_rad_s
+        ff = self.rates
+        return (ff[0] + k * wrap_pi(rs - r), ff[1] + k * (ps - pi), ff[2] + k * wrap_pi(ys - y))
+
+    def rates_to_rotors(self, rate_sp: tuple[float, float, float], thrust_n: float) -> None:
+        p = self.plant
+        tx, ty, tz = self.rate_pid.step(rate_sp, (p.p, p.q, p.r))
+        cmd = self.mixer.mix(thrust_n, tx, ty, tz)
+        self._command(cmd.rotor_speed_rad_s)
+        self.rotors_off = False

@@ -1,0 +1,137 @@
+"""Autopilot profiles: what makes the emulated autopilot look like PX4 or like ArduPilot Copter on the wire.
+
+A profile is data, not behaviour: the HEARTBEAT ``autopilot`` field, how each ``FlightMode`` is numbered in
+``custom_mode`` and in MAV_CMD_DO_SET_MODE, the mode the vehicle boots in, the fastest stream it grants, the
+rate its link delivers, how long its pre-arm checks fail after boot, and whether it disarms only when landed.
+The modes behave the same under every profile (``supervisor.py``); only their names and numbers differ.
+
+- ``px4`` (the default): PX4 custom modes (main mode in bits 16-23, sub mode in bits 24-31), any stream rate
+  up to the physics rate, armable at once, disarm in the air refused unless forced (param2 = 21196).
+- ``ardupilot``: HEARTBEAT autopilot 3 (MAV_AUTOPILOT_ARDUPILOTMEGA), Copter mode numbers (STABILIZE 0, ACRO
+  1, ALT_HOLD 2, LOITER 5, LAND 9, POSHOLD 16, GUIDED_NOGPS 20), SET_MESSAGE_INTERVAL faster than
+  ``stream_rate_limit_hz`` DENIED (ArduCopter SITL denies 400 and 500 Hz and grants 200 Hz), what it grants
+  delivered at most at ``link_rate_max_hz`` per message (≈ 110 Hz on a 921600-baud serial link), arming FAILED
+  with ``PreArm:`` STATUSTEXT for ``prearm_delay_s`` after boot (its EKF settling), disarm FAILED until its
+  land detector has seen the vehicle on the ground.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from asd_mav.errors import ConfigError
+from asd_mav.mav import mavlink
+from sitl_plant.autopilot.modes import FlightMode
+
+
+class ProfileName(enum.Enum):
+    """The autopilots the SITL can pretend to be (``sitl-plant --autopilot``, ``[autopilot] profile``)."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+
+#: ArduPilot Copter's mode numbers (``custom_mode``) for the modes the SITL has.
+ARDUPILOT_COPTER_MODES: dict[FlightMode, int] = {
+    FlightMode.STABILIZED: 0,  # STABILIZE
+    FlightMode.ACRO: 1,
+    FlightMode.ALTCTL: 2,  # ALT_HOLD
+    FlightMode.AUTO_LOITER: 5,  # LOITER
+    FlightMode.AUTO_LAND: 9,  # LAND
+    FlightMode.POSCTL: 16,  # POSHOLD
+    FlightMode.OFFBOARD: 20,  # GUIDED_NOGPS: attitude/rate targets without a position estimate
+}
+ARDUPILOT_COPTER_NAMES: dict[int, str] = {
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    5: "LOITER",
+    9: "LAND",
+    16: "POSHOLD",
+    20: "GUIDED_NOGPS",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotProfile:
+    """How the emulated autopilot presents itself (see the module docstring)."""
+
+    name: ProfileName = ProfileName.PX4
+    prearm_delay_s: float = 0.0  # arming fails for this long after boot (simulated), with a PreArm: text
+    stream_rate_limit_hz: float = 0.0  # SET_MESSAGE_INTERVAL faster than this → DENIED; 0 = physics rate
+    link_rate_max_hz: float = 0.0  # each stream delivered at most this often (link bandwidth); 0 = no cap
+    land_detect_s: float = 0.0  # on the ground this long before it counts as landed (ArduPilot: disarm gate)
+
+    def __post_init__(self) -> None:
+        for name in ("prearm_delay_s", "stream_rate_limit_hz", "link_rate_max_hz", "land_detect_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ConfigError(name, f"must be finite and >= 0, got {v!r}")
+
+    @property
+    def mav_autopilot(self) -> int:
+        """HEARTBEAT.autopilot."""
+        if self.name is ProfileName.ARDUPILOT:
+            return int(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+        return int(mavlink.MAV_AUTOPILOT_PX4)
+
+    @property
+    def boot_mode(self) -> FlightMode:
+        return FlightMode.STABILIZED if self.name is ProfileName.ARDUPILOT else FlightMode.MANUAL
+
+    @property
+    def disarm_needs_landed(self) -> bool:
+        """ArduPilot refuses a disarm until its land detector agrees (PX4: unless forced)."""
+        return self.name is ProfileName.ARDUPILOT
+
+    def supports(self, mode: FlightMode) -> bool:
+        """Whether this autopilot has ``mode`` (ArduPilot's take-off is GUIDED's, which is not emulated)."""
+        return self.name is not ProfileName.ARDUPILOT or mode in ARDUPILOT_COPTER_MODES
+
+    def custom_mode(self, mode: FlightMode) -> int:
+        """HEARTBEAT.custom_mode for ``mode``."""
+        if self.name is ProfileName.ARDUPILOT:
+            return ARDUPILOT_COPTER_MODES[mode]
+        return mode.custom_mode
+
+    def mode_from_command(self, main: int, sub: int) -> FlightMode | None:
+        """The mode MAV_CMD_DO_SET_MODE (param2, param3) or SET_MODE.custom_mode asks for (None: unknown).
+
+        PX4's AUTO sub modes other than LOITER and LAND are not emulated (None too, as the caller tells).
+        """
+        if self.name is ProfileName.ARDUPILOT:
+            for mode, number in ARDUPILOT_COPTER_MODES.items():
+                if number == main:
+                    return mode
+            return None
+        if main == 4:
+            return {2: FlightMode.AUTO_TAKEOFF, 3: FlightMode.AUTO_LOITER, 6: FlightMode.AUTO_LAND}.get(sub)
+        for mode in FlightMode:
+            if mode.value[0] == main and main != 4:
+                return mode
+        return None
+
+    def knows_main_mode(self, main: int) -> bool:
+        """Whether ``main`` names a mode family of this autopilot (PX4: AUTO exists even if a sub mode
+        not)."""
+        if self.name is ProfileName.ARDUPILOT:
+            return main in ARDUPILOT_COPTER_NAMES
+        return any(m.value[0] == main for m in FlightMode)
+
+    def mode_name(self, mode: FlightMode) -> str:
+        """The autopilot's own name for ``mode`` (STATUSTEXT and logs)."""
+        if self.name is ProfileName.ARDUPILOT:
+            return ARDUPILOT_COPTER_NAMES.get(ARDUPILOT_COPTER_MODES[mode], mode.name)
+        return mode.name.replace("_", ".", 1) if mode.name.startswith("AUTO_") else mode.name
+
+
+def default_profile(name: ProfileName) -> AutopilotProfile:
+    """The profile as the real autopilot behaves, measured against ArduCopter 4.7-dev SITL for
+    ``ardupilot``."""
+    if name is ProfileName.ARDUPILOT:
+        return AutopilotProfile(
+            name, prearm_delay_s=20.0, stream_rate_limit_hz=200.0, link_rate_max_hz=110.0, land_detect_s=1.0
+        )
+    return AutopilotProfile(name)
