@@ -187,6 +187,7 @@ def test_px4_handshake_streams_then_proof_of_life_then_offboard_and_arm(clock: M
         run_until(s, [fake], clock, lambda: s.state is LinkState.ACTIVE)
         cmds = fake.commands()
         assert cmds == [mavlink.MAV_CMD_SET_MESSAGE_INTERVAL] * 4 + [
+            mavlink.MAV_CMD_REQUEST_MESSAGE,  # AUTOPILOT_VERSION: does it still take actuator targets?
             mavlink.MAV_CMD_DO_SET_MODE,
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
         ]

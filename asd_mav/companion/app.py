@@ -18,6 +18,7 @@ Logged per loop step on ``/controller`` (the controller's fields plus ``ref_rad`
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from array import array
@@ -242,8 +243,8 @@ class Companion:
         self.kind = SetpointKind.ACTUATOR if output is OutputMode.ACTUATOR else SetpointKind.RATES
         rate = cfg.loop_rate_hz
         streams = (
-            StreamRequest(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, rate),
-            StreamRequest(mavlink.MAVLINK_MSG_ID_ATTITUDE, rate),
+            StreamRequest(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, rate, negotiable=True),
+            StreamRequest(mavlink.MAVLINK_MSG_ID_ATTITUDE, rate, negotiable=True),
             StreamRequest(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, cfg.position_rate_hz),
             StreamRequest(mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4, cfg.rotor_rate_hz, optional=True),
         )
@@ -257,6 +258,7 @@ class Companion:
             clock=self._clock,
             log=log,
             notify=notify,
+            on_rate=self._use_loop_rate,
         )
         self._transport = transport
         lim = cfg.limits
@@ -311,6 +313,24 @@ class Companion:
         self._lat = LatencyHistogram(self._period_ns)  # bounded: a long flight does not grow memory
         self._records: list[tuple[int, dict[str, Any]]] = []
         self._imu_verdict = ACCEPTED  # what the last HIGHRES_IMU answered was judged (logged with it)
+
+    def _use_loop_rate(self, rate_hz: float) -> None:
+        """The link negotiated ``rate_hz`` (before arming): fly the controller designed for that period."""
+        if rate_hz == self.cfg.loop_rate_hz:
+            return
+        if self._factory is None:
+            self.abort(f"the autopilot streams at {rate_hz:g} Hz and no design for it was given (--rate-hz)")
+            return
+        self._ctrl = self._ctrl_design = self._factory(1.0 / rate_hz)
+        self.cfg = dataclasses.replace(self.cfg, loop_rate_hz=rate_hz)
+        cfg = self.cfg
+        self._period_s = cfg.loop_period_s
+        self._period_ns = round(cfg.loop_period_s * 1e9)
+        self._late_us = self._step_late_us = cfg.late_sample_periods * cfg.loop_period_s * 1e6
+        self._design_period_us = cfg.loop_period_s * 1e6
+        self._stale_att_us = 10 * cfg.loop_period_s * 1e6 + 20_000
+        self._lat = LatencyHistogram(self._period_ns)
+        self._say("link", f"flying the controller designed for {rate_hz:g} Hz ({1e3 / rate_hz:g} ms)")
 
     # ------------------------------------------------------------------ public
 
@@ -455,6 +475,8 @@ class Companion:
         if link.target is None or link.dialect is None or link.state is LinkState.FAILED:
             return None
         if getattr(self._transport, "signed", False):  # the fast path cannot verify signatures
+            return None
+        if raw.address != link.address:  # another source claiming the target's id: the session reports it
             return None
         fast = peek_highres_imu(raw.data, link.target)
         if fast is None:

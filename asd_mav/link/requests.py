@@ -19,6 +19,7 @@ class Reply(enum.Enum):
     FAILED = "failed"
     RESEND = "resend"  # answered, but a follow-up message must go out now (read → write)
     WAIT = "wait"  # in progress: reset the retry timer
+    RETRY = "retry"  # refused for now (a patient request): ask again after a back-off, within its deadline
 
 
 def result_name(result: int) -> str:
@@ -28,13 +29,23 @@ def result_name(result: int) -> str:
 
 @dataclass(slots=True)
 class CommandRequest:
-    """A COMMAND_LONG answered by a COMMAND_ACK for the same command id."""
+    """A COMMAND_LONG answered by a COMMAND_ACK for the same command id.
+
+    ``patient``: FAILED and TEMPORARILY_REJECTED mean "not yet" (an autopilot whose pre-arm checks have not
+    passed, or that does not consider itself landed): the session asks again with a back-off until the
+    request's deadline. ``stream``: a SET_MESSAGE_INTERVAL's (message id, rate Hz); with ``negotiable`` a
+    refusal is answered by asking a lower rate.
+    """
 
     description: str
     command: int
     params: tuple[float, float, float, float, float, float, float]
     optional: bool = False
     failure: str = ""
+    patient: bool = False
+    stream: tuple[int, float] | None = None
+    negotiable: bool = False
+    last_result: int | None = None
 
     def message(self, mav: mavlink.MAVLink, target: tuple[int, int], attempt: int) -> mavlink.MAVLink_message:
         return mav.command_long_encode(target[0], target[1], self.command, min(attempt, 255), *self.params)
@@ -42,13 +53,19 @@ class CommandRequest:
     def on_message(self, msg: mavlink.MAVLink_message) -> Reply | None:
         if msg.get_type() != "COMMAND_ACK" or msg.command != self.command:
             return None
+        self.last_result = int(msg.result)
         if msg.result == mavlink.MAV_RESULT_ACCEPTED:
             return Reply.DONE
         if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
             return Reply.WAIT
+        self.failure = result_name(msg.result)
+        if self.patient and msg.result in (
+            mavlink.MAV_RESULT_FAILED,
+            mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+        ):
+            return Reply.RETRY
         if msg.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
             return None  # retried on the timer
-        self.failure = result_name(msg.result)
         return Reply.FAILED
 
 
@@ -89,23 +106,42 @@ class ParamBitsRequest:
 LinkRequest = CommandRequest | ParamBitsRequest
 
 
-def set_message_interval(msg_id: int, rate_hz: float, *, optional: bool = False) -> CommandRequest:
+def message_name(msg_id: int) -> str:
+    return mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else str(msg_id)
+
+
+def set_message_interval(
+    msg_id: int, rate_hz: float, *, optional: bool = False, negotiable: bool = False
+) -> CommandRequest:
     """MAV_CMD_SET_MESSAGE_INTERVAL: param1 message id, param2 interval µs."""
-    name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else str(msg_id)
     interval_us = round(1e6 / rate_hz)
     return CommandRequest(
-        f"stream {name} at {rate_hz:g} Hz",
+        f"stream {message_name(msg_id)} at {rate_hz:g} Hz",
         mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
         (float(msg_id), float(interval_us), 0.0, 0.0, 0.0, 0.0, 0.0),
         optional=optional,
+        stream=(msg_id, rate_hz),
+        negotiable=negotiable,
+    )
+
+
+def request_message(msg_id: int) -> CommandRequest:
+    """MAV_CMD_REQUEST_MESSAGE (the message comes separately, after the ACK); optional."""
+    return CommandRequest(
+        f"request {message_name(msg_id)}",
+        mavlink.MAV_CMD_REQUEST_MESSAGE,
+        (float(msg_id), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        optional=True,
     )
 
 
 def arm_disarm(arm: bool) -> CommandRequest:
+    """Arm or disarm, patiently: an autopilot refuses either until it is ready (pre-arm checks, landed)."""
     return CommandRequest(
         "arm" if arm else "disarm",
         mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
         (1.0 if arm else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        patient=True,
     )
 
 

@@ -6,9 +6,25 @@ Nothing here blocks. The owner (the companion loop) feeds every received datagra
 
 Handshake (``LinkState``): WAIT_HEARTBEAT → SETUP (message intervals, dialect parameters, one request at a
 time, each checked against its COMMAND_ACK / PARAM_VALUE, retried on the wall clock) → PROOF_OF_LIFE
-(setpoints streamed for ``proof_of_life_s`` of the autopilot's time) → ENGAGE (the dialect's mode switch and
-arming) → CONFIRM (a HEARTBEAT shows armed and offboard) → ACTIVE. ``begin_disarm()`` → DISARMING → DONE.
-Any failure → FAILED with a ``LinkFault`` and a one-line reason.
+(setpoints streamed for ``proof_of_life_s`` of the autopilot's time; the loop rate decided) → ENGAGE (the
+dialect's mode switch and arming) → CONFIRM (a HEARTBEAT shows armed and offboard) → ACTIVE.
+``begin_disarm()`` → DISARMING → DONE. Any failure → FAILED with a ``LinkFault`` and a one-line reason.
+
+Against real autopilots:
+
+- Rate negotiation: a ``negotiable`` stream refused (DENIED/FAILED) is asked again at the next lower rate of
+  ``RATE_LADDER_HZ``; the HIGHRES_IMU rate actually delivered is measured from the grant to the end of the
+  proof of life (after a refusal: at least ``rate_measure_s`` of the vehicle's time): the loop rate is the
+  granted one or, when the link delivers less, the fastest ladder rate it holds (streams re-requested at
+  it); ``loop_rate_hz`` and the ``on_rate`` callback tell the owner before arming.
+- Arming and disarming are patient: FAILED / TEMPORARILY_REJECTED (pre-arm checks, not landed) are retried
+  with a back-off until ``arm_deadline_s`` / ``disarm_deadline_s``, saying why it waits (the autopilot's
+  ``PreArm:`` STATUSTEXT). Disarming first waits (≤ ``landed_wait_s``) for EXTENDED_SYS_STATE to say ON_GROUND
+  when the autopilot sends it; past the disarm deadline the vehicle is handed to the autopilot's LAND mode.
+- Binding: the chosen autopilot is a (system, component, address); another address claiming that id is
+  reported once ("two autopilots claim system 1: at A and B") and never acted on.
+- PX4 ≥ 1.14 without SET_ACTUATOR_CONTROL_TARGET (AUTOPILOT_VERSION) and ``--output actuator``: refused up
+  front with what to use instead.
 
 Watchdogs use the injected wall clock: no autopilot HEARTBEAT within ``heartbeat_wait_s`` → NO_AUTOPILOT;
 once connected, no HEARTBEAT for ``heartbeat_loss_s`` → HEARTBEAT_LOST, where "no heartbeat" also needs
@@ -26,7 +42,15 @@ from dataclasses import dataclass
 
 from asd_mav.errors import AsdMavError, ConfigError
 from asd_mav.link.dialect import AutopilotDialect, dialect_for
-from asd_mav.link.requests import LinkRequest, Reply, arm_disarm, set_message_interval
+from asd_mav.link.requests import (
+    CommandRequest,
+    LinkRequest,
+    Reply,
+    arm_disarm,
+    request_message,
+    result_name,
+    set_message_interval,
+)
 from asd_mav.link.sensors import AttitudeMeasurement, ImuSample, PositionMeasurement, decode_sensor
 from asd_mav.link.setpoints import Setpoint, SetpointKind, encode_setpoint
 from asd_mav.link.transport import LinkClosedError, Received, Transport
@@ -56,6 +80,18 @@ _SETPOINT_TYPES = frozenset(
 )
 #: Messages whose (checked) time field is the vehicle's clock; other time fields are not trusted.
 _TIME_SOURCES = frozenset({"HIGHRES_IMU", "ATTITUDE", "LOCAL_POSITION_NED"})
+#: Loop rates asked for in turn when an autopilot refuses a faster stream (Hz).
+RATE_LADDER_HZ = (500.0, 400.0, 250.0, 200.0, 100.0, 50.0)
+#: AUTOPILOT_VERSION.capabilities bit 10: SET_ACTUATOR_CONTROL_TARGET (retired from the MAVLink definitions)
+SET_ACTUATOR_TARGET_CAPABILITY = 1024
+PX4_WITHOUT_ACTUATOR_TARGET = (1, 14)  # PX4 removed SET_ACTUATOR_CONTROL_TARGET in v1.14
+PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+BACKOFF_MAX_S = 5.0
+
+
+def next_rate_down(rate_hz: float) -> float | None:
+    """The next lower rate of ``RATE_LADDER_HZ`` (None below its slowest)."""
+    return next((r for r in RATE_LADDER_HZ if r < rate_hz - 1e-9), None)
 
 
 class LinkState(enum.Enum):
@@ -90,6 +126,7 @@ class StreamRequest:
     msg_id: int
     rate_hz: float
     optional: bool = False
+    negotiable: bool = False  # refused → ask lower (RATE_LADDER_HZ); the loop rate follows it
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,6 +141,10 @@ class LinkConfig:
     proof_of_life_s: float = 0.5  # autopilot (simulated) time of setpoint streaming before engaging
     confirm_timeout_s: float = 3.0
     time_jump_max_s: float = 1.0  # vehicle time: a bigger forward jump needs a second sample to confirm it
+    arm_deadline_s: float = 60.0  # keep asking to arm (pre-arm checks failing) this long
+    disarm_deadline_s: float = 15.0  # keep asking to disarm (not landed yet) this long, then its LAND mode
+    landed_wait_s: float = 5.0  # before disarming, wait this long at most for EXTENDED_SYS_STATE ON_GROUND
+    rate_measure_s: float = 0.25  # vehicle time over which the delivered HIGHRES_IMU rate is measured
 
     def __post_init__(self) -> None:
         for name in (
@@ -112,6 +153,10 @@ class LinkConfig:
             "heartbeat_rate_hz",
             "retry_interval_s",
             "time_jump_max_s",
+            "arm_deadline_s",
+            "disarm_deadline_s",
+            "landed_wait_s",
+            "rate_measure_s",
         ):
             if not getattr(self, name) > 0:
                 raise ConfigError(name, "must be > 0")
@@ -127,6 +172,9 @@ class _Pending:
     request: LinkRequest
     attempts: int = 0
     sent_ns: int | None = None
+    not_before_ns: int = 0  # a patient request's back-off: not sent again before this (wall)
+    deadline_ns: int | None = None  # a patient request gives up after this (wall)
+    waits: int = 0  # times it was refused for now
 
 
 Notify = Callable[[str, str], None]  # (kind, text)
@@ -147,6 +195,7 @@ class LinkSession:
         clock: Clock | None = None,
         log: SessionLog | None = None,
         notify: Notify | None = None,
+        on_rate: Callable[[float], None] | None = None,
     ) -> None:
         self.transport = transport
         self.cfg = cfg
@@ -157,6 +206,7 @@ class LinkSession:
         self._clock: Clock = clock or SystemClock()
         self._log = log
         self._notify = notify
+        self._on_rate = on_rate
         self._mav = mavlink.MAVLink(None, 1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
         self.state = LinkState.WAIT_HEARTBEAT
         self.fault: LinkFault | None = None
@@ -184,6 +234,19 @@ class LinkSession:
         self._out_log: list[tuple[mavlink.MAVLink_message, int]] = []
         self._in_log: list[Received] = []
         self._refused: list[str] = []  # optional requests the autopilot refused
+        self.address: tuple[str, int] | None = None  # where the chosen autopilot speaks from
+        self.conflicts: set[tuple[str, int]] = set()  # other addresses claiming the target's id
+        self.loop_rate_hz: float | None = None  # the negotiated loop rate (None: no negotiable stream)
+        self._granted: dict[int, float] = {}  # negotiable stream → granted rate (Hz)
+        self._asked: dict[int, list[str]] = {}  # negotiable stream → "rate: answer" in order
+        self._rate_samples: list[int] = []  # HIGHRES_IMU stamps while measuring (µs, increasing)
+        self._rate_decided = False
+        self.landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state, once the autopilot sends it
+        self.prearm_failing = False  # SYS_STATUS: pre-arm check present and unhealthy
+        self.last_statustext = ""
+        self._said_waiting_landed = False
+        self._said_waiting_prearm = False
+        self._disarm_via_land = False
         if log is not None:
             log.use_vehicle_clock(lambda: self._last_time_us, unit_ns=1000)
 
@@ -211,6 +274,11 @@ class LinkSession:
                 if mtype in _SETPOINT_TYPES:
                     self._foreign_setpoint(msg, src)
                 continue
+            if rx.address is not None and self.address is not None and rx.address != self.address:
+                set_verdict(msg, "other_address")
+                self.ignored_messages += 1
+                self._conflict(rx.address)
+                continue
             if self.dialect is None:  # the target was refused (unsupported): nothing more to do
                 set_verdict(msg, "unsupported_target")
                 continue
@@ -226,9 +294,67 @@ class LinkSession:
                 self._on_reply(msg)
             elif mtype == "STATUSTEXT":
                 text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-                self._say("autopilot", text.rstrip("\x00"))
+                self.last_statustext = text.rstrip("\x00")
+                self._say("autopilot", self.last_statustext)
+            elif mtype == "HIGHRES_IMU" and self._granted and not self._rate_decided:
+                t = int(msg.time_usec)
+                if not self._rate_samples or t > self._rate_samples[-1]:
+                    self._rate_samples.append(t)
+            elif mtype == "EXTENDED_SYS_STATE":
+                self.landed_state = int(msg.landed_state)
+            elif mtype == "SYS_STATUS":
+                present = msg.onboard_control_sensors_present & PREARM_CHECK
+                self.prearm_failing = bool(present and not msg.onboard_control_sensors_health & PREARM_CHECK)
+            elif mtype == "AUTOPILOT_VERSION":
+                self._on_version(msg)
             out.append(msg)
         return out
+
+    def _conflict(self, other: tuple[str, int]) -> None:
+        """Another source claims the target's system id: say so once per address, act on none of it."""
+        if other in self.conflicts:
+            return
+        self.conflicts.add(other)
+        assert self.target is not None and self.address is not None
+        a, b = self.address, other
+        self._say(
+            "warning",
+            f"two autopilots claim system {self.target[0]}: at {a[0]}:{a[1]} and {b[0]}:{b[1]} — bound to "
+            "the first (its messages only); give the other vehicle its own MAV_SYS_ID, or sign the link",
+        )
+        if self._log is not None:
+            self._log.event(
+                "autopilot_conflict",
+                f"system {self.target[0]} also at {b[0]}:{b[1]}",
+                publish_time_ns=self._last_time_us * 1000,
+                system=self.target[0],
+                bound=f"{a[0]}:{a[1]}",
+                other=f"{b[0]}:{b[1]}",
+            )
+
+    def _on_version(self, msg: mavlink.MAVLink_message) -> None:
+        """PX4 from 1.14 on ignores SET_ACTUATOR_CONTROL_TARGET: refuse ``--output actuator`` up front."""
+        v = int(msg.flight_sw_version)
+        major, minor = (v >> 24) & 0xFF, (v >> 16) & 0xFF
+        caps = int(msg.capabilities)
+        if self._log is not None:
+            self._log.event(
+                "autopilot_version",
+                f"flight software {major}.{minor}.{(v >> 8) & 0xFF}, capabilities {caps:#x}",
+                publish_time_ns=self._last_time_us * 1000,
+            )
+        if (
+            self.kind is SetpointKind.ACTUATOR
+            and self.dialect is not None
+            and self.dialect.name == "PX4"
+            and (major, minor) >= PX4_WITHOUT_ACTUATOR_TARGET
+            and not caps & SET_ACTUATOR_TARGET_CAPABILITY
+        ):
+            self._fail(
+                LinkFault.UNSUPPORTED,
+                f"PX4 {major}.{minor} does not take SET_ACTUATOR_CONTROL_TARGET (removed in 1.14): fly it "
+                "with --output rates (SET_ATTITUDE_TARGET body rates)",
+            )
 
     def _foreign_setpoint(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> None:
         """Say (once per sender and message type) that another controller commands our vehicle."""
@@ -286,14 +412,18 @@ class LinkSession:
         if self._log is not None:
             self._log.add_record("autopilot", autopilot_record(hb, dialect.name, rx.address))
         self.transport.set_peer(rx.address)
+        self.address = rx.address
         self._last_hb_in_ns = rx.recv_mono_ns
         self._last_any_in_ns = rx.recv_mono_ns
         where = f" at {rx.address[0]}:{rx.address[1]}" if rx.address else ""
         self._say("link", f"autopilot {dialect.name} system {src[0]} component {src[1]}{where}")
         self._queue = [
-            _Pending(set_message_interval(s.msg_id, s.rate_hz, optional=s.optional)) for s in self._streams
+            _Pending(set_message_interval(s.msg_id, s.rate_hz, optional=s.optional, negotiable=s.negotiable))
+            for s in self._streams
         ]
         self._queue += [_Pending(r) for r in dialect.setup_requests()]
+        if self.kind is SetpointKind.ACTUATOR:  # does this autopilot still take actuator targets?
+            self._queue.append(_Pending(request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)))
         self._enter(LinkState.SETUP)
         self._on_heartbeat(hb, rx.recv_mono_ns)
 
@@ -304,6 +434,15 @@ class LinkSession:
         self.armed = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         self.custom_mode = int(hb.custom_mode)
         offboard = self.dialect.is_offboard(self.custom_mode)
+        if (
+            self.state is LinkState.HANDING_OVER
+            and self._disarm_via_land
+            and not self.armed
+            and not self._queue
+        ):
+            self._say("link", "disarmed by the autopilot's LAND mode")
+            self._enter(LinkState.DONE)
+            return
         if self.state is LinkState.CONFIRM and self.armed and offboard:
             self._say("link", f"armed and in {self.dialect.mode_name(self.custom_mode)}")
             self._enter(LinkState.ACTIVE)
@@ -329,8 +468,16 @@ class LinkSession:
         if reply is None:
             return
         if reply is Reply.DONE:
+            req = head.request
+            if isinstance(req, CommandRequest) and req.negotiable and req.stream is not None:
+                mid, rate = req.stream
+                self._granted[mid] = rate
+                self._asked.setdefault(mid, []).append(f"{rate:g} Hz granted")
+                self._rate_samples = []  # the delivered rate is measured from here on
             self._queue.pop(0)
             self._after_request()
+        elif reply is Reply.RETRY:
+            self._wait_and_retry(head)
         elif reply is Reply.RESEND:
             head.sent_ns = None  # tick() sends the follow-up now
         elif reply is Reply.WAIT:
@@ -338,7 +485,55 @@ class LinkSession:
         else:
             self._request_failed(head, head.request.failure)
 
+    def _wait_and_retry(self, head: _Pending) -> None:
+        """A patient request refused for now: ask again after a back-off (say why), until its deadline."""
+        now = self._clock.monotonic_ns()
+        req = head.request
+        if head.deadline_ns is not None and now > head.deadline_ns:
+            said = f" (the autopilot said: {self.last_statustext})" if self.last_statustext else ""
+            waited_s = self._patience_ns(req) / 1e9
+            self._request_failed(head, f"{req.failure} for {waited_s:.0f} s{said}")
+            return
+        head.waits += 1
+        backoff_s = min(BACKOFF_MAX_S, self.cfg.retry_interval_s * 2 ** min(head.waits - 1, 8))
+        head.not_before_ns = now + round(backoff_s * 1e9)
+        head.sent_ns = None
+        head.attempts = 0
+        said = f": {self.last_statustext}" if self.last_statustext else ""
+        self._say(
+            "link", f"waiting to {req.description} ({req.failure}{said}); asking again in {backoff_s:.1f} s"
+        )
+
+    def _patience_ns(self, req: LinkRequest) -> int:
+        return round((self.cfg.disarm_deadline_s if _is_disarm(req) else self.cfg.arm_deadline_s) * 1e9)
+
     def _request_failed(self, head: _Pending, why: str) -> None:
+        req = head.request
+        if isinstance(req, CommandRequest) and req.negotiable and req.stream is not None:
+            mid, rate = req.stream
+            lower = (
+                next_rate_down(rate)
+                if req.last_result
+                in (
+                    mavlink.MAV_RESULT_DENIED,
+                    mavlink.MAV_RESULT_FAILED,
+                    mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                )
+                else None
+            )
+            self._asked.setdefault(mid, []).append(f"{rate:g} Hz {why}")
+            if lower is not None:
+                self._say("link", f"{req.description}: {why}; asking {lower:g} Hz")
+                self._queue[0] = _Pending(set_message_interval(mid, lower, negotiable=True))
+                return
+        if self.state is LinkState.DISARMING and _is_disarm(req) and self.dialect is not None:
+            self._say(
+                "warning", f"disarm refused ({why}): handing over to the autopilot's LAND mode, which disarms"
+            )
+            self._disarm_via_land = True
+            self._queue = [_Pending(self.dialect.land_request())]
+            self._enter(LinkState.HANDING_OVER)
+            return
         if head.request.optional:
             self._say("warning", f"{head.request.description}: {why} (optional, continuing)")
             self._refused.append(f"{head.request.description}: {why}")
@@ -361,7 +556,8 @@ class LinkSession:
             self._enter(LinkState.DONE)
         elif self.state is LinkState.HANDING_OVER:
             self._say("link", "the autopilot accepted its LAND mode: handed over")
-            self._enter(LinkState.DONE)
+            if not (self._disarm_via_land and self.armed):  # else DONE once its heartbeat says disarmed
+                self._enter(LinkState.DONE)
 
     # ------------------------------------------------------------------ outgoing
 
@@ -396,6 +592,7 @@ class LinkSession:
         if self.state in (LinkState.FAILED, LinkState.DONE, LinkState.DISARMING) or self.target is None:
             return
         self._queue = [_Pending(arm_disarm(False))]
+        self._said_waiting_landed = False
         self._enter(LinkState.DISARMING)
 
     def request_stream(self, msg_id: int, rate_hz: float) -> None:
@@ -461,8 +658,11 @@ class LinkSession:
             first = self._first_sp_time_us
             if first is not None and self._last_sp_time_us - first >= self.cfg.proof_of_life_s * 1e6:
                 assert self.dialect is not None
-                self._queue = [_Pending(r) for r in self.dialect.engage_requests()]
-                self._enter(LinkState.ENGAGE)
+                first_requests = self._decide_rate(now)
+                if first_requests is not None and self.state is LinkState.PROOF_OF_LIFE:
+                    engage = [_Pending(r) for r in self.dialect.engage_requests()]
+                    self._queue = first_requests + engage
+                    self._enter(LinkState.ENGAGE)
         if self.state is LinkState.CONFIRM and now - self._state_since_ns > self.cfg.confirm_timeout_s * 1e9:
             assert self.dialect is not None
             self._fail(
@@ -473,14 +673,107 @@ class LinkSession:
             return
         self._service_queue(now)
 
+    def _decide_rate(self, now: int) -> list[_Pending] | None:
+        """The loop rate from the HIGHRES_IMU rate delivered since the negotiable streams were granted:
+        requests to send before engaging (re-asks at the rate used), or None to keep measuring."""
+        mid = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
+        if self._rate_decided or mid not in self._granted:
+            return []
+        samples = self._rate_samples
+        granted = self._granted[mid]
+        history = "; ".join(self._asked.get(mid, []))
+        refused = len(self._asked.get(mid, [])) > 1
+        if len(samples) < 3 or samples[-1] - samples[0] < self.cfg.rate_measure_s * 1e6:
+            if not refused:
+                self._rate_decided = True  # granted as asked: the in-flight rate watch covers the rest
+                self.loop_rate_hz = granted
+                return []
+            if now - self._state_since_ns > self.cfg.heartbeat_wait_s * 1e9:
+                self._fail(
+                    LinkFault.REQUEST_FAILED,
+                    f"HIGHRES_IMU ({history}): {len(samples)} samples in {self.cfg.heartbeat_wait_s:g} s",
+                )
+            return None
+        delivered = (len(samples) - 1) * 1e6 / (samples[-1] - samples[0])
+        chosen = (
+            granted
+            if delivered >= 0.9 * granted
+            else next((r for r in RATE_LADDER_HZ if r <= delivered * 1.02), None)
+        )
+        if chosen is None:
+            self._fail(
+                LinkFault.REQUEST_FAILED,
+                f"HIGHRES_IMU arrives at {delivered:.0f} Hz ({history}): below the slowest loop rate "
+                f"{RATE_LADDER_HZ[-1]:g} Hz",
+            )
+            return None
+        self._rate_decided = True
+        self.loop_rate_hz = chosen
+        text = (
+            f"loop rate {chosen:g} Hz (period {1e3 / chosen:g} ms): HIGHRES_IMU {history}, delivered "
+            f"{delivered:.0f} Hz"
+        )
+        self._say("link", text)
+        if self._log is not None:
+            self._log.event(
+                "loop_rate",
+                text,
+                publish_time_ns=self._last_time_us * 1000,
+                rate_hz=chosen,
+                granted_hz=granted,
+                delivered_hz=delivered,
+                asked=self._asked.get(mid, []),
+            )
+        if self._on_rate is not None:
+            self._on_rate(chosen)
+        if chosen >= granted:
+            return []
+        # ask for what is used, so that samples arrive on the design's period
+        return [_Pending(set_message_interval(m, chosen, optional=True)) for m in sorted(self._granted)]
+
     def _service_queue(self, now: int) -> None:
         if not self._queue or self.target is None:
             return
         head = self._queue[0]
+        if now < head.not_before_ns:
+            return
+        req = head.request
+        if (
+            self.state is LinkState.DISARMING
+            and self.landed_state is not None
+            and self.landed_state != mavlink.MAV_LANDED_STATE_ON_GROUND
+            and now - self._state_since_ns < self.cfg.landed_wait_s * 1e9
+        ):
+            if not self._said_waiting_landed:
+                self._said_waiting_landed = True
+                entry = mavlink.enums["MAV_LANDED_STATE"].get(self.landed_state)
+                name = entry.name.removeprefix("MAV_LANDED_STATE_") if entry is not None else "?"
+                self._say("link", f"waiting for the autopilot to see the vehicle landed (it says {name})")
+            return
+        if isinstance(req, CommandRequest) and req.patient and head.deadline_ns is None:
+            head.deadline_ns = now + self._patience_ns(req)
+        if self.state is LinkState.ENGAGE and _is_arm(req) and self.prearm_failing:
+            if head.deadline_ns is not None and now > head.deadline_ns:
+                said = f": {self.last_statustext}" if self.last_statustext else ""
+                self._request_failed(
+                    head, f"pre-arm checks still failing after {self.cfg.arm_deadline_s:g} s{said}"
+                )
+                return
+            if not self._said_waiting_prearm:
+                self._said_waiting_prearm = True
+                said = f" ({self.last_statustext})" if self.last_statustext else ""
+                self._say("link", f"waiting to arm: the autopilot's pre-arm checks are failing{said}")
+            return
         if head.sent_ns is not None and now - head.sent_ns < self.cfg.retry_interval_s * 1e9:
             return
         if head.sent_ns is not None and head.attempts >= self.cfg.retries:
-            self._request_failed(head, f"no answer after {head.attempts} tries")
+            last = req.last_result if isinstance(req, CommandRequest) else None
+            self._request_failed(
+                head,
+                f"no answer after {head.attempts} tries"
+                if last is None
+                else f"{result_name(last)} {head.attempts} times",
+            )
             if self.state is not LinkState.FAILED:
                 self._service_queue(now)
             return
@@ -540,3 +833,19 @@ class LinkSession:
             self._log.event(kind, text, publish_time_ns=self._last_time_us * 1000)
         if self._notify is not None:
             self._notify(kind, text)
+
+
+def _is_arm(req: LinkRequest) -> bool:
+    return (
+        isinstance(req, CommandRequest)
+        and req.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        and req.params[0] == 1.0
+    )
+
+
+def _is_disarm(req: LinkRequest) -> bool:
+    return (
+        isinstance(req, CommandRequest)
+        and req.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        and req.params[0] == 0.0
+    )
