@@ -175,6 +175,7 @@ class _Pending:
     not_before_ns: int = 0  # a patient request's back-off: not sent again before this (wall)
     deadline_ns: int | None = None  # a patient request gives up after this (wall)
     waits: int = 0  # times it was refused for now
+    backoff_s: float = 0.0  # the last back-off, s
 
 
 Notify = Callable[[str, str], None]  # (kind, text)
@@ -497,12 +498,9 @@ class LinkSession:
         head.waits += 1
         backoff_s = min(BACKOFF_MAX_S, self.cfg.retry_interval_s * 2 ** min(head.waits - 1, 8))
         head.not_before_ns = now + round(backoff_s * 1e9)
+        head.backoff_s = backoff_s
         head.sent_ns = None
         head.attempts = 0
-        said = f": {self.last_statustext}" if self.last_statustext else ""
-        self._say(
-            "link", f"waiting to {req.description} ({req.failure}{said}); asking again in {backoff_s:.1f} s"
-        )
 
     def _patience_ns(self, req: LinkRequest) -> int:
         return round((self.cfg.disarm_deadline_s if _is_disarm(req) else self.cfg.arm_deadline_s) * 1e9)
@@ -777,6 +775,11 @@ class LinkSession:
             if self.state is not LinkState.FAILED:
                 self._service_queue(now)
             return
+        if head.waits and head.attempts == 0:  # a patient request asked again: say why it was refused
+            said = f": {self.last_statustext}" if self.last_statustext else ""
+            wait = f"asking again after {head.backoff_s:.1f} s"
+            self._say("link", f"waiting to {req.description} ({req.failure}{said}); {wait}")
+        self.last_statustext = ""  # what the autopilot says from now on is about this request
         msg = head.request.message(self._mav, self.target, head.attempts)
         head.attempts += 1
         head.sent_ns = now

@@ -32,6 +32,7 @@ from sitl_plant.autopilot.commands import (
 from sitl_plant.autopilot.config import ActuatorScaling, AutopilotConfig
 from sitl_plant.autopilot.modes import FlightMode, RejectReason
 from sitl_plant.autopilot.params import ParamTable
+from sitl_plant.autopilot.profile import ProfileName
 from sitl_plant.autopilot.streams import (
     MSG_AUTOPILOT_VERSION,
     MSG_HEARTBEAT,
@@ -116,7 +117,10 @@ class Autopilot:
         self._last_warn_us: int | None = None
         self.act = Actuation(cfg, scaling, airframe, plant)
         self.sup = Supervisor(cfg, self.profile, self.act, self._event, self._queue)
-        self.telemetry = Telemetry(plant, sensors, self.profile, self._hb_state)
+        reports_prearm = self.profile.name is ProfileName.ARDUPILOT
+        self.telemetry = Telemetry(
+            plant, sensors, self.profile, self._hb_state, self.sup.prearm_ok if reports_prearm else None
+        )
         self._builders = self.telemetry.builders
         cap_hz = self.profile.link_rate_max_hz
         cap_us = round(1e6 / cap_hz) if cap_hz > 0 else 0
@@ -251,7 +255,7 @@ class Autopilot:
             return self.reject(RejectReason.WRONG_TARGET, f"set mode for {msg.target_system}")
         extra: list[Message] = []
         custom = int(msg.custom_mode)
-        if self.profile.name.value == "px4":
+        if self.profile.name is ProfileName.PX4:
             main, sub = (custom >> 16) & 0xFF, (custom >> 24) & 0xFF
         else:
             main, sub = custom, 0

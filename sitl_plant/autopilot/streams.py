@@ -62,6 +62,7 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
     | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 )
+PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 FLIGHT_SW_VERSION = 0x010F0000  # 1.15.0, the PX4 release whose offboard interface this emulates
 NEVER = 1 << 62
 
@@ -149,12 +150,15 @@ class Telemetry:
         sensors: SensorSuite,
         profile: AutopilotProfile,
         state: Callable[[], tuple[bool, int, int, int]],
+        prearm_ok: Callable[[], bool] | None = None,
     ) -> None:
-        """``state()`` → (armed, custom_mode, MAV_MODE_FLAG base bits beyond armed/custom, landed_state)."""
+        """``state()`` → (armed, custom_mode, MAV_MODE_FLAG base bits beyond armed/custom, landed_state);
+        ``prearm_ok()``: whether the pre-arm checks pass, for an autopilot that reports them (ArduPilot)."""
         self.plant = plant
         self.sensors = sensors
         self.profile = profile
         self._state = state
+        self._prearm_ok = prearm_ok
         self.errors_comm = 0
         self.builders: dict[int, Callable[[], Message]] = {
             MSG_HEARTBEAT: self.heartbeat,
@@ -179,8 +183,12 @@ class Telemetry:
 
     def sys_status(self) -> Message:
         errors = min(65535, self.errors_comm)
+        present = health = SENSORS
+        if self._prearm_ok is not None:  # ArduPilot reports its pre-arm checks as a "sensor"
+            present |= PREARM_CHECK
+            health |= PREARM_CHECK if self._prearm_ok() else 0
         return mavlink.MAVLink_sys_status_message(
-            SENSORS, SENSORS, SENSORS, 0, 16000, -1, -1, 0, errors, 0, 0, 0, 0
+            present, present, health, 0, 16000, -1, -1, 0, errors, 0, 0, 0, 0
         )
 
     def extended_sys_state(self) -> Message:

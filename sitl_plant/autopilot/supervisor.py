@@ -92,13 +92,14 @@ class Supervisor:
             if self.mode is FlightMode.AUTO_TAKEOFF:
                 return int(mavlink.MAV_LANDED_STATE_TAKEOFF)
             return int(mavlink.MAV_LANDED_STATE_IN_AIR)
-        return int(mavlink.MAV_LANDED_STATE_ON_GROUND)
+        # on the ground but not yet confirmed by the land detector: still "in the air" to a ground station
+        return int(mavlink.MAV_LANDED_STATE_ON_GROUND if self.landed() else mavlink.MAV_LANDED_STATE_IN_AIR)
 
     def landed(self) -> bool:
         """The land detector: grounded (and, under a profile with a detector delay, for that long)."""
         if not self.plant.grounded:
             return False
-        if self._land_detect_us == 0:
+        if self._land_detect_us == 0 or not self.armed:
             return True
         since = self._touch_us
         return since is not None and self.plant.t_us - since >= self._land_detect_us
@@ -117,6 +118,10 @@ class Supervisor:
         return int(mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
 
     # ------------------------------------------------------------------ commands
+
+    def prearm_ok(self) -> bool:
+        """The pre-arm checks pass (the profile's ``prearm_delay_s`` after boot)."""
+        return self.plant.t_us >= self._prearm_us
 
     def arm(self, extra: list[Message]) -> int:
         """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1."""
