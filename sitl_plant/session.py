@@ -78,7 +78,7 @@ class Simulation:
             "rotor_angle_rad": [th[0], th[1], th[2], th[3]],
             "harmonic_torque_nm": [h[0], h[1], h[2]],
             "disturbance_torque_nm": [d[0], d[1], d[2]],
-            "payload_kg": self.cfg.payload.mass_kg,
+            "payload_kg": p.payload.mass_kg,  # the plant's own: a parameter may change it in flight
             "armed": self.autopilot.armed,
             "mode": self.autopilot.mode.name,
         }

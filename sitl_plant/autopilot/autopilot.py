@@ -215,6 +215,8 @@ class Autopilot:
             return NOTHING
         if mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
             return self._timesync(msg)
+        if mid == mavlink.MAVLINK_MSG_ID_PING:
+            return self._ping(msg)
         if mid == mavlink.MAVLINK_MSG_ID_SET_MODE:
             return self._set_mode_message(msg)
         params = self.params.handle(msg)
@@ -247,6 +249,14 @@ class Autopilot:
         if msg.tc1 != 0:
             return NOTHING  # an answer to a request we did not make
         reply = mavlink.MAVLink_timesync_message(self.plant.t_ns, msg.ts1)
+        return HandleResult((reply,))
+
+    def _ping(self, msg: Message) -> HandleResult:
+        """PING: a request (target 0/0) is answered to its sender with its time and sequence."""
+        if msg.target_system != 0 or msg.target_component != 0:
+            return NOTHING  # a reply to someone's request
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        reply = mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, *src)
         return HandleResult((reply,))
 
     def _set_mode_message(self, msg: Message) -> HandleResult:
