@@ -246,7 +246,6 @@ class LinkSession:
         self.prearm_failing = False  # SYS_STATUS: pre-arm check present and unhealthy
         self.last_statustext = ""
         self._said_waiting_landed = False
-        self._said_waiting_prearm = False
         self._disarm_via_land = False
         if log is not None:
             log.use_vehicle_clock(lambda: self._last_time_us, unit_ns=1000)
@@ -750,18 +749,6 @@ class LinkSession:
             return
         if isinstance(req, CommandRequest) and req.patient and head.deadline_ns is None:
             head.deadline_ns = now + self._patience_ns(req)
-        if self.state is LinkState.ENGAGE and _is_arm(req) and self.prearm_failing:
-            if head.deadline_ns is not None and now > head.deadline_ns:
-                said = f": {self.last_statustext}" if self.last_statustext else ""
-                self._request_failed(
-                    head, f"pre-arm checks still failing after {self.cfg.arm_deadline_s:g} s{said}"
-                )
-                return
-            if not self._said_waiting_prearm:
-                self._said_waiting_prearm = True
-                said = f" ({self.last_statustext})" if self.last_statustext else ""
-                self._say("link", f"waiting to arm: the autopilot's pre-arm checks are failing{said}")
-            return
         if head.sent_ns is not None and now - head.sent_ns < self.cfg.retry_interval_s * 1e9:
             return
         if head.sent_ns is not None and head.attempts >= self.cfg.retries:
@@ -777,6 +764,8 @@ class LinkSession:
             return
         if head.waits and head.attempts == 0:  # a patient request asked again: say why it was refused
             said = f": {self.last_statustext}" if self.last_statustext else ""
+            if not said and self.prearm_failing and _is_arm(req):
+                said = ": its pre-arm checks fail (SYS_STATUS)"
             wait = f"asking again after {head.backoff_s:.1f} s"
             self._say("link", f"waiting to {req.description} ({req.failure}{said}); {wait}")
         self.last_statustext = ""  # what the autopilot says from now on is about this request

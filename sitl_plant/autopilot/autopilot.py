@@ -118,6 +118,8 @@ class Autopilot:
         self.act = Actuation(cfg, scaling, airframe, plant)
         self.sup = Supervisor(cfg, self.profile, self.act, self._event, self._queue)
         reports_prearm = self.profile.name is ProfileName.ARDUPILOT
+        #: next time the failing pre-arm checks are announced (ArduPilot repeats them; None: they pass)
+        self._prearm_text_us: int | None = 0 if reports_prearm and self.profile.prearm_delay_s > 0 else None
         self.telemetry = Telemetry(
             plant, sensors, self.profile, self._hb_state, self.sup.prearm_ok if reports_prearm else None
         )
@@ -413,10 +415,19 @@ class Autopilot:
             self.sup.heartbeat_due = False
             self._queue(self.heartbeat())
 
+    def _announce_prearm(self, t: int) -> None:
+        if self.sup.prearm_ok():
+            self._prearm_text_us = None
+            return
+        self._queue(statustext(mavlink.MAV_SEVERITY_CRITICAL, self.sup.prearm_text()))
+        self._prearm_text_us = t + PREARM_TEXT_PERIOD_US
+
     def due(self) -> list[Message]:
         """Messages to send now: queued ones (all links), then the streams due at the plant's current time,
         each built once; ``routes[i]`` says which links message i goes to."""
         t = self.plant.t_us
+        if self._prearm_text_us is not None and t >= self._prearm_text_us:
+            self._announce_prearm(t)
         gcs, api = self.gcs_streams, self.api_streams
         if t < gcs.next_any and (api is None or t < api.next_any):
             self.routes = []
@@ -438,6 +449,9 @@ class Autopilot:
                     routes.append(mask)
         self.routes = routes
         return out
+
+
+PREARM_TEXT_PERIOD_US = 30_000_000  # ArduPilot reports failing pre-arm checks every 30 s
 
 
 def _result_name(result: int) -> str:

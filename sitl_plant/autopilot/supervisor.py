@@ -123,13 +123,17 @@ class Supervisor:
         """The pre-arm checks pass (the profile's ``prearm_delay_s`` after boot)."""
         return self.plant.t_us >= self._prearm_us
 
+    def prearm_text(self) -> str:
+        """What a failing pre-arm check says (the EKF settling after boot, as ArduPilot's)."""
+        left_s = max(0.0, (self._prearm_us - self.plant.t_us) / 1e6)
+        return f"PreArm: AHRS not settled ({left_s:.0f} s)"
+
     def arm(self, extra: list[Message]) -> int:
         """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1."""
         if self.armed:
             return int(mavlink.MAV_RESULT_ACCEPTED)
-        left_us = self._prearm_us - self.plant.t_us
-        if left_us > 0:
-            text = f"PreArm: AHRS not settled ({left_us / 1e6:.0f} s)"
+        if not self.prearm_ok():
+            text = self.prearm_text()
             extra.append(statustext(mavlink.MAV_SEVERITY_CRITICAL, text))
             self._event("arm_rejected", text)
             return int(mavlink.MAV_RESULT_FAILED)
