@@ -142,8 +142,10 @@ def test_autopilot_version_extended_sys_state_and_truthful_sys_status() -> None:
     assert out["EXTENDED_SYS_STATE"].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
     st = out["SYS_STATUS"]
     geofence = mavlink.MAV_SYS_STATUS_GEOFENCE
-    assert not st.onboard_control_sensors_present & geofence  # no fence claimed, so none "breached"
-    assert st.onboard_control_sensors_present == st.onboard_control_sensors_health  # all it has is healthy
+    assert not st.onboard_control_sensors_present & geofence  # no fence claimed …
+    assert st.onboard_control_sensors_health & geofence  # … and none "breached" (health 0 = error)
+    present, health = st.onboard_control_sensors_present, st.onboard_control_sensors_health
+    assert present & health == present  # all it has is healthy
     air = Simulation(SitlConfig(), 1, initial=hover_initial(SitlConfig()))
     ext = next(m for m in air.autopilot.due() if m.get_type() == "EXTENDED_SYS_STATE")
     assert ext.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR

@@ -63,6 +63,9 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 )
 PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+#: health bits of what the vehicle lacks but that has not failed either: health 0 means "error", and a ground
+#: station (MAVProxy) reads a geofence health bit of 0 as a breach; ArduPilot sets it while no fence is breached
+NOT_FAILED = mavlink.MAV_SYS_STATUS_GEOFENCE
 FLIGHT_SW_VERSION = 0x010F0000  # 1.15.0, the PX4 release whose offboard interface this emulates
 NEVER = 1 << 62
 
@@ -183,7 +186,7 @@ class Telemetry:
 
     def sys_status(self) -> Message:
         errors = min(65535, self.errors_comm)
-        present = health = SENSORS
+        present, health = SENSORS, SENSORS | NOT_FAILED
         if self._prearm_ok is not None:  # ArduPilot reports its pre-arm checks as a "sensor"
             present |= PREARM_CHECK
             health |= PREARM_CHECK if self._prearm_ok() else 0
