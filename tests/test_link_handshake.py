@@ -394,3 +394,43 @@ def test_ardupilot_rates_sets_guid_options_bit_and_guided_nogps(clock: ManualClo
     finally:
         fake.close()
         s.transport.close()
+
+
+def test_actuator_output_against_px4_without_actuator_targets_is_refused_up_front(clock: ManualClock) -> None:
+    """PX4 from 1.14 on (AUTOPILOT_VERSION without the SET_ACTUATOR_TARGET bit) ignores actuator setpoints:
+    the companion says so before arming and names the output that works."""
+    s = make_session(clock)
+    fake = FakeAutopilot(s.transport.local_address[1])  # type: ignore[attr-defined]
+    try:
+        run_until(s, [fake], clock, lambda: mavlink.MAV_CMD_REQUEST_MESSAGE in fake.commands())
+        caps = mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+        fake._send(
+            fake.mav.autopilot_version_encode(caps, 0x010F0000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
+        )
+        run_until(s, [fake], clock, lambda: s.state is LinkState.FAILED)
+        assert s.fault is LinkFault.UNSUPPORTED
+        assert s.fault_text.startswith("PX4 1.15 does not take SET_ACTUATOR_CONTROL_TARGET")
+        assert "--output rates" in s.fault_text
+        assert mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in fake.commands()
+    finally:
+        fake.close()
+        s.transport.close()
+
+
+def test_px4_ignoring_actuator_setpoints_fails_with_what_to_do(clock: ManualClock) -> None:
+    """A PX4 that never answers the mode switch (it ignores the actuator stream): the error says why."""
+    s = make_session(clock, retry_interval_s=0.1, retries=2)
+    fake = FakeAutopilot(  # type: ignore[attr-defined]
+        s.transport.local_address[1],
+        refuse={mavlink.MAV_CMD_DO_SET_MODE: mavlink.MAV_RESULT_TEMPORARILY_REJECTED},
+    )
+    try:
+        run_until(s, [fake], clock, lambda: s.state is LinkState.FAILED)
+        assert s.fault is LinkFault.REQUEST_FAILED
+        assert s.fault_text.startswith("switch to OFFBOARD failed: MAV_RESULT_TEMPORARILY_REJECTED 2 times")
+        assert s.fault_text.endswith(
+            "PX4 from 1.14 on ignores SET_ACTUATOR_CONTROL_TARGET: try --output rates"
+        )
+    finally:
+        fake.close()
+        s.transport.close()

@@ -245,6 +245,7 @@ class LinkSession:
         self.landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state, once the autopilot sends it
         self.prearm_failing = False  # SYS_STATUS: pre-arm check present and unhealthy
         self.last_statustext = ""
+        self._caps = 0  # AUTOPILOT_VERSION.capabilities, once it answered
         self._said_waiting_landed = False
         self._disarm_via_land = False
         if log is not None:
@@ -336,7 +337,7 @@ class LinkSession:
         """PX4 from 1.14 on ignores SET_ACTUATOR_CONTROL_TARGET: refuse ``--output actuator`` up front."""
         v = int(msg.flight_sw_version)
         major, minor = (v >> 24) & 0xFF, (v >> 16) & 0xFF
-        caps = int(msg.capabilities)
+        caps = self._caps = int(msg.capabilities)
         if self._log is not None:
             self._log.event(
                 "autopilot_version",
@@ -457,7 +458,10 @@ class LinkSession:
                 self._fail(LinkFault.DISARMED, "the autopilot disarmed: stopped commanding")
             elif not offboard:
                 mode = self.dialect.mode_name(self.custom_mode)
-                text = f"the autopilot left offboard control (now {mode}): stopped"
+                text = (
+                    f"the autopilot left offboard control (now {mode}: a ground station, its RC or its "
+                    "failsafe switched it): handed over to it, stopped commanding"
+                )
                 self._fail(LinkFault.LEFT_OFFBOARD, text)
 
     def _on_reply(self, msg: mavlink.MAVLink_message) -> None:
@@ -808,6 +812,16 @@ class LinkSession:
     def _fail(self, fault: LinkFault, text: str) -> None:
         if self.state is LinkState.FAILED:
             return
+        ignored = fault is LinkFault.NOT_CONFIRMED or "no answer" in text or "TEMPORARILY_REJECTED" in text
+        if (
+            ignored  # an autopilot that ignores our setpoints never enters (or confirms) offboard
+            and self.state in (LinkState.ENGAGE, LinkState.CONFIRM)
+            and self.kind is SetpointKind.ACTUATOR
+            and self.dialect is not None
+            and self.dialect.name == "PX4"
+            and not self._caps & SET_ACTUATOR_TARGET_CAPABILITY
+        ):
+            text += "; PX4 from 1.14 on ignores SET_ACTUATOR_CONTROL_TARGET: try --output rates"
         self.fault = fault
         self.fault_text = text
         self._queue.clear()
