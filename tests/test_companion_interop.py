@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import dataclasses
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
-from sitl_helpers import read_mcap
+from sitl_helpers import read_mcap, sitl_command
 
 from asd_mav.companion.app import Companion, Outcome, Phase
 from asd_mav.companion.setup import make_plan
@@ -82,17 +81,7 @@ def test_a_second_autopilot_with_the_same_id_is_reported_and_never_acted_on(tmp_
         while time.monotonic() < deadline and not stop.is_set():
             if comps and comps[0].phase is Phase.SCENARIO:
                 port = comps[0].link.transport.local_address[1]  # type: ignore[attr-defined]
-                cmd = [
-                    sys.executable,
-                    "-m",
-                    "sitl_plant",
-                    "--udp",
-                    str(port),
-                    "--api-udp",
-                    "0",
-                    "--seed",
-                    "9",
-                ]
+                cmd = sitl_command(port, "--api-udp", "0", "--seed", "9")
                 second.append(subprocess.Popen(cmd, stderr=subprocess.DEVNULL))
                 return
             time.sleep(0.01)
