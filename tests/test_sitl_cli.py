@@ -29,6 +29,9 @@ def test_help_states_units(capsys: pytest.CaptureFixture[str]) -> None:
         (["--harmonic-amplitude-n", "-1"], "--harmonic-amplitude-n"),
         (["--physics-hz", "1000"], "physics_hz"),
         (["--duration-s", "0"], "--duration-s"),
+        (["--peers", "1:x"], "--peers: each entry is SYSID:COMPID"),
+        (["--api-udp", "70000"], "--api-udp"),
+        (["--prearm-delay-s", "-1"], "--prearm-delay-s"),
     ],
 )
 def test_bad_options_exit_2_with_one_clear_line(
