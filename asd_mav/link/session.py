@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -695,7 +696,9 @@ class LinkSession:
                     f"HIGHRES_IMU ({history}): {len(samples)} samples in {self.cfg.heartbeat_wait_s:g} s",
                 )
             return None
-        delivered = (len(samples) - 1) * 1e6 / (samples[-1] - samples[0])
+        # the stream's own rate: the median gap between consecutive stamps (lost samples do not lower it)
+        gaps = sorted(b - a for a, b in itertools.pairwise(samples))
+        delivered = 1e6 / gaps[len(gaps) // 2]
         chosen = (
             granted
             if delivered >= 0.9 * granted
