@@ -63,8 +63,8 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 )
 PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-#: health bits of what the vehicle lacks but that has not failed either: health 0 means "error", and a ground
-#: station (MAVProxy) reads a geofence health bit of 0 as a breach; ArduPilot sets it while no fence is breached
+#: health bits of what the vehicle lacks but that has not failed either: health 0 means "error", and a
+#: ground station (MAVProxy) reads a geofence health bit of 0 as a breach; ArduPilot sets it unless breached
 NOT_FAILED = mavlink.MAV_SYS_STATUS_GEOFENCE
 FLIGHT_SW_VERSION = 0x010F0000  # 1.15.0, the PX4 release whose offboard interface this emulates
 NEVER = 1 << 62
