@@ -284,9 +284,12 @@ def test_analysis_of_a_fuzzed_flight_uses_accepted_input_only(flights: dict[str,
     res = flights["fuzzed"]
     data = load_session(res.companion_log)
     report = analyze(data)
-    # rejected inputs are listed apart, as many as the companion counted
-    assert sum(report.rejected_by_reason.values()) >= sum(res.companion.rejected.values()) > 20
-    assert any(k.startswith("ATTITUDE: ") for k in report.rejected_by_reason)
+    # the fuzzer writes from another address while claiming the vehicle's id: the companion, bound to its
+    # autopilot's address, names that once and acts on none of it (so nothing reaches its input checks)
+    events = load_topics(res.companion_log, {T.EVENTS: ["kind"]}).topic(T.EVENTS)["kind"]
+    conflicts = [k for k in events.tolist() if k == "autopilot_conflict"]
+    assert len(conflicts) == 1
+    assert sum(report.rejected_by_reason.values()) >= sum(res.companion.rejected.values())
     # what is left is exactly what the vehicle sent (the SITL log's own ATTITUDE), stamp for stamp
     att = data.log.topic(T.IN_ATTITUDE)
     sent = load_topics(res.sitl_log, {T.mavlink_topic("out", "ATTITUDE"): ["time_boot_ms", "roll", "pitch"]})
