@@ -25,13 +25,13 @@ class StepNoise:
         self._width = width
         self._block = block_steps
         self._start = -block_steps  # first step of the current block (none drawn yet)
-        self._rows: list[list[float]] = []
+        self._rows = np.zeros((0, width))
 
-    def _draw(self) -> list[list[float]]:
-        """The next block of the table: block_steps rows of width values."""
+    def _draw(self) -> np.ndarray:
+        """The next block of the table: block_steps rows of width values (only the rows sampled become
+        Python floats: a stream samples one step in several)."""
         self._start += self._block
-        rows: list[list[float]] = self._rng.standard_normal((self._block, self._width)).tolist()
-        return rows
+        return self._rng.standard_normal((self._block, self._width))
 
     def _seek(self, step: int) -> None:
         if step < self._start:
@@ -42,12 +42,13 @@ class StepNoise:
         self._rows = rows
 
     def at(self, step: int) -> list[float]:
-        """The ``width`` standard normals of physics step ``step`` (do not modify the list)."""
+        """The ``width`` standard normals of physics step ``step``."""
         i = step - self._start
         if not 0 <= i < self._block:
             self._seek(step)
             i = step - self._start
-        return self._rows[i]
+        row: list[float] = self._rows[i].tolist()
+        return row
 
 
 class GaussMarkovNoise(StepNoise):
@@ -73,12 +74,15 @@ class GaussMarkovNoise(StepNoise):
         self._b = sigma * math.sqrt(1.0 - self._a * self._a)
         self._e: list[float] = (sigma * rng.standard_normal(width)).tolist()  # e(−1)
 
-    def _draw(self) -> list[list[float]]:
+    def _draw(self) -> np.ndarray:
         rows = super()._draw()
-        a, b, e = self._a, self._b, self._e
-        idx = range(self._gm)
-        for row in rows:  # plain floats: ≈ 1 ms a block, and no scipy import at start-up
-            for i in idx:
-                e[i] = a * e[i] + b * row[i]
-                row[i] = e[i]
+        a, b = self._a, self._b
+        for i in range(self._gm):  # the recursion in plain floats, one column at a time (no scipy import)
+            e = self._e[i]
+            out = []
+            for x in rows[:, i].tolist():
+                e = a * e + b * x
+                out.append(e)
+            self._e[i] = e
+            rows[:, i] = out
         return rows
