@@ -6,8 +6,13 @@ import dataclasses
 import math
 from pathlib import Path
 
+import numpy as np
+
+from asd_mav.evaluate.metrics import measure
+from asd_mav.evaluate.runner import SKIP_S
 from asd_mav.mcaplog.reader import load_topics
-from asd_mav.sweep.flight import FlightTask, Mode, fly_task
+from asd_mav.sweep.flight import FlightTask, Mode, fly_task, plan_for, sitl_config_for
+from asd_mav.sweep.inprocess import fly_inprocess
 from asd_mav.sweep.sample import draw_sample
 from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
 
@@ -39,3 +44,26 @@ def test_a_flight_is_reproduced_and_keeps_its_logs_when_asked(tmp_path: Path) ->
     truth = load_topics(logs / "sitl.mcap", {"/sitl/truth": ["rate_rad_s"]}).topic("/sitl/truth")
     assert abs(len(truth["rate_rad_s"]) - 1000 * lean["sim_time_s"]) < 5  # truth at 1 kHz
     assert (logs / "sample.toml").is_file()
+
+
+def test_the_records_kept_in_memory_measure_as_the_logs_do(tmp_path: Path) -> None:
+    """A flight's metrics from its in-memory records equal, bit for bit, those read from its MCAP logs."""
+    s = draw_sample(load_spec(DEFAULT_SPEC), 2)
+    plan = plan_for("tracked", "vib_w500", 3.0)
+    cfg = sitl_config_for(plan, s.as_dict(), "tracked")
+    r = fly_inprocess(plan, cfg, s.seed, tmp_path, keep_logs=True)
+    assert r.companion_log is not None and r.sitl_log is not None
+    dur, out = plan.scenario.duration_s, r.companion.outcome.value
+    args = ("vib_w500", "tracked", dur, out, r.companion.phases, r.companion_log, r.sitl_log)
+    from_logs = measure(*args, skip_s=SKIP_S, analyze_logs=False)
+    from_memory = measure(*args, skip_s=SKIP_S, analyze_logs=False, columns=r.columns)
+    assert from_logs.problem is None and math.isfinite(from_logs.vib_late_rad_s)
+    for f in dataclasses.fields(from_logs):
+        a, b = getattr(from_memory, f.name), getattr(from_logs, f.name)
+        assert a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)), f.name
+    lean = fly_inprocess(plan, cfg, s.seed, tmp_path / "lean")
+    assert lean.companion_log is None and lean.sitl_log is None and not (tmp_path / "lean").exists()
+    for got, want in ((lean.columns.truth, r.columns.truth), (lean.columns.controller, r.columns.controller)):
+        assert got.keys() == want.keys()
+        for k in got:  # the same flight without its logs
+            np.testing.assert_array_equal(got[k], want[k], err_msg=k)

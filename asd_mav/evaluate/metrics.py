@@ -197,6 +197,18 @@ def growth_rate(env: Envelope) -> float:
     return float(np.polyfit(t, np.log(a[ok]), 1)[0])
 
 
+@dataclass(frozen=True, slots=True)
+class FlightColumns:
+    """What the metrics read of a flight, already in memory (the columns ``load_topics`` gives, with
+    ``t_pub_ns``): ``/sitl/truth`` rate_rad_s, euler_rad, rotor_speed_rad_s, rotor_angle_rad; ``/controller``
+    angle_error_rad, saturated, latency_us (and torque_cmd_nm when the output is torques); the SITL's
+    lockstep timeouts."""
+
+    truth: dict[str, np.ndarray]
+    controller: dict[str, np.ndarray]
+    lockstep_timeouts: int
+
+
 def measure(
     scenario: str,
     controller: str,
@@ -210,24 +222,29 @@ def measure(
     wall_s: float = float("nan"),
     analyze_logs: bool = True,
     seed: int = 1,
+    columns: FlightColumns | None = None,
 ) -> RunMetrics:
-    """The metrics of one flight (see the module docstring)."""
+    """The metrics of one flight (see the module docstring); ``columns``: the flight's records in memory
+    instead of reading them from the two logs."""
     ph = dict(phases)
     t0 = ph.get("scenario", float("nan")) + skip_s
     t1 = ph.get("land", float("nan"))
-    truth = load_topics(
-        sitl_log,
-        {"/sitl/truth": ["rate_rad_s", "euler_rad", "rotor_speed_rad_s", "rotor_angle_rad"]},
-        workers=1,
-    ).topic("/sitl/truth")
-    stats = load_topics(sitl_log, {"/sitl/stats": ["lockstep_timeouts"]}, workers=1).topic("/sitl/stats")
-    timeouts = stats.get("lockstep_timeouts", np.zeros(0))
-    lockstep_timeouts = int(timeouts[-1]) if len(timeouts) else 0
-    ctrl = load_topics(
-        companion_log,
-        {"/controller": ["angle_error_rad", "torque_cmd_nm", "saturated", "latency_us"]},
-        workers=1,
-    ).topic("/controller")
+    if columns is not None:
+        truth, ctrl, lockstep_timeouts = columns.truth, columns.controller, columns.lockstep_timeouts
+    else:
+        truth = load_topics(
+            sitl_log,
+            {"/sitl/truth": ["rate_rad_s", "euler_rad", "rotor_speed_rad_s", "rotor_angle_rad"]},
+            workers=1,
+        ).topic("/sitl/truth")
+        stats = load_topics(sitl_log, {"/sitl/stats": ["lockstep_timeouts"]}, workers=1).topic("/sitl/stats")
+        timeouts = stats.get("lockstep_timeouts", np.zeros(0))
+        lockstep_timeouts = int(timeouts[-1]) if len(timeouts) else 0
+        ctrl = load_topics(
+            companion_log,
+            {"/controller": ["angle_error_rad", "torque_cmd_nm", "saturated", "latency_us"]},
+            workers=1,
+        ).topic("/controller")
     nan = float("nan")
     problem = None
     if not (math.isfinite(t0) and math.isfinite(t1) and t1 - t0 > 0.5):

@@ -196,10 +196,11 @@ def fly_task(task: FlightTask) -> dict[str, Any]:
         if task.mode is Mode.INPROCESS:
             from asd_mav.sweep.inprocess import fly_inprocess
 
-            r = fly_inprocess(plan, cfg, task.seed, out, mavlink_logs=task.keep_logs)
+            r = fly_inprocess(plan, cfg, task.seed, out, keep_logs=task.keep_logs)
             m = measure(
                 task.scenario, task.controller, dur, r.companion.outcome.value, r.companion.phases,
-                r.companion_log, r.sitl_log, skip_s=SKIP_S, analyze_logs=False,
+                out / "companion.mcap", out / "sitl.mcap", skip_s=SKIP_S, analyze_logs=False,
+                columns=r.columns,
             )  # fmt: skip
             comp = r.companion
         else:

@@ -16,21 +16,26 @@ deterministic simulated times. The flight is reproducible bit for bit from (conf
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import orjson
-from mcap.writer import CompressionType
 
 from asd_mav.companion.app import Companion, CompanionResult
 from asd_mav.companion.setup import CompanionPlan
+from asd_mav.evaluate.metrics import FlightColumns
 from asd_mav.link.transport import COMPANION_COMPONENT, COMPANION_SYSTEM, Received
 from asd_mav.mav import mavlink
+from asd_mav.mcaplog.topics import CONTROLLER
 from asd_mav.mcaplog.writer import SessionLog
 from sitl_plant.config import SitlConfig, config_to_dict
+from sitl_plant.dynamics.rotation import quat_to_euler
 from sitl_plant.link.runner import Pacing, Runner, RunnerOptions
 from sitl_plant.link.udp import Datagram, LinkCounters
 from sitl_plant.session import Simulation
@@ -46,6 +51,8 @@ LOCKSTEP_TIMEOUT_S = 1.0
 #: simulated s after the scenario's nominal end (take-off, settle, landing, disarm) at which a flight that
 #: has not finished is ended
 FLIGHT_MARGIN_S = 60.0
+#: the ``/controller`` fields the metrics read
+CONTROLLER_COLUMNS = ("angle_error_rad", "torque_cmd_nm", "saturated", "latency_us")
 
 
 class LoopClock:
@@ -160,18 +167,16 @@ class SitlEnd:
         self.to_sitl.clear()
 
 
-class FilteredLog(SessionLog):
-    """A session log that keeps only some topics (``/mavlink/*`` traffic off for a lean sweep flight)."""
+class FlightLog(SessionLog):
+    """The companion's session log in a sweep flight: keeps the ``/controller`` columns the metrics read in
+    memory, and writes the MCAP file only when the logs are kept (``path``; None: an in-memory stream that
+    receives the header and metadata only)."""
 
-    def __init__(self, path: Path, *, metadata: Mapping[str, Any], clock: LoopClock, mavlink: bool) -> None:
-        if mavlink:  # a log to keep: the usual crash-safe, compressed file
-            super().__init__(path, metadata=metadata, clock=clock)
-        else:  # a log to measure and delete: no compression, and no flushing mid-flight
-            super().__init__(
-                path, metadata=metadata, clock=clock, flush_interval_ns=1 << 62, chunk_size_bytes=1 << 20,
-                compression=CompressionType.NONE,
-            )  # fmt: skip
-        self._mavlink = mavlink
+    def __init__(self, path: Path | None, *, metadata: Mapping[str, Any], clock: LoopClock) -> None:
+        super().__init__(path if path is not None else io.BytesIO(), metadata=metadata, clock=clock)
+        self._keep = path is not None
+        self.controller: dict[str, list[Any]] = {k: [] for k in CONTROLLER_COLUMNS}
+        self.controller_t_ns: list[int] = []
 
     def write(
         self,
@@ -181,20 +186,74 @@ class FilteredLog(SessionLog):
         publish_time_ns: int | None = None,
         wall_ns: int | None = None,
     ) -> None:
-        if not self._mavlink and topic.startswith("/mavlink/"):
+        if topic == CONTROLLER:
+            t_ns = self.vehicle_time_ns() if publish_time_ns is None else publish_time_ns
+            self.controller_t_ns.append(t_ns)
+            for k, col in self.controller.items():
+                col.append(payload.get(k))
+        if not self._keep:
             return
         # orjson writes NaN/Inf as null, as SessionLog does, about ten times faster than the json module
         data = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
         self.write_encoded(topic, data, sample=payload, publish_time_ns=publish_time_ns, wall_ns=wall_ns)
 
+    def columns(self) -> dict[str, np.ndarray]:
+        """The ``/controller`` columns as ``load_topics`` gives them (a field no record had is left out)."""
+        out = {k: np.asarray(v) for k, v in self.controller.items() if v and v[0] is not None}
+        out["t_pub_ns"] = np.asarray(self.controller_t_ns, np.int64)
+        return out
+
+
+class TruthSimulation(Simulation):
+    """The SITL's :class:`Simulation`, keeping in memory, every ``every`` physics steps, the true state the
+    metrics read (what the runner logs on ``/sitl/truth`` at that rate). Batches are split at those steps,
+    which changes nothing: ``advance`` equals stepping one period at a time."""
+
+    def __init__(self, cfg: SitlConfig, seed: int, every: int) -> None:
+        super().__init__(cfg, seed)
+        self._every = every
+        self._rows: list[tuple[float, ...]] = []
+        self._record()
+
+    def _record(self) -> None:
+        p = self.plant
+        roll, pitch, yaw = quat_to_euler(p.qw, p.qx, p.qy, p.qz)
+        w, th = p.w, p.theta
+        self._rows.append(
+            (p.t_ns, p.p, p.q, p.r, roll, pitch, yaw, w[0], w[1], w[2], w[3], th[0], th[1], th[2], th[3])
+        )
+
+    def advance(self, max_steps: int) -> tuple[list[mavlink.MAVLink_message], int]:
+        plant, every = self.plant, self._every
+        done = 0
+        while True:
+            msgs, n = super().advance(min(max_steps - done, every - plant.steps % every))
+            done += n
+            if plant.steps % every == 0:
+                self._record()
+            if msgs or done >= max_steps:
+                return msgs, done
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The ``/sitl/truth`` columns the metrics read, as ``load_topics`` gives them."""
+        a = np.asarray(self._rows, float)
+        return {
+            "t_pub_ns": np.asarray([r[0] for r in self._rows], np.int64),
+            "rate_rad_s": a[:, 1:4],
+            "euler_rad": a[:, 4:7],
+            "rotor_speed_rad_s": a[:, 7:11],
+            "rotor_angle_rad": a[:, 11:15],
+        }
+
 
 @dataclass(frozen=True, slots=True)
 class InProcessResult:
-    """An in-process flight's outcome, its two logs and the SITL's lockstep counters."""
+    """An in-process flight's outcome, what the metrics read of it, and its two logs (None: not kept)."""
 
     companion: CompanionResult
-    companion_log: Path
-    sitl_log: Path
+    columns: FlightColumns
+    companion_log: Path | None
+    sitl_log: Path | None
     lockstep_timeouts: int
     sim_time_s: float
 
@@ -205,16 +264,17 @@ def fly_inprocess(
     seed: int,
     out_dir: Path,
     *,
-    mavlink_logs: bool = False,
+    keep_logs: bool = False,
     controller: Any = None,
 ) -> InProcessResult:
-    """Fly ``plan`` against a SITL built from ``sitl`` (sensor noise from ``seed``) in this process; the
-    companion log and the SITL log (truth, stats, events; ``mavlink_logs``: every message too) go to
-    ``out_dir/companion.mcap`` and ``out_dir/sitl.mcap``. ``controller``: a built controller (default:
-    ``plan.build_controller()``)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    comp_path, sitl_path = out_dir / "companion.mcap", out_dir / "sitl.mcap"
-    sim = Simulation(sitl, seed)
+    """Fly ``plan`` against a SITL built from ``sitl`` (sensor noise from ``seed``) in this process. The
+    records the metrics read are kept in memory; with ``keep_logs`` the companion's and the SITL's full
+    session logs go to ``out_dir/companion.mcap`` and ``out_dir/sitl.mcap`` too (the flight is the same bit
+    for bit). ``controller``: a built controller (default: ``plan.build_controller()``)."""
+    comp_path = out_dir / "companion.mcap" if keep_logs else None
+    sitl_path = out_dir / "sitl.mcap" if keep_logs else None
+    every = max(1, round(sitl.sim.physics_hz / sitl.sim.truth_log_hz))
+    sim = TruthSimulation(sitl, seed, every)
     clock = LoopClock(sim)
     end = SitlEnd(clock, sitl.autopilot.system_id, sitl.autopilot.component_id)
     transport = CompanionEnd(end.to_companion, end.to_sitl)
@@ -232,11 +292,13 @@ def fly_inprocess(
         "seed": seed,
         "pacing": "inprocess",
     }
-    comp_meta = {**plan.metadata(), "seed": seed, "sitl_log": str(sitl_path), "link": "inprocess"}
-    with (
-        FilteredLog(sitl_path, metadata=sitl_meta, clock=clock, mavlink=mavlink_logs) as slog,
-        FilteredLog(comp_path, metadata=comp_meta, clock=clock, mavlink=mavlink_logs) as clog,
-    ):
+    comp_meta = {**plan.metadata(), "seed": seed, "sitl_log": str(sitl_path or ""), "link": "inprocess"}
+    with contextlib.ExitStack() as stack:
+        slog = None
+        if sitl_path is not None:
+            slog = stack.enter_context(SessionLog(sitl_path, metadata=sitl_meta, clock=clock))
+        clog = FlightLog(comp_path, metadata=comp_meta, clock=clock)
+        stack.enter_context(clog)
         comp = Companion(
             transport,
             plan.config,
@@ -250,4 +312,6 @@ def fly_inprocess(
         end.companion, end.runner = comp, runner
         stats = runner.run()
         result = comp.result()
-    return InProcessResult(result, comp_path, sitl_path, stats.lockstep_timeouts, sim.plant.t_us / 1e6)
+    columns = FlightColumns(sim.columns(), clog.columns(), stats.lockstep_timeouts)
+    t_s = sim.plant.t_us / 1e6
+    return InProcessResult(result, columns, comp_path, sitl_path, stats.lockstep_timeouts, t_s)
