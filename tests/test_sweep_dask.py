@@ -264,3 +264,39 @@ def test_local_cluster_flies_the_same_rows_bit_for_bit(
             assert same, (r["key"], k, v, want[k])
     again = run_sweep(spec, SweepOptions(out_dir=opts.out_dir, samples=1, resume=True, progress=False))
     assert (again.flown, again.skipped) == (0, 1)  # nothing left: no cluster started, nothing flown
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_the_sweep_keeps_its_rows_and_closes_the_local_cluster(
+    sig: signal.Signals, tmp_path: Path
+) -> None:
+    import psutil
+
+    spec = spec_file(tmp_path, "e", '"pi"', 4)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(sweep_cmd(spec, out, "--workers", "1"), stderr=subprocess.PIPE)
+    try:
+        wait_for_rows(out, 1, 200)
+        children = psutil.Process(proc.pid).children(recursive=True)
+        assert children  # the LocalCluster's worker (and the multiprocessing helpers)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        stop(proc)
+    assert proc.returncode == 128 + sig, err.decode()
+    last = err.decode().strip().splitlines()[-1]
+    kept = ResultTable(out).read().to_pylist()
+    assert 1 <= len(kept) < 4
+    assert last.startswith(f"asd-mav sweep: stopped by {sig.name}: {len(kept)} flights kept"), last
+    assert f"{4 - len(kept)} left" in last and "--resume" in last, last
+    _, alive = psutil.wait_procs(children, timeout=20)
+    assert not alive, alive  # the worker processes are gone with the client
+    assert all(r["outcome"] == "completed" for r in kept)
+    res = subprocess.run(
+        sweep_cmd(spec, out, "--workers", "1", "--resume"), capture_output=True, timeout=200, check=False
+    )
+    assert res.returncode == 0, res.stderr.decode()
+    assert f"{4 - len(kept)} flown" in res.stdout.decode(), res.stdout.decode()
+    keys = sorted(r["key"] for r in ResultTable(out).read().to_pylist())
+    assert keys == [f"vib_w500/pi/{i}" for i in range(4)]

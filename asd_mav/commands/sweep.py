@@ -5,8 +5,13 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import signal
 import sys
 from pathlib import Path
+from types import FrameType
+
+#: signals that stop a sweep: the rows on disk stay, the cluster is closed, ``--resume`` finishes it
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,10 +35,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _arguments() -> list[str]:
+    """This command's arguments after ``sweep``."""
+    return sys.argv[2:] if sys.argv[1:2] == ["sweep"] else sys.argv[1:]
+
+
+def _stop(signum: int, _frame: FrameType | None) -> None:
+    from asd_mav.sweep.run import SweepStopped
+
+    for s in STOP_SIGNALS:  # a second Ctrl-C does not interrupt closing the cluster
+        signal.signal(s, signal.SIG_IGN)
+    raise SweepStopped(signum)
+
+
 def run(args: argparse.Namespace) -> int:
     from asd_mav.sweep.flight import Mode
     from asd_mav.sweep.report import line_db_vs_pi, write_summary
-    from asd_mav.sweep.run import SweepOptions, run_sweep
+    from asd_mav.sweep.run import SweepOptions, SweepStopped, run_sweep, tasks_for
     from asd_mav.sweep.spec import load_spec
     from asd_mav.sweep.table import ResultTable
 
@@ -47,11 +65,26 @@ def run(args: argparse.Namespace) -> int:
         resume=args.resume,
         keep_logs=args.keep_logs,
     )
-    res = run_sweep(spec, opts)
+    previous = {s: signal.signal(s, _stop) for s in STOP_SIGNALS}
+    try:
+        res = run_sweep(spec, opts)
+    except SweepStopped as stop:
+        done = ResultTable(args.out).keys()
+        left = sum(t.key not in done for t in tasks_for(spec, opts))
+        again = _arguments() + ([] if args.resume else ["--resume"])
+        print(
+            f"asd-mav sweep: stopped by {stop}: {len(done)} flights kept in {ResultTable(args.out).path}, "
+            f"{left} left; `asd-mav sweep {shlex.join(again)}` flies them",
+            file=sys.stderr,
+        )
+        return 128 + stop.signum
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
     rows = ResultTable(args.out).read().to_pylist()
     table = ResultTable(args.out).compact({"line_db_vs_pi": line_db_vs_pi(rows)})
     rows = table.to_pylist()
-    cmd = "asd-mav sweep " + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["sweep"] else sys.argv[1:])
+    cmd = "asd-mav sweep " + shlex.join(_arguments())
     summary = write_summary(
         spec, rows, args.out, command=cmd, wall_s=res.wall_s if res.flown else float("nan")
     )

@@ -9,7 +9,9 @@ the flight is a row with outcome ``error``). ``resume`` skips every flight alrea
 from __future__ import annotations
 
 import math
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -24,6 +26,15 @@ from asd_mav.sweep.table import ResultTable
 
 #: how often the progress bar's running count and rate are refreshed (wall s)
 PROGRESS_REFRESH_S = 2.0
+
+
+class SweepStopped(Exception):
+    """A sweep stopped by a signal (raised from the handler ``asd-mav sweep`` installs): the rows written so
+    far stay, the cluster is closed on the way out, ``--resume`` finishes the rest."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,14 +106,22 @@ def _client(opts: SweepOptions) -> Any:
             raise AsdMavError(f"--scheduler: cannot reach {opts.scheduler}: {exc}") from None
     if opts.workers < 1:
         raise AsdMavError(f"--workers: must be >= 1, got {opts.workers}")
-    # the scheduler's HTTP server on any free port (no dashboard): several sweeps may run on one machine
-    cluster = LocalCluster(
-        n_workers=opts.workers,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",
-        scheduler_kwargs={"dashboard": False},
-    )
+    # Ctrl-C on a terminal reaches the whole process group: the worker processes start with SIGINT ignored
+    # (inherited), so only this client acts on it and closes them in order.
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        # the scheduler's HTTP server on any free port (no dashboard): several sweeps may run on one machine
+        cluster = LocalCluster(
+            n_workers=opts.workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            scheduler_kwargs={"dashboard": False},
+        )
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
     return Client(cluster)
 
 
