@@ -8,7 +8,8 @@
    (``--mode inprocess``) and over UDP lockstep (``--mode udp``: SITL subprocess + companion), one after
    the other in this run. Simulated s per wall s and per CPU s (the SITL child's CPU included), and how far
    apart the two flights' metrics are (line at ϖ in dB, RMS tilt in %).
-2. ``--profile``: where an in-process flight's CPU goes, by part (cProfile, own time).
+2. ``--profile``: where an in-process flight's CPU goes, by part (cProfile, own time; numpy, builtins and
+   stdlib charged to the part that called them).
 3. ``--throughput N``: N in-process flights of the default spec through ``run_sweep`` on a LocalCluster of
    1 and of 2 workers: flights per hour (wall, cluster start-up included).
 """
@@ -32,20 +33,26 @@ from asd_mav.sweep.run import SweepOptions, run_sweep
 from asd_mav.sweep.sample import draw_sample
 from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
 
+#: where a profiled function's file lies → the part it belongs to (first match wins); library code (numpy,
+#: builtins, stdlib) is charged to the project code that called it
 PARTS = (
     ("sitl_plant/dynamics", "SITL physics"),
-    ("sitl_plant/autopilot", "SITL autopilot"),
     ("sitl_plant/sensors", "SITL sensors"),
-    ("sitl_plant/", "SITL session + runner"),
-    ("asd_mav/control", "controller"),
-    ("asd_mav/design", "controller"),
-    ("asd_mav/companion", "companion app + hold"),
-    ("asd_mav/link", "companion link session + decoding"),
-    ("asd_mav/mcaplog", "logging (MCAP)"),
+    ("sitl_plant/autopilot", "SITL autopilot"),
+    ("sitl_plant/link", "SITL lockstep runner"),
+    ("sitl_plant/", "SITL session"),
+    ("asd_mav/control/tracked.py", "controller: tracked (step, retune)"),
+    ("asd_mav/design", "controller: design math (tracked's retune)"),
+    ("asd_mav/control/px4pid.py", "controller: px4pid"),
+    ("asd_mav/control", "controller: asd / types"),
+    ("asd_mav/companion", "companion app, hold, records"),
+    ("asd_mav/link", "companion link session, decoding, checks"),
+    ("asd_mav/mcaplog", "logging (formatting MAVLink for a log that drops it)"),
     ("/mcap/", "logging (MCAP)"),
-    ("asd_mav/sweep", "in-process link"),
+    ("asd_mav/sweep", "in-memory link, in-memory records"),
     ("pymavlink", "pymavlink message objects"),
 )
+OTHER = "library code with no project caller"
 
 
 def cpu_s() -> float:
@@ -99,15 +106,26 @@ def profile(controller: str, duration_s: float) -> None:
         pr.disable()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    stats = pstats.Stats(pr).stats  # type: ignore[attr-defined]
     by: dict[str, float] = {}
+
+    def charge(func: tuple[str, int, str], amount: float, depth: int) -> None:
+        part = next((label for key, label in PARTS if key in func[0]), None)
+        callers = stats[func][4] if func in stats else {}
+        from_callers = sum(v[2] for v in callers.values())
+        if part is None and depth > 0 and from_callers > 0:
+            for c, v in callers.items():  # library time: to the callers, by the time spent for each
+                charge(c, amount * v[2] / from_callers, depth - 1)
+            return
+        by[part or OTHER] = by.get(part or OTHER, 0.0) + amount
+
     total = 0.0
-    for (fn, _line, _name), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(pr).stats.items():  # type: ignore[attr-defined]
+    for func, (_cc, _nc, tt, _ct, _callers) in stats.items():
         total += tt
-        part = next((label for key, label in PARTS if key in fn), "other (builtins, numpy, stdlib)")
-        by[part] = by.get(part, 0.0) + tt
+        charge(func, tt, 6)
     print(f"in-process {controller} flight, own CPU time by part (cProfile; {total:.2f} s profiled):")
     for part, t in sorted(by.items(), key=lambda kv: -kv[1]):
-        print(f"  {part:36s} {100 * t / total:5.1f} %")
+        print(f"  {part:52s} {100 * t / total:5.1f} %")
 
 
 def throughput(n: int) -> None:
