@@ -12,7 +12,7 @@ import pytest
 from asd_mav.companion.config import load_companion_config, load_scenario
 from asd_mav.errors import ConfigError
 from asd_mav.sweep.flight import FlightTask, Mode, plan_for, sitl_config_for, toml_text, write_replay
-from asd_mav.sweep.report import line_db_vs_pi, prcc, sensitivity, wilson
+from asd_mav.sweep.report import line_bound_db_vs_pi, line_db_vs_pi, prcc, sensitivity, summarize, wilson
 from asd_mav.sweep.sample import apply_sample, column_names, draw_sample
 from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
 from asd_mav.sweep.table import ResultTable
@@ -205,3 +205,28 @@ def test_line_relative_to_pi_on_the_same_sample() -> None:
     assert rel[0] == pytest.approx(0.0, abs=1e-12)
     assert rel[1] == pytest.approx(-20.0, abs=1e-9)
     assert math.isnan(rel[2])  # no pi flight on sample 1
+
+
+def test_a_line_under_its_floor_counts_as_the_floor_in_what_the_flights_show() -> None:
+    def row(ctrl: str, sample: int, late: float, floor: float) -> dict[str, object]:
+        return {
+            "controller": ctrl, "scenario": "s", "sample": sample, "vib_late_rad_s": late,
+            "vib_floor_rad_s": floor, "outcome": "completed", "stable": True, "rms_tilt_error_deg": 0.1,
+        }  # fmt: skip
+
+    rows = [
+        row("pi", 0, 1e-2, 1e-4),
+        row("pi", 1, 1e-2, 1e-4),
+        row("tracked", 0, 1e-4, 9e-4),  # fit 40 dB below pi's, but under its own floor: shows 20.9 dB
+        row("tracked", 1, 5e-4, 1e-4),  # fit above its floor: 26 dB shown
+    ]
+    shown = line_bound_db_vs_pi(rows)
+    assert shown[2] == pytest.approx(20 * math.log10(9e-4 / 1e-2), abs=1e-9)
+    assert shown[3] == pytest.approx(20 * math.log10(5e-4 / 1e-2), abs=1e-9)
+    (tr,) = summarize(rows, [])
+    assert tr.controller == "tracked" and tr.under_floor == 1
+    assert (tr.goal_met, tr.shown_met) == (2, 2)
+    rows[2]["vib_floor_rad_s"] = 2e-3  # now its floor leaves 14 dB shown
+    (tr,) = summarize(rows, [])
+    assert (tr.goal_met, tr.shown_met, tr.p_shown) == (2, 1, 0.5)
+    assert tr.shown_ci == pytest.approx(wilson(1, 2))

@@ -13,9 +13,9 @@ Differences from the UDP flight, by construction: message fields are not rounded
 receipt latency is zero, and the companion's own wall-timed messages (heartbeat, command retries) land at
 deterministic simulated times. The flight is reproducible bit for bit from (configs, seed).
 
-What the metrics read (the SITL's truth at the truth-log rate, the companion's ``/controller`` records) is kept
-in memory as columns; the MCAP session logs are written only when a flight's logs are kept, and that changes
-nothing in the flight.
+What the metrics read (the SITL's truth at the truth-log rate, the companion's ``/controller`` records) is
+kept in memory as columns; the MCAP session logs are written only when a flight's logs are kept, and that
+changes nothing in the flight.
 """
 
 from __future__ import annotations

@@ -99,11 +99,19 @@ class ControllerSummary:
     rms_tilt_deg_median: float
     sensitivity: tuple[tuple[str, float], ...]  # (parameter, coefficient), largest |coefficient| first
     partial: bool = True  # PRCC (else Spearman: too few flights for the partial correlation)
+    under_floor: int = 0  # measured flights whose line fit is not above its own noise floor
+    shown_met: int = 0  # flights whose line is ≥ GOAL_DB below pi's even when read as max(fit, floor)
+    shown_ci: tuple[float, float] = (math.nan, math.nan)
 
     @property
     def p_goal(self) -> float:
         n = len(self.attenuation_db)
         return self.goal_met / n if n else math.nan
+
+    @property
+    def p_shown(self) -> float:
+        n = len(self.attenuation_db)
+        return self.shown_met / n if n else math.nan
 
 
 def line_db_vs_pi(rows: Sequence[dict[str, Any]]) -> list[float]:
@@ -112,9 +120,20 @@ def line_db_vs_pi(rows: Sequence[dict[str, Any]]) -> list[float]:
     return [db(r["vib_late_rad_s"], pi.get((r["scenario"], r["sample"]), math.nan)) for r in rows]
 
 
+def line_bound_db_vs_pi(rows: Sequence[dict[str, Any]]) -> list[float]:
+    """Each row's line at ϖ read as what the flight shows — its fit, or its noise floor when the fit is not
+    above it — relative to pi's line on the same scenario and sample (dB; NaN without pi)."""
+    pi = {(r["scenario"], r["sample"]): r["vib_late_rad_s"] for r in rows if r["controller"] == "pi"}
+    return [
+        db(max(r["vib_late_rad_s"], r["vib_floor_rad_s"]), pi.get((r["scenario"], r["sample"]), math.nan))
+        for r in rows
+    ]
+
+
 def summarize(rows: Sequence[dict[str, Any]], varying: Sequence[str]) -> list[ControllerSummary]:
     """Per controller other than pi (pi too when it is alone)."""
     rel = line_db_vs_pi(rows)
+    shown = line_bound_db_vs_pi(rows)
     ctrls = sorted({r["controller"] for r in rows})
     out = []
     for c in [k for k in ctrls if k != "pi"] or ctrls:
@@ -122,6 +141,8 @@ def summarize(rows: Sequence[dict[str, Any]], varying: Sequence[str]) -> list[Co
         ok = [i for i in idx if rows[i]["outcome"] != "error" and math.isfinite(rel[i])]
         att = np.array([-rel[i] for i in ok])
         met = int(np.count_nonzero(att >= GOAL_DB))
+        shown_met = sum(1 for i in ok if -shown[i] >= GOAL_DB)
+        under = sum(1 for i in ok if not rows[i]["vib_late_rad_s"] > rows[i]["vib_floor_rad_s"])
         tilt = np.array([rows[i]["rms_tilt_error_deg"] for i in idx], float)
         sens: tuple[tuple[str, float], ...] = ()
         partial = True
@@ -146,6 +167,9 @@ def summarize(rows: Sequence[dict[str, Any]], varying: Sequence[str]) -> list[Co
                 float(np.nanmedian(tilt)) if np.isfinite(tilt).any() else math.nan,
                 sens,
                 partial,
+                under,
+                shown_met,
+                wilson(shown_met, len(ok)),
             )
         )
     return out
@@ -249,11 +273,15 @@ def write_summary(
         lines += ["```", command, "```", ""]
     lines += [
         "Attenuation: the true body roll-rate line at ϖ (lock-in, late half of the window) below pi's on the "
-        f"same sample, dB. P(≥ {GOAL_DB:g} dB) with a 95 % Wilson interval.",
+        f"same sample, dB. P(≥ {GOAL_DB:g} dB) with a 95 % Wilson interval. Under floor: flights whose line "
+        "fit is not above the flight's own noise floor beside ϖ (the fit is then noise, and the line is only "
+        f"known to be below the floor); above floor: P(≥ {GOAL_DB:g} dB) with each line read as max(fit, "
+        "floor), what the flights show.",
         "",
         "| controller | flights | errors | stable | median dB | 5–95 % dB | worst dB | "
-        f"P(≥ {GOAL_DB:g} dB) | 95 % CI | median RMS tilt (deg) |",
-        "| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | --- | ---: |",
+        f"P(≥ {GOAL_DB:g} dB) | 95 % CI | median RMS tilt (deg) | under floor | "
+        f"P(≥ {GOAL_DB:g} dB) above floor | 95 % CI |",
+        "| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | --- | ---: | ---: | ---: | --- |",
     ]
     for s in sums:
         a = np.asarray(s.attenuation_db)
@@ -262,7 +290,9 @@ def write_summary(
             f"| {s.controller} | {s.flights} | {s.errors} | {s.stable} | {_f(q[1])} | "
             f"{_f(q[0])} – {_f(q[2])} | "
             f"{_f(a[0] if len(a) else math.nan)} | {_f(s.p_goal, '.3f')} | "
-            f"{_f(s.goal_ci[0], '.3f')} – {_f(s.goal_ci[1], '.3f')} | {_f(s.rms_tilt_deg_median, '.3f')} |"
+            f"{_f(s.goal_ci[0], '.3f')} – {_f(s.goal_ci[1], '.3f')} | {_f(s.rms_tilt_deg_median, '.3f')} | "
+            f"{s.under_floor} | {_f(s.p_shown, '.3f')} | "
+            f"{_f(s.shown_ci[0], '.3f')} – {_f(s.shown_ci[1], '.3f')} |"
         )
     lines += [""] + [f"![{p.stem}]({p.name})" for p in pics] + [""]
     if any(s.sensitivity for s in sums):
