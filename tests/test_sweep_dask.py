@@ -9,6 +9,7 @@ flight takes several times longer than on a quiet one, and nothing here depends 
 from __future__ import annotations
 
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -275,12 +276,17 @@ def test_a_signal_stops_the_sweep_keeps_its_rows_and_closes_the_local_cluster(
 
     spec = spec_file(tmp_path, "e", '"pi"', 4)
     out = tmp_path / "out"
-    proc = subprocess.Popen(sweep_cmd(spec, out, "--workers", "1"), stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        sweep_cmd(spec, out, "--workers", "1"), stderr=subprocess.PIPE, start_new_session=True
+    )
     try:
         wait_for_rows(out, 1, 200)
         children = psutil.Process(proc.pid).children(recursive=True)
         assert children  # the LocalCluster's worker (and the multiprocessing helpers)
-        proc.send_signal(sig)
+        if sig is signal.SIGINT:  # as Ctrl-C on a terminal: to the whole process group, workers included
+            os.killpg(proc.pid, sig)
+        else:  # as a service manager: to the client
+            proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
         stop(proc)
