@@ -32,10 +32,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from asd_mav.companion.app import LatencyStats, latency_stats
+from asd_mav.companion.latency import LatencyStats
 from asd_mav.companion.setup import make_plan, set_realtime_priority
 from asd_mav.companion.sim import SimOptions, run_sim, stop_process
 from asd_mav.mav import mavlink
+from asd_mav.testing.latency import latency_stats
 
 
 @dataclass(frozen=True, slots=True)

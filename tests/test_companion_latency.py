@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from test_companion_faults import Rig
 
-from asd_mav.companion.app import LatencyHistogram, Phase, latency_stats
+from asd_mav.companion.app import Phase
+from asd_mav.companion.latency import LatencyHistogram
+from asd_mav.testing.latency import latency_stats
 
 
 def test_streaming_percentiles_match_the_exact_ones_within_one_percent() -> None:

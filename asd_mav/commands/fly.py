@@ -13,20 +13,20 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from asd_mav.companion.app import Companion, CompanionResult
+from asd_mav.companion.app import CompanionResult
 from asd_mav.companion.setup import (
     CompanionPlan,
     Console,
     StopOnSignal,
     check_new_log,
     make_plan,
-    open_error,
+    open_flight,
     set_realtime_priority,
     unique_log_path,
 )
 from asd_mav.control import KINDS
 from asd_mav.errors import AsdMavError
-from asd_mav.link.transport import UdpTransport, open_transport, parse_host_port
+from asd_mav.link.transport import PymavlinkTransport, UdpTransport, open_transport, parse_host_port
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.signing import SigningGuard, load_signing_key
 
@@ -90,12 +90,13 @@ def run(args: argparse.Namespace) -> int:
     if args.target_system is not None and not 1 <= args.target_system <= 255:
         raise AsdMavError(f"--target-system: must be a MAVLink system id 1..255, got {args.target_system}")
     plan = plan_from_args(args)
-    controller = plan.build_controller()
+    plan.build_controller()  # a design that cannot be built is an error before the link opens
     log_path = Path(args.log) if args.log else unique_log_path(Path("logs"), "companion")
     check_new_log(log_path, "--log", args.force)
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
     guard = SigningGuard(load_signing_key(args.signing_key), link_id=1) if args.signing_key else None
+    transport: UdpTransport | PymavlinkTransport
     if args.connect:
         transport = open_transport(args.connect)
     else:
@@ -106,38 +107,17 @@ def run(args: argparse.Namespace) -> int:
         if not args.quiet or kind in ("error", "warning"):
             console.say(f"{kind}: {text}")
 
-    if guard is not None:
-        transport.enable_signing(guard)  # type: ignore[attr-defined]
-    meta = {
-        **plan.metadata(),
-        "transport": transport.description,
-        "signing_key_fingerprint": guard.fingerprint if guard is not None else None,
-    }
-    try:
-        log = SessionLog(
-            log_path, metadata=meta, on_error=lambda t: notify("error", t), exclusive=not args.force
-        )
-    except FileExistsError:
-        transport.close()
-        raise AsdMavError(
-            f"--log {log_path}: exists (a previous flight's log); choose a new name or --force"
-        ) from None
-    except OSError as exc:
-        transport.close()
-        raise open_error("--log", log_path, exc) from None
+    flight = open_flight(
+        plan,
+        transport,
+        log_path,
+        guard=guard,
+        notify=notify,
+        target_system=args.target_system,
+        exclusive=not args.force,
+    )
+    log, comp = flight.log, flight.companion
     with log:
-        comp = Companion(
-            transport,
-            plan.config,
-            controller,
-            plan.output,
-            plan.scenario,
-            log=log,
-            notify=notify,
-            target_system=args.target_system,
-            controller_factory=plan.controller_for_period,
-        )
-
         console.say(f"waiting for an autopilot on {transport.description}")
         try:
             with StopOnSignal() as stop:  # SIGINT/SIGTERM/SIGHUP: land and disarm

@@ -155,6 +155,7 @@ class CompanionConfig:
     loop_rate_hz: float = 500.0
     position_rate_hz: float = 50.0
     rotor_rate_hz: float = 50.0
+    rotor_stale_s: float = 0.25  # vehicle time: an older ESC rotor speed is not given to the controller
     controller_config: str = "qball_x4.toml"  # relative to this file's folder
     controller: str = "pi"
     output: str = "actuator"
@@ -172,6 +173,7 @@ class CompanionConfig:
             raise ConfigError("loop_rate_hz", f"must be in [10, 2000], got {self.loop_rate_hz}")
         _pos("position_rate_hz", self.position_rate_hz)
         _pos("rotor_rate_hz", self.rotor_rate_hz)
+        _pos("rotor_stale_s", self.rotor_stale_s)
         if self.output not in ("actuator", "rates"):
             raise ConfigError("output", f"must be 'actuator' or 'rates', got {self.output!r}")
         if not self.late_sample_periods >= 1.5:

@@ -8,10 +8,11 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from asd_mav.companion.config import (
     CompanionConfig,
@@ -30,7 +31,13 @@ from asd_mav.control import (
     load_controller_config,
 )
 from asd_mav.errors import AsdMavError, ConfigError
+from asd_mav.link.transport import Transport
 from asd_mav.mcaplog.flight import design_record
+from asd_mav.mcaplog.writer import SessionLog
+from asd_mav.signing import SigningGuard
+from asd_mav.timebase import Clock
+
+Notify = Callable[[str, str], None]  # (kind, text)
 
 if TYPE_CHECKING:
     from asd_mav.companion.app import Companion
@@ -234,3 +241,82 @@ class StopOnSignal:
     def __exit__(self, *exc: object) -> None:
         for sig, handler in self._old.items():
             signal.signal(sig, handler)
+
+
+class SignedTransport(Transport, Protocol):
+    """A transport that can sign what it sends and check what it receives (MAVLink 2 signing)."""
+
+    def enable_signing(self, guard: SigningGuard) -> None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class Flight:
+    """A companion wired to its transport and session log (close the transport, then the log)."""
+
+    companion: Companion
+    transport: Transport
+    log: SessionLog
+
+
+def open_flight(
+    plan: CompanionPlan,
+    transport: SignedTransport,
+    log_path: Path,
+    *,
+    metadata: Mapping[str, object] | None = None,
+    guard: SigningGuard | None = None,
+    clock: Clock | None = None,
+    notify: Notify | None = None,
+    target_system: int | None = None,
+    exclusive: bool = True,
+    option: str = "--log",
+    adapt_to_rate: bool = True,
+) -> Flight:
+    """The one place a flight is wired: signing on the transport (``guard``), the session log at
+    ``log_path`` with the plan's metadata (and the transport, the key's fingerprint, ``metadata``), the
+    companion flying the plan's controller (``adapt_to_rate``: a design for a slower delivered rate when
+    needed). A log that cannot be created closes the transport and is a one-line AsdMavError naming
+    ``option``; a log write error later is told to ``notify`` once and the flight goes on."""
+    from asd_mav.companion.app import Companion
+
+    try:
+        controller = plan.build_controller()
+    except BaseException:
+        transport.close()
+        raise
+    if guard is not None:
+        transport.enable_signing(guard)
+    meta = {
+        **plan.metadata(),
+        "transport": transport.description,
+        "signing_key_fingerprint": guard.fingerprint if guard is not None else None,
+        **(metadata or {}),
+    }
+
+    def on_log_error(text: str) -> None:
+        if notify is not None:
+            notify("error", text)
+
+    try:
+        log = SessionLog(log_path, metadata=meta, clock=clock, on_error=on_log_error, exclusive=exclusive)
+    except FileExistsError:
+        transport.close()
+        raise AsdMavError(
+            f"{option} {log_path}: exists (a previous flight's log); choose a new name or --force"
+        ) from None
+    except OSError as exc:
+        transport.close()
+        raise open_error(option, log_path, exc) from None
+    comp = Companion(
+        transport,
+        plan.config,
+        controller,
+        plan.output,
+        plan.scenario,
+        log=log,
+        clock=clock,
+        notify=notify,
+        target_system=target_system,
+        controller_factory=plan.controller_for_period if adapt_to_rate else None,
+    )
+    return Flight(comp, transport, log)

@@ -30,10 +30,9 @@ from pathlib import Path
 
 from asd_mav.companion.app import Companion, CompanionResult
 from asd_mav.companion.config import G_M_S2
-from asd_mav.companion.setup import CompanionPlan, open_error
+from asd_mav.companion.setup import CompanionPlan, open_error, open_flight
 from asd_mav.errors import AsdMavError, ConfigError
 from asd_mav.link.transport import UdpTransport
-from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.signing import SigningGuard, load_signing_key
 from asd_mav.timebase import Clock, SystemClock
 
@@ -171,59 +170,38 @@ def run_sim(
         n += 1
         comp_log = opts.out_dir / f"{stamp}-{n}-companion.mcap"
         sitl_log = opts.out_dir / f"{stamp}-{n}-sitl.mcap"
-    controller = plan.build_controller()
     transport = UdpTransport(listen=("127.0.0.1", 0), clock=clk)
-    if guard is not None:
-        transport.enable_signing(guard)
     port = transport.local_address[1]
     cmd = sitl_command(port, plan, opts, sitl_log)
     stderr_path = opts.out_dir / f".{stamp}-sitl.stderr"
     start = clk.monotonic_ns()
-    meta = {
-        **plan.metadata(),
-        "seed": opts.seed,
-        "sitl_command": cmd,
-        "sitl_log": str(sitl_log),
-        "signing_key_fingerprint": guard.fingerprint if guard is not None else None,
-    }
-
-    def on_log_error(text: str) -> None:
-        if notify is not None:
-            notify("error", text)
-
+    meta = {"seed": opts.seed, "sitl_command": cmd, "sitl_log": str(sitl_log)}
     try:
         err = open(stderr_path, "wb")  # noqa: SIM115 - closed below
-        log = SessionLog(comp_log, metadata=meta, clock=clk, on_error=on_log_error, exclusive=True)
     except OSError as exc:
         transport.close()
         raise open_error("--out", opts.out_dir, exc) from None
-    with err, log:
-        try:
-            # its own session: a terminal's Ctrl-C reaches the companion only (it lands, then stops the SITL)
-            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
-        except OSError as exc:
-            transport.close()
-            raise AsdMavError(f"cannot start the SITL ({cmd[0]}): {exc}") from None
-        try:
-            comp = Companion(
-                transport,
-                plan.config,
-                controller,
-                plan.output,
-                plan.scenario,
-                log=log,
-                clock=clk,
-                notify=notify,
-                controller_factory=plan.controller_for_period,
-            )
-            if on_companion is not None:
-                on_companion(comp)
-            result = fly_against(comp, proc, stderr_path, opts, wall_limit_s(plan, opts), clk)
-        finally:
-            transport.close()
-            rc = stop_process(proc)
-            if guard is not None:
-                log.event("signing", "MAVLink 2 signing counters", **guard.counts.as_dict())
+    with err:
+        flight = open_flight(
+            plan, transport, comp_log, metadata=meta, guard=guard, clock=clk, notify=notify, option="--out"
+        )
+        log, comp = flight.log, flight.companion
+        with log:
+            try:
+                # its own session: a terminal's Ctrl-C reaches the companion only (it lands, then stops SITL)
+                proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+            except OSError as exc:
+                transport.close()
+                raise AsdMavError(f"cannot start the SITL ({cmd[0]}): {exc}") from None
+            try:
+                if on_companion is not None:
+                    on_companion(comp)
+                result = fly_against(comp, proc, stderr_path, opts, wall_limit_s(plan, opts), clk)
+            finally:
+                transport.close()
+                rc = stop_process(proc)
+                if guard is not None:
+                    log.event("signing", "MAVLink 2 signing counters", **guard.counts.as_dict())
     text = stderr_path.read_text(errors="replace")
     stderr_path.unlink(missing_ok=True)
     wall = (clk.monotonic_ns() - start) / 1e9

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from asd_mav.mav import mavlink
@@ -57,9 +58,11 @@ class PositionMeasurement:
 
 @dataclass(frozen=True, slots=True)
 class RotorMeasurement:
-    """ESC_TELEMETRY_1_TO_4: mean rotor speed (rad/s) over the rotors reporting."""
+    """ESC_TELEMETRY_1_TO_4: mean rotor speed (rad/s) over the rotors reporting, and the vehicle time it was
+    received at (µs since boot; the message carries no stamp of its own), so that it can go stale."""
 
     mean_rotor_speed_rad_s: float
+    received_us: int = 0
 
 
 Sample = ImuSample | AttitudeMeasurement | PositionMeasurement | RotorMeasurement
@@ -104,14 +107,14 @@ def decode_position(msg: mavlink.MAVLink_message) -> PositionMeasurement | Rejec
     return bad if bad is not None else PositionMeasurement(int(msg.time_boot_ms) * 1000, pos, vel)
 
 
-def decode_rotors(msg: mavlink.MAVLink_message) -> RotorMeasurement | Reject:
+def decode_rotors(msg: mavlink.MAVLink_message, received_us: int = 0) -> RotorMeasurement | Reject:
     rpm = [int(r) for r in msg.rpm]
     if any(r > MAX_ROTOR_RPM for r in rpm):
         return Reject.OUT_OF_RANGE
-    return RotorMeasurement(sum(rpm) / len(rpm) * 2.0 * math.pi / 60.0)
+    return RotorMeasurement(sum(rpm) / len(rpm) * 2.0 * math.pi / 60.0, received_us)
 
 
-DECODERS = {
+DECODERS: dict[str, Callable[[mavlink.MAVLink_message], Sample | Reject]] = {
     "HIGHRES_IMU": decode_imu,
     "ATTITUDE": decode_attitude,
     "LOCAL_POSITION_NED": decode_position,
@@ -119,7 +122,50 @@ DECODERS = {
 }
 
 
-def decode_sensor(msg: mavlink.MAVLink_message) -> Sample | Reject | None:
-    """The sample a sensor message carries, a Reject, or None for a message that is not a sensor."""
-    dec = DECODERS.get(msg.get_type())
+def decode_sensor(msg: mavlink.MAVLink_message, received_us: int = 0) -> Sample | Reject | None:
+    """The sample a sensor message carries, a Reject, or None for a message that is not a sensor;
+    ``received_us`` (vehicle time at receipt, µs) stamps the messages that carry no time of their own."""
+    name = msg.get_type()
+    if name == "ESC_TELEMETRY_1_TO_4":
+        return decode_rotors(msg, received_us)
+    dec = DECODERS.get(name)
     return None if dec is None else dec(msg)
+
+
+class SensorSource(enum.Enum):
+    """Which sensor message a sample came from (the value: the MAVLink message's name)."""
+
+    IMU = "HIGHRES_IMU"
+    ATTITUDE = "ATTITUDE"
+    POSITION = "LOCAL_POSITION_NED"
+    ROTORS = "ESC_TELEMETRY_1_TO_4"
+
+
+_SOURCES = {s.value: s for s in SensorSource}
+
+
+@dataclass(frozen=True, slots=True)
+class Sensed:
+    """One sensor message of the target, decoded: where it came from, its own stamp (µs since boot; the
+    receipt's vehicle time for a message without one), and the sample or why it was rejected."""
+
+    source: SensorSource
+    time_us: int
+    sample: Sample | Reject
+
+
+def sense(msg: mavlink.MAVLink_message, received_us: int) -> Sensed | None:
+    """The typed sample of a sensor message (None: not a sensor); ``received_us`` is the vehicle time at
+    receipt, the stamp of messages that carry none (ESC telemetry)."""
+    source = _SOURCES.get(msg.get_type())
+    if source is None:
+        return None
+    sample = decode_sensor(msg, received_us)
+    assert sample is not None
+    if source is SensorSource.IMU:
+        t = int(msg.time_usec)
+    elif source is SensorSource.ROTORS:
+        t = received_us
+    else:
+        t = int(msg.time_boot_ms) * 1000
+    return Sensed(source, t, sample)

@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from asd_mav.errors import AsdMavError, ConfigError
+from asd_mav.link.clock import VehicleClock
 from asd_mav.link.dialect import AutopilotDialect, dialect_for
 from asd_mav.link.requests import LinkRequest, Reply, arm_disarm, set_message_interval
 from asd_mav.link.sensors import AttitudeMeasurement, ImuSample, PositionMeasurement, decode_sensor
@@ -175,9 +176,8 @@ class LinkSession:
         self._last_hb_out_ns: int | None = None
         self._last_hb_in_ns = now
         self._last_any_in_ns = now
-        self._last_time_us = 0  # latest vehicle time, from accepted sensor samples of the target
-        self._jump_candidate_us: int | None = None  # an unconfirmed forward jump
-        self.time_jumps_ignored = 0
+        #: the vehicle time, from accepted sensor samples of the target (forward jumps confirmed)
+        self.vehicle_clock = VehicleClock(jump_max_us=cfg.time_jump_max_s * 1e6)
         self._time_at_hb_us = 0
         self._first_sp_time_us: int | None = None
         self._last_sp_time_us = 0
@@ -245,28 +245,17 @@ class LinkSession:
         )
 
     def _note_time(self, t_us: int) -> None:
-        """Advance the vehicle time from an accepted sensor sample of the target.
+        """Advance the vehicle time from an accepted sensor sample of the target (``VehicleClock.advance``:
+        never back, a forward jump beyond ``time_jump_max_s`` only once a second sample confirms it)."""
+        self.vehicle_clock.advance(t_us)
 
-        Time never goes back here (a restart is the application's to notice). A forward jump of more than
-        ``time_jump_max_s`` is believed only once a second sample confirms it (within that bound after the
-        first), so one forged or corrupt stamp cannot move the clock.
-        """
-        last = self._last_time_us
-        if t_us <= last:
-            return
-        jump_us = self.cfg.time_jump_max_s * 1e6
-        if last == 0 or t_us - last <= jump_us:
-            self._last_time_us = t_us
-            self._jump_candidate_us = None
-            return
-        cand = self._jump_candidate_us
-        if cand is not None and cand < t_us <= cand + jump_us:
-            self._last_time_us = t_us  # a sustained jump: the stream really moved on (a link gap)
-            self._jump_candidate_us = None
-            return
-        if cand is None or t_us != cand:
-            self.time_jumps_ignored += 1
-        self._jump_candidate_us = t_us
+    @property
+    def _last_time_us(self) -> int:
+        return self.vehicle_clock.latest_us
+
+    @property
+    def time_jumps_ignored(self) -> int:
+        return self.vehicle_clock.jumps_ignored
 
     def _consider_target(self, hb: mavlink.MAVLink_message, src: tuple[int, int], rx: Received) -> None:
         if hb.autopilot == mavlink.MAV_AUTOPILOT_INVALID or hb.type in _NOT_VEHICLES:

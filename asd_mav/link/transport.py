@@ -15,7 +15,7 @@ import select
 import socket
 import stat
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from asd_mav.errors import AsdMavError
 from asd_mav.mav import mavlink, mavutil
@@ -64,6 +64,24 @@ class Transport(Protocol):
     def set_peer(self, address: tuple[str, int] | None) -> None: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class DatagramTransport(Transport, Protocol):
+    """A transport that can hand over a datagram's bytes before parsing them (the loop's fast path answers a
+    HIGHRES_IMU from the bytes, then parses for the logs), and says whether its receive queue is backing up.
+
+    ``signed``: incoming frames need their signatures checked, which only the full parse does.
+    ``backlog_since_mono_ns``: monotonic ns since which every receive has left more datagrams waiting (None:
+    the queue emptied at the last receive).
+    """
+
+    signed: bool
+    backlog_since_mono_ns: int | None
+
+    def receive_raw(self, timeout_s: float) -> RawDatagram | None: ...
+
+    def parse(self, raw: RawDatagram) -> Received: ...
 
 
 class UdpTransport:
@@ -283,7 +301,7 @@ CONNECT_FORMS = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, or a serial d
 DEFAULT_BAUD = 921600
 
 
-def open_transport(url: str, clock: Clock | None = None) -> Transport:
+def open_transport(url: str, clock: Clock | None = None) -> UdpTransport | PymavlinkTransport:
     """A transport for a pymavlink-style address; udpin:/udpout: use the light socket path, tcp: and serial
     devices (``/dev/ttyACM0`` or ``/dev/ttyACM0,921600``) pymavlink's. A bad address is an AsdMavError saying
     what is wrong (unknown form, no such device, no permission, pyserial missing)."""

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from asd_mav.companion.app import Companion, CompanionResult
-from asd_mav.companion.setup import CompanionPlan, make_plan
+from asd_mav.companion.setup import CompanionPlan, make_plan, open_flight
 from asd_mav.companion.sim import SimOptions, sitl_command, stop_process, with_duration
 from asd_mav.link.transport import UdpTransport
 from asd_mav.mcaplog.writer import SessionLog
@@ -58,16 +58,11 @@ class Rig:
         self.stderr_path = tmp_path / "sitl.stderr"
         self.procs: list[subprocess.Popen[bytes]] = []
         self.proc = self.start_sitl(self.sitl_log)
-        self.log = SessionLog(self.comp_log, metadata=plan.metadata())
-        self.comp = Companion(
-            self.transport,
-            plan.config,
-            plan.build_controller(),
-            plan.output,
-            plan.scenario,
-            log=self.log,
-            notify=self._notify,
+        flight = open_flight(
+            plan, self.transport, self.comp_log, notify=self._notify, exclusive=False, adapt_to_rate=False
         )
+        self.log: SessionLog = flight.log
+        self.comp: Companion = flight.companion
         self._closed = False
 
     def start_sitl(self, log: Path, extra: Sequence[str] = ()) -> subprocess.Popen[bytes]:

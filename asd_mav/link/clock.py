@@ -1,0 +1,119 @@
+"""The vehicle's clock as seen in its sensor stamps: forward jumps, late samples, outliers, going back.
+
+One object judges every stamp of a stream (µs since the vehicle's boot), for the link session (the vehicle
+time its watchdogs and logs use) and for the companion loop (which samples to step a controller on):
+
+- a forward jump of more than ``jump_max_us`` is believed only once a second sample continues from it (a
+  real gap); if the stream goes on at the old times it was an outlier;
+- a late sample (more than ``late_us`` after the previous) is stepped at once, but if the next sample falls
+  between the previous one and it, and more than ``late_us`` behind it, it was an outlier and the stream's
+  clock is restored (closer behind, it is the link reordering: the delayed sample is old);
+- back by more than ``late_us`` for ``back_samples`` samples in a row (not going back among themselves): the
+  autopilot restarted or its clock is broken.
+
+Pure logic: no I/O, no wall clock.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+
+class Stamp(enum.Enum):
+    """What a sample's stamp is, against the stream so far."""
+
+    STEP = "accepted"  # the stream moved on: step on it
+    REPEATED = "repeated"  # the previous stamp again
+    OLD = "old_time"  # behind the stream (reordered, resent)
+    UNCONFIRMED_JUMP = "unconfirmed_jump"  # far ahead, not yet confirmed by a second sample
+    WENT_BACK = "went_back"  # the clock went back for good (restart or clock fault)
+
+
+@dataclass(frozen=True, slots=True)
+class Outlier:
+    """A stamp accepted when it came, found later to be an outlier: ``bad_us`` ignored, ``at_us`` the next."""
+
+    bad_us: int
+    at_us: int
+
+
+class VehicleClock:
+    """Judges the stamps of one stream (see the module docstring); ``latest_us`` never jumps unconfirmed."""
+
+    def __init__(self, *, jump_max_us: float, late_us: float = 0.0, back_samples: int = 0) -> None:
+        self._jump_us = jump_max_us
+        self._late_us = late_us
+        self._back_samples = back_samples
+        self.last_us: int | None = None  # the stamp last stepped on (restored after an outlier)
+        self.stepped_from_us: int | None = None  # the stamp the last STEP moved on from
+        self.latest_us = 0  # the newest believed stamp: never goes back (restarts are :meth:`judge`'s)
+        self.jump_candidate_us: int | None = None  # a stamp far ahead, not yet confirmed
+        self.jumps_ignored = 0  # forward jumps not (yet) believed, by :meth:`advance`
+        self.outliers: list[Outlier] = []  # found by the last :meth:`judge` (the caller logs and clears)
+        self._late_memo: tuple[int, int] | None = None  # (previous stamp, late stamp) of the last late sample
+        self._back: tuple[int, int] | None = None  # (latest stamp, count) of samples in a row gone back
+
+    def advance(self, t_us: int) -> None:
+        """Move :attr:`latest_us` on to ``t_us`` unless it is behind or an unconfirmed forward jump."""
+        last = self.latest_us
+        if t_us <= last:
+            return
+        if last == 0 or t_us - last <= self._jump_us:
+            self.latest_us = t_us
+            self.jump_candidate_us = None
+            return
+        cand = self.jump_candidate_us
+        if cand is not None and cand < t_us <= cand + self._jump_us:
+            self.latest_us = t_us  # a sustained jump: the stream really moved on (a link gap)
+            self.jump_candidate_us = None
+            return
+        if cand is None or t_us != cand:
+            self.jumps_ignored += 1
+        self.jump_candidate_us = t_us
+
+    def judge(self, t_us: int) -> Stamp:
+        """Classify ``t_us`` (module docstring); STEP moves :attr:`last_us` to it, from
+        :attr:`stepped_from_us` (the stamp stepped on before, after any outlier was undone)."""
+        verdict = self._judge(t_us)
+        if verdict is Stamp.STEP:
+            self.stepped_from_us = self.last_us
+            self.last_us = t_us
+            if t_us > self.latest_us:
+                self.latest_us = t_us
+        return verdict
+
+    def _judge(self, t_us: int) -> Stamp:
+        last = self.last_us
+        if last is None:
+            return Stamp.STEP
+        cand = self.jump_candidate_us
+        if cand is not None:
+            self.jump_candidate_us = None
+            if cand < t_us <= cand + self._jump_us:
+                return Stamp.STEP  # the stream moved on: a real gap (stepped as a late sample)
+            if last < t_us < cand:
+                self.outliers.append(Outlier(cand, t_us))
+        late = self._late_memo
+        self._late_memo = None
+        if late is not None and late[0] < t_us < late[1] - self._late_us:
+            self.outliers.append(Outlier(late[1], t_us))
+            last = self.last_us = late[0]
+        d = t_us - last
+        if d > self._jump_us:
+            self.jump_candidate_us = t_us
+            return Stamp.UNCONFIRMED_JUMP
+        if d > 0:
+            self._back = None
+            if d > self._late_us:
+                self._late_memo = (last, t_us)
+            return Stamp.STEP
+        if d < -self._late_us:
+            prev = self._back
+            n = prev[1] + 1 if prev is not None and t_us >= prev[0] else 1
+            self._back = (t_us, n)
+            if n >= self._back_samples:
+                return Stamp.WENT_BACK
+        else:
+            self._back = None
+        return Stamp.REPEATED if t_us == last else Stamp.OLD
