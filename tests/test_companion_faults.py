@@ -200,29 +200,63 @@ def test_bad_options_name_the_field(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert list(tmp_path.iterdir()) == []  # nothing started, nothing written
 
 
-def test_a_companion_slower_than_the_stream_says_falling_behind(rig: Rig) -> None:
-    """Two samples arrive per period and the companion reads one: after ``backlog_limit_s`` (1 s of its clock)
-    with a queue that never emptied it fails FALLING_BEHIND (not "heartbeat lost"), sends a neutral setpoint
-    with hover thrust and stops. Reading at the stream's pace never trips it (the rest of this file)."""
+def test_samples_that_queue_are_conflated_into_the_newest_and_the_flight_goes_on(rig: Rig) -> None:
+    """Two samples arrive per period and the companion polls once a period: it takes both, answers the newer
+    one (stamped with its time), conflates the older (counted, never answered late), steps the controller over
+    both periods on the held measurement, and keeps flying at the stream's rate (no FALLING_BEHIND)."""
     rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
     f = rig.fake
-    limit_steps = int(rig.comp.cfg.backlog_limit_s / 0.002)
-    steps = 0
-    while steps < limit_steps + 50:
-        steps += 1
+    before = len(rig.setpoints())
+    fed = len(rig.ctrl.samples)
+    newest: list[int] = []
+    for _ in range(600):  # 1.2 s of vehicle time at 1 ms a sample: longer than effective_rate_window_s
         for _ in range(2):
             f.time_us += 1000
             f.imu()
+        f._send(f.mav.attitude_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        newest.append(f.time_us)
         if f.time_us % 1_000_000 < 2000:
+            f.heartbeat()
+        assert rig.comp.poll(0.0)
+        f.pump()
+        rig.clock.advance_ns(2_000_000)
+    f.pump()
+    res = rig.comp.result()
+    assert res.fault is None and rig.comp.link.state.value == "active", res.text
+    stamps = [t for t, _, _ in rig.setpoints()[before:]]
+    assert stamps == newest  # one answer per poll, always the newest sample: none answered stale
+    assert rig.comp.conflated == 600  # every other sample conflated into its successor
+    dts = [s.dt_s for s in rig.ctrl.samples[fed + 1 :]]
+    assert len(dts) == 599 and all(abs(dt - 0.002) < 1e-9 for dt in dts)  # stepped over both 1 ms samples
+
+
+def test_a_companion_slower_than_the_stream_says_falling_behind(rig: Rig) -> None:
+    """Ten samples arrive per poll and the companion polls every 20 ms: answering only the newest, it steps
+    the controller 50 times a second, below ``effective_rate_min_hz`` (100): after ``effective_rate_window_s``
+    (1 s of vehicle time) it fails FALLING_BEHIND (not "heartbeat lost"), sends a neutral setpoint with hover
+    thrust and stops. Reading at the stream's pace never trips it (the rest of this file)."""
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    f = rig.fake
+    cfg = rig.comp.cfg
+    window_polls = int(cfg.effective_rate_window_s / 0.020)
+    polls = 0
+    while polls < 2 * window_polls + 10:
+        polls += 1
+        for _ in range(10):
+            f.time_us += 2000
+            f.imu()
+        f._send(f.mav.attitude_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        if f.time_us % 1_000_000 < 20_000:
             f.heartbeat()
         if not rig.comp.poll(0.0):
             break
         f.pump()
-        rig.clock.advance_ns(2_000_000)
+        rig.clock.advance_ns(20_000_000)
     res = rig.comp.result()
     assert res.fault is LinkFault.FALLING_BEHIND and res.exit_code == 1, res.text
-    assert "falling behind" in res.text and "500 Hz" in res.text
-    assert limit_steps - 5 <= steps <= limit_steps + 5  # tripped at the limit, not before
+    assert "falling behind: 50 controller steps/s" in res.text and "500 Hz" in res.text
+    assert "effective_rate_min_hz = 100" in res.text
+    assert polls <= 2 * window_polls + 2  # tripped at the end of the first full window, not never
     f.pump()
     last = rig.setpoints()[-1]
     assert last[1] == (0.0, 0.0, 0.0) and 0.0 < last[2] < 1.0  # neutral torques, hover thrust

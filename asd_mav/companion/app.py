@@ -17,7 +17,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from asd_mav.companion.config import CompanionConfig, Scenario
@@ -48,10 +48,11 @@ from asd_mav.link import (
 from asd_mav.link.clock import Stamp, VehicleClock
 from asd_mav.link.fastpath import peek_highres_imu
 from asd_mav.link.sensors import Sensed, SensorSource, check_imu, sense
+from asd_mav.link.timesync import TimesyncEstimator, timesync_answer
 from asd_mav.link.transport import DatagramTransport, RawDatagram
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.mavlink import set_verdict
-from asd_mav.mcaplog.topics import ACCEPTED, CONTROLLER
+from asd_mav.mcaplog.topics import ACCEPTED, CONTROLLER, TIMESYNC
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
 
@@ -68,6 +69,8 @@ __all__ = [
 
 ControllerFactory = Callable[[float], AttitudeController]  # loop period (s) → a controller designed for it
 RATE_SAMPLES = 10  # IMU intervals in a row that decide "the stream is slow" / "the stream is back"
+DRAIN_MAX = 256  # datagrams taken from the socket in one iteration (bounded work per iteration)
+CONFLATED = "conflated"  #: the verdict of a HIGHRES_IMU skipped for a newer one that queued behind it
 
 
 class StreamRate(enum.Enum):
@@ -89,6 +92,7 @@ class CompanionResult:
     latency: LatencyStats
     phases: tuple[tuple[str, float], ...] = field(default=())  # (phase, sim time s entered)
     touchdown: Touchdown | None = None
+    conflated: int = 0  # HIGHRES_IMU samples skipped for a newer one that had queued behind them
 
     @property
     def exit_code(self) -> int:
@@ -111,7 +115,10 @@ class Companion:
         notify: Notify | None = None,
         target_system: int | None = None,
         controller_factory: ControllerFactory | None = None,
+        realtime: bool | None = None,
     ) -> None:
+        """``realtime``: False when the vehicle is a lockstep simulation (no TIMESYNC, no delay estimate:
+        the SITL applies each setpoint at its sample's time); None: told by the vehicle clock's rate."""
         self.cfg = cfg
         self.scenario = scenario
         self.output = output
@@ -177,6 +184,15 @@ class Companion:
         self.late_samples = 0
         self.unsafe_setpoints = 0
         self.steps = 0
+        self.conflated = 0  # HIGHRES_IMU samples skipped for a newer one (every other one is answered)
+        self._conflations = 0  # times samples were conflated
+        self._skipped = 0  # samples conflated since the last controller step
+        self._window_us = cfg.effective_rate_window_s * 1e6
+        self._realtime = realtime
+        self.timesync = TimesyncEstimator()
+        self._timesync_ns = round(cfg.timesync_interval_s * 1e9) if realtime is not False else 0
+        self._timesync_next_ns = 0
+        self._window: tuple[int, int, int] | None = None  # (start stamp, steps, skipped) of the rate window
         self._lat = LatencyHistogram(self._period_ns)  # bounded: a long flight does not grow memory
         self._records: list[tuple[int, dict[str, Any]]] = []
         self._imu_verdict = ACCEPTED  # what the last HIGHRES_IMU answered was judged (logged with it)
@@ -235,31 +251,122 @@ class Companion:
             return False
 
     def poll(self, timeout_s: float) -> bool:
-        """One iteration: at most one datagram (waiting ≤ ``timeout_s``), tick, logs; False when done."""
+        """One iteration: wait ≤ ``timeout_s`` for a datagram, take everything queued behind it (the newest
+        HIGHRES_IMU is answered, older ones conflated into it), tick, logs; False when done."""
         if self._outcome is not None:
             return False
-        answered = False
         raw_t = self._raw
         try:
             if raw_t is not None:
-                raw = raw_t.receive_raw(timeout_s)
-                rx = None
-                if raw is not None:
-                    answered = self._fast_imu(raw, raw_t)  # the setpoint goes out before the full parse
-                    rx = raw_t.parse(raw)
+                self._receive_datagrams(raw_t, timeout_s)
             else:
                 rx = self._transport.receive(timeout_s)
+                if rx is not None:
+                    self._handle(rx, False)
         except LinkClosedError as exc:
             self.link.fail(LinkFault.LINK_CLOSED, str(exc))
-            rx = None
-        if raw_t is not None:
-            self._check_backlog(raw_t)
-        if rx is not None:
-            self._handle(rx, answered)
         self.link.tick()
+        self._timesync_tick()
         self._advance()
         self._flush_logs()
         return self._outcome is None
+
+    def _timesync_tick(self) -> None:
+        """A TIMESYNC request every ``timesync_interval_s`` (wall) once the autopilot is known."""
+        period = self._timesync_ns
+        if period <= 0 or not self.link.connected or self.link.state is LinkState.DONE:
+            return
+        now = self._clock.monotonic_ns()
+        if now >= self._timesync_next_ns:
+            self._timesync_next_ns = now + period
+            self.link.send_timesync(self.timesync.request(now))
+
+    def _on_timesync(self, tc1_ns: int, ts1_ns: int, recv_mono_ns: int) -> None:
+        a = self.timesync.answer(tc1_ns, ts1_ns, recv_mono_ns)
+        est = self.timesync.estimate
+        if a is None or est is None or self._log is None:
+            return
+        rec = {
+            "rtt_ns": a.rtt_ns,
+            "rtt_min_ns": est.rtt_ns,
+            "offset_ns": est.offset_ns,
+            "rate": est.rate,
+            "realtime": self.timesync.realtime(),
+        }
+        self._log.write(TIMESYNC, rec, publish_time_ns=tc1_ns)
+
+    def _delay_s(self, t_us: int, recv_mono_ns: int) -> tuple[float | None, int]:
+        """``AttitudeSample.delay_s`` for a sample stamped ``t_us`` received at ``recv_mono_ns``: its age at
+        receipt (TIMESYNC offset) + our hold so far + the link's one-way delay; None unless the vehicle clock
+        runs in real time. Also the hold so far, ns."""
+        hold_ns = self._clock.monotonic_ns() - recv_mono_ns
+        est = self.timesync.estimate
+        if self._realtime is False or est is None or not self.timesync.realtime():
+            return None, hold_ns
+        age_ns = max(0.0, est.vehicle_ns(recv_mono_ns) - t_us * 1000)
+        return (age_ns + hold_ns) / 1e9 + est.one_way_s, hold_ns
+
+    def _receive_datagrams(self, transport: DatagramTransport, timeout_s: float) -> None:
+        """One datagram answered on its bytes (the fast path); when more wait behind it, all of them (up to
+        ``DRAIN_MAX``) parsed first and only the newest HIGHRES_IMU answered."""
+        first = transport.receive_raw(timeout_s)
+        if first is None:
+            return
+        batch = [first]
+        try:
+            while len(batch) < DRAIN_MAX:
+                nxt = transport.receive_raw(0.0)
+                if nxt is None:
+                    break
+                batch.append(nxt)
+        finally:
+            if len(batch) == 1:
+                answered = self._fast_imu(first, transport)  # the setpoint goes out before the full parse
+                self._handle(transport.parse(first), answered)
+            else:
+                self._handle_queued([transport.parse(r) for r in batch])
+
+    def _handle_queued(self, rxs: list[Received]) -> None:
+        """Datagrams that queued up: every message handled in order, then the newest valid HIGHRES_IMU
+        answered; the older ones are conflated into it (counted, logged with the verdict "conflated")."""
+        imus: list[tuple[Sensed, int, mavlink.MAVLink_message]] = []
+        for rx in rxs:
+            for msg in self.link.handle(rx):
+                s = sense(msg, self.link.sim_time_us)
+                if s is None:
+                    if (ts := timesync_answer(msg)) is not None:
+                        self._on_timesync(*ts, rx.recv_mono_ns)
+                    continue
+                if s.source is SensorSource.IMU:
+                    imus.append((s, rx.recv_mono_ns, msg))
+                else:
+                    self._on_sensor(s, rx.recv_mono_ns)
+                    set_verdict(msg, _verdict(s))
+        if not imus:
+            return
+        pick = next((i for i in range(len(imus) - 1, -1, -1) if isinstance(imus[i][0].sample, ImuSample)), -1)
+        newest, recv_ns, msg = imus.pop(pick)
+        if imus and self._outcome is None:
+            self._conflate(imus)
+        assert isinstance(newest.sample, ImuSample | Reject)
+        self._answer_imu(newest.time_us, newest.sample, recv_ns)
+        set_verdict(msg, self._imu_verdict)
+
+    def _conflate(self, older: list[tuple[Sensed, int, mavlink.MAVLink_message]]) -> None:
+        n = len(older)
+        self.conflated += n
+        self._skipped += n
+        for _, _, m in older:
+            set_verdict(m, CONFLATED)
+        self._conflations += 1
+        k = self._conflations
+        if k <= 5 or k % 100 == 0:
+            self._events.event(
+                "conflated",
+                f"{n} queued HIGHRES_IMU conflated into the newest ({self.conflated} so far)",
+                older[-1][0].time_us,
+                conflated=self.conflated,
+            )
 
     def _handle(self, rx: Received, answered: bool) -> None:
         msgs = self.link.handle(rx)
@@ -272,22 +379,8 @@ class Companion:
             if s is not None:
                 self._on_sensor(s, rx.recv_mono_ns)
                 set_verdict(msg, self._imu_verdict if s.source is SensorSource.IMU else _verdict(s))
-
-    def _check_backlog(self, transport: DatagramTransport) -> None:
-        """Fail when the receive queue has not emptied for ``backlog_limit_s``: the loop is slower than the
-        stream, every sample is older than the last and the kernel drops the rest (say so, not
-        "heartbeat lost")."""
-        since = transport.backlog_since_mono_ns
-        if since is None:
-            return
-        behind_ns = self._clock.monotonic_ns() - since
-        if behind_ns > self.cfg.backlog_limit_s * 1e9 and self.link.state is not LinkState.FAILED:
-            self.link.fail(
-                LinkFault.FALLING_BEHIND,
-                f"falling behind: the receive queue has not emptied for {behind_ns / 1e9:.1f} s — this "
-                f"companion is slower than the {self.cfg.loop_rate_hz:g} Hz stream (lower the loop rate, "
-                "the logging or the machine's load); stopped commanding",
-            )
+            elif (ts := timesync_answer(msg)) is not None:
+                self._on_timesync(*ts, rx.recv_mono_ns)
 
     def result(self) -> CompanionResult:
         """The outcome and loop statistics so far (the outcome is FAULT if the flight is unfinished)."""
@@ -303,6 +396,7 @@ class Companion:
             latency=self._lat.stats(),
             phases=tuple(self.sequence.phases),
             touchdown=self.sequence.touchdown,
+            conflated=self.conflated,
         )
 
     # ------------------------------------------------------------------ samples
@@ -362,7 +456,9 @@ class Companion:
             else:
                 prev_us = clock.stepped_from_us
                 dt_us = None if prev_us is None else t_us - prev_us
-                sp, step = self._control(imu, dt_us)
+                skipped, self._skipped = self._skipped, 0
+                sp, step = self._control(imu, dt_us, recv_mono_ns, skipped)
+                self._judge_rate(t_us, skipped)
         if self.link.state is LinkState.FAILED or self.link.target is None:
             return
         try:
@@ -428,7 +524,46 @@ class Companion:
             return None
         return r.mean_rotor_speed_rad_s
 
-    def _control(self, imu: ImuSample, dt_us: int | None) -> tuple[Setpoint, ControlStep | None]:
+    def _judge_rate(self, t_us: int, skipped: int) -> None:
+        """FALLING_BEHIND once, over ``effective_rate_window_s`` of vehicle time, the controller was stepped
+        fewer than ``effective_rate_min_hz`` times a second while samples were skipped: this companion cannot
+        keep up with the stream even answering only the newest sample."""
+        w = self._window
+        if w is None:
+            self._window = (t_us, 0, 0)
+            return
+        start, steps, skips = w[0], w[1] + 1, w[2] + skipped
+        span_us = t_us - start
+        if span_us < self._window_us:
+            self._window = (start, steps, skips)
+            return
+        self._window = (t_us, 0, 0)
+        rate = steps / (span_us / 1e6)
+        cfg = self.cfg
+        if skips and rate < cfg.effective_rate_min_hz and self.link.state is not LinkState.FAILED:
+            self.link.fail(
+                LinkFault.FALLING_BEHIND,
+                f"falling behind: {rate:.0f} controller steps/s over {span_us / 1e6:.1f} s with {skips} "
+                f"HIGHRES_IMU samples skipped, below effective_rate_min_hz = {cfg.effective_rate_min_hz:g} — "
+                f"this companion is slower than the {cfg.loop_rate_hz:g} Hz stream (lower the loop rate, the "
+                "logging or the machine's load); stopped commanding",
+            )
+
+    def _step_held(self, sample: AttitudeSample) -> AttitudeCommand:
+        """Step the controller over ``sample.dt_s`` on the held measurement, in steps of at most 3 periods
+        (what one controller step covers): the gap of samples skipped for a newer one."""
+        period = self._period_s
+        n = max(1, round(sample.dt_s / period))
+        dt_s = sample.dt_s
+        while n > 3:
+            self._ctrl.step(replace(sample, dt_s=3 * period))
+            n -= 3
+            dt_s -= 3 * period
+        return self._ctrl.step(sample if dt_s == sample.dt_s else replace(sample, dt_s=dt_s))
+
+    def _control(
+        self, imu: ImuSample, dt_us: int | None, recv_mono_ns: int, skipped: int = 0
+    ) -> tuple[Setpoint, ControlStep | None]:
         t_us = imu.time_us
         att = self._att
         seq = self.sequence
@@ -443,8 +578,10 @@ class Companion:
         if self._outside_envelope(att):
             return neutral_setpoint(self.kind, t_us, seq.hover()), None
         if dt_us is not None:
-            self._watch_rate(dt_us, t_us)
-        if dt_us is None or dt_us > self._step_late_us:
+            self._watch_rate(dt_us // (skipped + 1), t_us)  # the stream's interval, not ours
+        # a gap of conflated samples is stepped over (up to late_sample_periods per sample it held)
+        late_us = self._step_late_us * (skipped + 1)
+        if dt_us is None or dt_us > late_us:
             if dt_us is not None:
                 self.late_samples += 1
                 self._events.event(
@@ -461,10 +598,12 @@ class Companion:
             wrap_pi(att.euler_rad[2] - ref.yaw_rad),
         )
         rotor = self._rotor_speed(t_us)
-        cmd = self._ctrl.step(AttitudeSample(t_us / 1e6, dt_s, e, imu.rate_rad_s, rotor))
+        delay_s, hold_ns = self._delay_s(t_us, recv_mono_ns)
+        sample = AttitudeSample(t_us / 1e6, dt_s, e, imu.rate_rad_s, rotor, delay_s)
+        cmd = self._step_held(sample) if skipped else self._ctrl.step(sample)
         self.steps += 1
         sp = Setpoint(self.kind, t_us, self._axes(cmd), ref.thrust_norm)
-        return sp, ControlStep(t_us, dt_s, e, imu, cmd, ref, rotor)
+        return sp, ControlStep(t_us, dt_s, e, imu, cmd, ref, rotor, skipped, hold_ns, delay_s)
 
     def _watch_rate(self, dt_us: int, t_us: int) -> None:
         """Keep the HIGHRES_IMU stream at the design's rate: when ``RATE_SAMPLES`` intervals in a row are

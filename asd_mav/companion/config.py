@@ -162,7 +162,11 @@ class CompanionConfig:
     scenario: str = "scenarios/hover.toml"  # relative to this file's folder
     late_sample_periods: float = 3.0
     clock_back_samples: int = 5  # IMU samples in a row this far back in time: the autopilot restarted
-    backlog_limit_s: float = 1.0  # receive queue not empty for this long (wall s): slower than the stream
+    #: FALLING_BEHIND: over this much vehicle time, fewer controller steps a second than
+    #: ``effective_rate_min_hz`` while samples had to be skipped (conflated into newer ones)
+    effective_rate_window_s: float = 1.0
+    effective_rate_min_hz: float = 100.0  # the slowest stepping the design tolerates (held samples between)
+    timesync_interval_s: float = 0.2  # TIMESYNC requests (wall s; 0: none): clock offset, rate, link delay
     link: LinkConfig = field(default_factory=LinkConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     hold: HoldConfig = field(default_factory=HoldConfig)
@@ -180,7 +184,14 @@ class CompanionConfig:
             raise ConfigError("late_sample_periods", f"must be ≥ 1.5, got {self.late_sample_periods}")
         if self.clock_back_samples < 2:
             raise ConfigError("clock_back_samples", f"must be ≥ 2, got {self.clock_back_samples}")
-        _pos("backlog_limit_s", self.backlog_limit_s)
+        _pos("effective_rate_window_s", self.effective_rate_window_s)
+        if not (math.isfinite(self.timesync_interval_s) and self.timesync_interval_s >= 0):
+            raise ConfigError("timesync_interval_s", f"must be ≥ 0, got {self.timesync_interval_s}")
+        if not 0 < self.effective_rate_min_hz <= self.loop_rate_hz:
+            raise ConfigError(
+                "effective_rate_min_hz",
+                f"must be in (0, loop_rate_hz = {self.loop_rate_hz:g}], got {self.effective_rate_min_hz}",
+            )
         if self.controller not in KINDS:
             raise ConfigError("controller", f"must be one of {list(KINDS)}, got {self.controller!r}")
         hover = self.hover_thrust_norm

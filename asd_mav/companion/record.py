@@ -21,6 +21,9 @@ class ControlStep:
     cmd: AttitudeCommand
     ref: References
     rotor_speed_rad_s: float | None
+    skipped: int = 0  # HIGHRES_IMU samples conflated into this one (the controller stepped over them)
+    hold_ns: int = 0  # the sample's receipt → this step (companion monotonic clock), ns
+    delay_s: float | None = None  # the step's AttitudeSample.delay_s (None: unknown)
 
 
 def controller_record(
@@ -51,4 +54,7 @@ def controller_record(
     rec["ref_rad"] = [r.roll_rad, r.pitch_rad, r.yaw_rad]
     rec["altitude_m"] = altitude_m
     rec["altitude_ref_m"] = altitude_ref_m
+    rec["skipped"] = step.skipped
+    rec["hold_us"] = step.hold_ns / 1000.0
+    rec["delay_est_us"] = step.delay_s * 1e6 if step.delay_s is not None else None
     return rec

@@ -271,12 +271,14 @@ def open_flight(
     exclusive: bool = True,
     option: str = "--log",
     adapt_to_rate: bool = True,
+    realtime: bool | None = None,
 ) -> Flight:
     """The one place a flight is wired: signing on the transport (``guard``), the session log at
     ``log_path`` with the plan's metadata (and the transport, the key's fingerprint, ``metadata``), the
     companion flying the plan's controller (``adapt_to_rate``: a design for a slower delivered rate when
-    needed). A log that cannot be created closes the transport and is a one-line AsdMavError naming
-    ``option``; a log write error later is told to ``notify`` once and the flight goes on."""
+    needed; ``realtime``: see ``Companion``). A log that cannot be created closes the transport and is a
+    one-line AsdMavError naming ``option``; a log write error later is told to ``notify`` once and the flight
+    goes on."""
     from asd_mav.companion.app import Companion
 
     try:
@@ -298,7 +300,9 @@ def open_flight(
             notify("error", text)
 
     try:
-        log = SessionLog(log_path, metadata=meta, clock=clock, on_error=on_log_error, exclusive=exclusive)
+        log = SessionLog(
+            log_path, metadata=meta, clock=clock, on_error=on_log_error, exclusive=exclusive, background=True
+        )
     except FileExistsError:
         transport.close()
         raise AsdMavError(
@@ -318,5 +322,6 @@ def open_flight(
         notify=notify,
         target_system=target_system,
         controller_factory=plan.controller_for_period if adapt_to_rate else None,
+        realtime=realtime,
     )
     return Flight(comp, transport, log)

@@ -183,7 +183,15 @@ def run_sim(
         raise open_error("--out", opts.out_dir, exc) from None
     with err:
         flight = open_flight(
-            plan, transport, comp_log, metadata=meta, guard=guard, clock=clk, notify=notify, option="--out"
+            plan,
+            transport,
+            comp_log,
+            metadata=meta,
+            guard=guard,
+            clock=clk,
+            notify=notify,
+            option="--out",
+            realtime=not opts.lockstep,
         )
         log, comp = flight.log, flight.companion
         with log:

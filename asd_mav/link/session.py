@@ -380,6 +380,11 @@ class LinkSession:
             return
         self._out_log.append((msg, self._clock.wall_ns()))
 
+    def send_timesync(self, ts1_ns: int) -> None:
+        """A TIMESYNC request (``tc1 = 0``, ``ts1`` our clock in ns) to the target (``link.timesync``)."""
+        if self.target is not None and self.state is not LinkState.FAILED:
+            self._send(self._mav.timesync_encode(0, ts1_ns))
+
     def begin_disarm(self) -> None:
         """Ask the autopilot to disarm (after landing, or to stop); DONE when it acknowledges."""
         if self.state in (LinkState.FAILED, LinkState.DONE, LinkState.DISARMING) or self.target is None:

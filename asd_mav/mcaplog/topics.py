@@ -27,6 +27,7 @@ CONTROLLER = "/controller"
 OUTCOME = "/outcome"  #: the flight's final record (also the ``outcome`` metadata record)
 SITL_TRUTH = "/sitl/truth"
 SITL_STATS = "/sitl/stats"
+TIMESYNC = "/timesync"  #: the companion's TIMESYNC estimate after each answer
 SITL_APPLIED = "/sitl/applied"  #: one record per setpoint the SITL applied: the sample it answered, when
 MAVLINK_PREFIX = "/mavlink/"
 
@@ -99,6 +100,19 @@ CONTROLLER_FIELDS: dict[str, dict[str, Any]] = {
     "thrust_norm": NUMBER,
     "latency_us": NUMBER,
     "deadline_miss": BOOLEAN,
+    "skipped": INTEGER,  # HIGHRES_IMU samples conflated into this step's (queued behind it, not answered)
+    "hold_us": NUMBER,  # receipt of the sample → this step's command computed (companion clock), µs
+    "delay_est_us": NUMBER,  # the step's AttitudeSample.delay_s in µs; null when unknown (lockstep)
+}
+
+#: ``/timesync``: after each TIMESYNC answer, the estimate (ns; offset = vehicle clock − companion monotonic
+#: clock at the shortest recent round trip; rate = vehicle clock rate / ours; realtime: rate ≈ 1)
+TIMESYNC_FIELDS: dict[str, dict[str, Any]] = {
+    "rtt_ns": INTEGER,  # this exchange's round trip
+    "rtt_min_ns": INTEGER,  # the shortest in the window (its half: the one-way delay)
+    "offset_ns": NUMBER,
+    "rate": NUMBER,
+    "realtime": BOOLEAN,
 }
 
 EVENT_FIELDS: dict[str, dict[str, Any]] = {
@@ -170,6 +184,7 @@ DECLARED_SCHEMAS: dict[str, dict[str, Any]] = {
     SITL_TRUTH: object_schema("sitl.truth", SITL_TRUTH_FIELDS),
     SITL_STATS: object_schema("sitl.stats", SITL_STATS_FIELDS),
     SITL_APPLIED: object_schema("sitl.applied", SITL_APPLIED_FIELDS),
+    TIMESYNC: object_schema("timesync", TIMESYNC_FIELDS),
 }
 
 _FLOAT_TYPES = frozenset({"float", "double"})

@@ -17,9 +17,14 @@ flight record adds ``design``, ``autopilot`` and ``outcome`` records (:meth:`Ses
 :meth:`SessionLog.record_outcome`).
 
 Chunks are closed and the file flushed at least every ``flush_interval_ns`` (default 0.5 s), so a
-SIGKILL loses at most the last second. Chunks are small (64 KiB): closing one compresses it in the caller's
-thread, and a 64 KiB zstd chunk costs ≈ 0.6 ms where a 256 KiB one costs ≈ 3 ms (measured here) — a stall
-the control loop would feel.
+SIGKILL loses at most the last second. Chunks are small (64 KiB): a 64 KiB zstd chunk costs ≈ 0.6 ms to
+close where a 256 KiB one costs ≈ 3 ms (measured here).
+
+With ``background=True`` (the companion's log) the caller's thread only stamps each message (log time from the
+vehicle clock, wall clock) and puts it on a bounded queue; a writer thread serialises, compresses and flushes.
+The queue never blocks the caller: when it is full the message is dropped, counted (``dropped``) and the drop
+logged as a ``log_dropped`` event once there is room. Without it (the SITL's log, tools) everything happens
+in the caller's thread, in order.
 
 Logging is best effort with respect to the vehicle: a write error (disk full, file-size limit, I/O error) is
 reported once through ``on_error``, logging stops, and ``close()`` cuts the file back to the last complete
@@ -34,8 +39,10 @@ import json
 import math
 import os
 import platform
+import queue
 import subprocess
 import sys
+import threading
 from collections.abc import Callable, Mapping
 from importlib import metadata as _importlib_metadata
 from pathlib import Path
@@ -180,6 +187,8 @@ class SessionLog:
         compression: CompressionType = CompressionType.ZSTD,
         on_error: Callable[[str], None] | None = None,
         exclusive: bool = False,
+        background: bool = False,
+        queue_max_items: int = 50_000,
     ) -> None:
         self._clock: Clock = clock or SystemClock()
         self._on_error = on_error
@@ -226,6 +235,15 @@ class SessionLog:
             self._drop()
             raise
         self._good_offset = self._file.tell()
+        #: messages dropped because the writer thread's queue was full (background mode)
+        self.dropped = 0
+        self._dropped_logged = 0
+        self._queue: queue.Queue[tuple[Any, ...]] | None = None
+        self._thread: threading.Thread | None = None
+        if background:
+            self._queue = queue.Queue(maxsize=queue_max_items)
+            self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+            self._thread.start()
 
     def _drop(self) -> None:
         """The file could not even be started: close it and leave no empty or partial file behind."""
@@ -257,11 +275,33 @@ class SessionLog:
         registers the channel on first use."""
         if self._closed:
             return
+        log_ns, wall = self._stamp(publish_time_ns, wall_ns)
+        if self._queue is not None:
+            self._put((_WRITE, topic, payload, publish_time_ns, log_ns, wall))
+        else:
+            self._write_payload(topic, payload, publish_time_ns, log_ns, wall)
+
+    def _stamp(self, publish_time_ns: int | None, wall_ns: int | None) -> tuple[int, int]:
+        """A message's log time (vehicle clock, ns) and wall time, read when it is logged."""
+        if publish_time_ns is not None and publish_time_ns > self._latest_pub_ns:
+            self._latest_pub_ns = publish_time_ns
+        return self.vehicle_time_ns(), self._clock.wall_ns() if wall_ns is None else wall_ns
+
+    def _put(self, item: tuple[Any, ...]) -> None:
+        assert self._queue is not None
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+    def _write_payload(
+        self, topic: str, payload: Mapping[str, Any], pub_ns: int | None, log_ns: int, wall: int
+    ) -> None:
         try:
             data = _dumps(payload)
         except ValueError:  # NaN/Inf are not JSON (Foxglove could not parse the message): log them as null
             data = _dumps(_finite_or_none(payload))
-        self.write_encoded(topic, data, sample=payload, publish_time_ns=publish_time_ns, wall_ns=wall_ns)
+        self._add(topic, data, payload, pub_ns, log_ns, wall)
 
     def write_encoded(
         self,
@@ -277,10 +317,17 @@ class SessionLog:
         vouches for ``data``."""
         if self._closed:
             return
-        if publish_time_ns is not None and publish_time_ns > self._latest_pub_ns:
-            self._latest_pub_ns = publish_time_ns
-        now = self.vehicle_time_ns()
-        wall = self._clock.wall_ns() if wall_ns is None else wall_ns
+        log_ns, wall = self._stamp(publish_time_ns, wall_ns)
+        if self._queue is not None:
+            self._put((_ENCODED, topic, data, sample, publish_time_ns, log_ns, wall))
+        else:
+            self._add(topic, data, sample, publish_time_ns, log_ns, wall)
+
+    def _add(
+        self, topic: str, data: bytes, sample: Mapping[str, Any], pub_ns: int | None, log_ns: int, wall: int
+    ) -> None:
+        if self._closed:
+            return
         try:
             chan = self._channels.get(topic)
             if chan is None:
@@ -288,22 +335,31 @@ class SessionLog:
             seq = self._seq[topic] = self._seq[topic] + 1
             self._writer.add_message(
                 channel_id=chan,
-                log_time=now,
+                log_time=log_ns,
                 data=_with_wall(data, wall),
-                publish_time=now if publish_time_ns is None else publish_time_ns,
+                publish_time=log_ns if pub_ns is None else pub_ns,
                 sequence=seq & 0xFFFFFFFF,
             )
         except OSError as exc:  # a chunk filled up and its write failed
             self._failed(exc)
             return
         self.counts[topic] += 1
-        mono = self._clock.monotonic_ns()
-        if mono - self._last_flush_ns >= self._flush_interval_ns:
-            self.flush(mono)
+        if self._queue is None:
+            mono = self._clock.monotonic_ns()
+            if mono - self._last_flush_ns >= self._flush_interval_ns:
+                self.flush(mono)
 
     def add_record(self, name: str, record: Mapping[str, Any]) -> None:
         """A metadata record ``name`` (values as JSON strings): the flight record's ``design``,
         ``autopilot`` (identity, negotiated rates) and ``outcome``."""
+        if self._closed:
+            return
+        if self._queue is not None:
+            self._put((_RECORD, name, record))
+            return
+        self._add_record(name, record)
+
+    def _add_record(self, name: str, record: Mapping[str, Any]) -> None:
         if self._closed:
             return
         try:
@@ -322,16 +378,19 @@ class SessionLog:
         """Log an event (mode, arming, failsafe, warning, rejected input) on ``/events``."""
         if self._closed:
             return
-        try:
-            json.dumps(fields, allow_nan=False)
-            extra: Mapping[str, Any] = fields
-        except (TypeError, ValueError):  # non-JSON values (enums, paths, NaN): as their str()/null
-            extra = json.loads(json.dumps(_finite_or_none(fields), default=str))
-        self.write(T.EVENTS, {"kind": kind, "text": text, "fields": extra}, publish_time_ns=publish_time_ns)
+        if self._queue is None:
+            self.write(T.EVENTS, _event(kind, text, fields), publish_time_ns=publish_time_ns)
+            return
+        log_ns, wall = self._stamp(publish_time_ns, None)
+        self._put((_EVENT, kind, text, fields, publish_time_ns, log_ns, wall))
 
     def flush(self, mono_ns: int | None = None) -> None:
-        """Close the open chunk and push everything written so far to the operating system."""
+        """Close the open chunk and push everything written so far to the operating system (background: on
+        the writer thread, soon)."""
         if self._closed:
+            return
+        if self._queue is not None and threading.current_thread() is not self._thread:
+            self._put((_FLUSH,))
             return
         # mcap's Writer has no public flush; closing the chunk is what makes the data readable after a crash.
         self._last_flush_ns = self._clock.monotonic_ns() if mono_ns is None else mono_ns
@@ -359,6 +418,7 @@ class SessionLog:
         """Write the summary and close the file; safe to call more than once.
 
         After a write error: cut the file back to the last complete flush and end it with a footer."""
+        self._stop_thread()
         if self._raw is not None and self._raw.fd < 0:
             return
         if self.error is not None:
@@ -378,6 +438,63 @@ class SessionLog:
                 self._file.close()
             else:
                 self._file.flush()
+
+    # ------------------------------------------------------------------ the writer thread (background)
+
+    def _drain(self) -> None:
+        """The writer thread: every queued item in order; a flush at least every ``flush_interval_ns``."""
+        q = self._queue
+        assert q is not None
+        timeout_s = self._flush_interval_ns / 1e9
+        while True:
+            try:
+                item = q.get(timeout=timeout_s)
+            except queue.Empty:
+                item = (_FLUSH,)
+            if item[0] is _STOP:
+                return
+            try:
+                self._do(item)
+            except Exception as exc:  # never let the thread die silently: the log stops, the flight goes on
+                self._failed(OSError(errno.EIO, f"{type(exc).__name__}: {exc}"))
+            if self.dropped != self._dropped_logged and not q.full():
+                n, self._dropped_logged = self.dropped - self._dropped_logged, self.dropped
+                self._write_payload(
+                    T.EVENTS,
+                    _event("log_dropped", f"{n} messages dropped: the log's queue was full", {"dropped": n}),
+                    None,
+                    self._latest_pub_ns,
+                    self._clock.wall_ns(),
+                )
+
+    def _do(self, item: tuple[Any, ...]) -> None:
+        kind = item[0]
+        if kind is _WRITE:
+            self._write_payload(*item[1:])
+        elif kind is _ENCODED:
+            self._add(*item[1:])
+        elif kind is _EVENT:
+            _, ekind, text, fields, pub, log_ns, wall = item
+            self._write_payload(T.EVENTS, _event(ekind, text, fields), pub, log_ns, wall)
+        elif kind is _RECORD:
+            self._add_record(*item[1:])
+        if kind is _FLUSH:
+            self.flush()
+        else:
+            mono = self._clock.monotonic_ns()
+            if mono - self._last_flush_ns >= self._flush_interval_ns:
+                self.flush(mono)
+
+    def _stop_thread(self) -> None:
+        """Let the writer thread write everything queued, then end it (bounded wait)."""
+        thread, q = self._thread, self._queue
+        if thread is None or q is None or not thread.is_alive():
+            return
+        try:
+            q.put((_STOP,), timeout=CLOSE_WAIT_S)
+        except queue.Full:
+            return
+        thread.join(CLOSE_WAIT_S)
 
     def _end_after_error(self) -> None:
         raw = self._raw
@@ -413,6 +530,22 @@ class SessionLog:
         self._seq[topic] = 0
         self.counts[topic] = 0
         return chan
+
+
+# the writer thread's work items (the first element of each queued tuple)
+_WRITE, _ENCODED, _EVENT, _RECORD, _FLUSH, _STOP = (object() for _ in range(6))
+#: how long close() waits for the writer thread to write what is queued (s)
+CLOSE_WAIT_S = 30.0
+
+
+def _event(kind: str, text: str, fields: Mapping[str, Any]) -> dict[str, Any]:
+    """An ``/events`` payload; non-JSON field values (enums, paths, NaN) as their str()/null."""
+    try:
+        json.dumps(fields, allow_nan=False)
+        extra: Mapping[str, Any] = fields
+    except (TypeError, ValueError):
+        extra = json.loads(json.dumps(_finite_or_none(fields), default=str))
+    return {"kind": kind, "text": text, "fields": extra}
 
 
 #: one encoder for every message: json.dumps with options would build a new JSONEncoder per call

@@ -59,7 +59,13 @@ class Rig:
         self.procs: list[subprocess.Popen[bytes]] = []
         self.proc = self.start_sitl(self.sitl_log)
         flight = open_flight(
-            plan, self.transport, self.comp_log, notify=self._notify, exclusive=False, adapt_to_rate=False
+            plan,
+            self.transport,
+            self.comp_log,
+            notify=self._notify,
+            exclusive=False,
+            adapt_to_rate=False,
+            realtime=not lockstep,
         )
         self.log: SessionLog = flight.log
         self.comp: Companion = flight.companion

@@ -1,0 +1,120 @@
+"""MAVLink TIMESYNC client: the vehicle clock's offset and rate against ours, and the link's round trip.
+
+The protocol, as PX4 runs it: a request carries ``tc1 = 0`` and ``ts1`` = the sender's clock (ns); the
+answer carries ``tc1`` = the responder's clock (ns; the vehicle's, since its boot) and ``ts1`` echoed. With
+``t4`` our clock at the answer's receipt, ``rtt = t4 - ts1`` and, for a symmetric link, the vehicle clock at
+the midpoint ``(ts1 + t4) / 2`` was ``tc1``.
+
+Outlier-robust as PX4's filter is in spirit: of the last ``window`` answers the one with the smallest round
+trip gives the offset (a queued or preempted exchange only lengthens the round trip, so the shortest is the
+least disturbed), extrapolated with the vehicle clock's rate, which is the least-squares slope of ``tc1``
+against the midpoints over the window. The vehicle clock runs at our rate in real time; in lockstep it stops
+between samples, so its rate is not 1 — :meth:`TimesyncEstimator.realtime` tells which.
+
+Pure: our clock is passed in (monotonic ns), nothing here reads a clock or a socket.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+from asd_mav.mav import mavlink
+
+#: the vehicle clock's rate must be within this of ours to count as real time
+RATE_TOLERANCE = 0.02
+#: answers (and the span of our clock they cover, ns) needed before the rate is trusted
+MIN_ANSWERS = 5
+MIN_SPAN_NS = 500_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class TimesyncAnswer:
+    """One exchange: our send and receipt times and the vehicle's clock in between (ns)."""
+
+    sent_ns: int
+    received_ns: int
+    vehicle_ns: int
+
+    @property
+    def rtt_ns(self) -> int:
+        return self.received_ns - self.sent_ns
+
+    @property
+    def mid_ns(self) -> float:
+        return (self.sent_ns + self.received_ns) / 2
+
+
+@dataclass(frozen=True, slots=True)
+class TimesyncEstimate:
+    """The current estimate: vehicle clock − ours at ``at_ns`` (ns), its rate vs ours, the round trip (ns)."""
+
+    offset_ns: float
+    at_ns: float
+    rate: float
+    rtt_ns: int
+    answers: int
+
+    @property
+    def one_way_s(self) -> float:
+        """The link's one-way delay, s (half the shortest recent round trip)."""
+        return self.rtt_ns / 2e9
+
+    def vehicle_ns(self, local_ns: int) -> float:
+        """Our clock (monotonic ns) → the vehicle's (ns since its boot)."""
+        return local_ns + self.offset_ns + (self.rate - 1.0) * (local_ns - self.at_ns)
+
+
+class TimesyncEstimator:
+    """Sends (``request``) and takes answers (``answer``); ``estimate`` when there is one."""
+
+    def __init__(self, *, window: int = 25, pending_max: int = 8) -> None:
+        self._answers: deque[TimesyncAnswer] = deque(maxlen=window)
+        self._pending: deque[int] = deque(maxlen=pending_max)  # ts1 of requests not yet answered
+        self.estimate: TimesyncEstimate | None = None
+        self.unmatched = 0  # answers to no request of ours (another system's, or too old)
+
+    def request(self, now_ns: int) -> int:
+        """The ``ts1`` of a request sent now (our clock, ns)."""
+        ts1 = max(now_ns, self._pending[-1] + 1) if self._pending else now_ns
+        self._pending.append(ts1)
+        return ts1
+
+    def answer(self, tc1_ns: int, ts1_ns: int, now_ns: int) -> TimesyncAnswer | None:
+        """Take an answer received at ``now_ns``; None (counted) when ``ts1`` is none of our open requests or
+        the numbers are impossible (a negative round trip, a vehicle clock ≤ 0)."""
+        if ts1_ns not in self._pending or tc1_ns <= 0 or now_ns < ts1_ns:
+            self.unmatched += 1
+            return None
+        self._pending.remove(ts1_ns)
+        a = TimesyncAnswer(ts1_ns, now_ns, tc1_ns)
+        self._answers.append(a)
+        self.estimate = self._estimate()
+        return a
+
+    def _estimate(self) -> TimesyncEstimate:
+        xs = self._answers
+        n = len(xs)
+        rate = 1.0
+        if n >= 2:
+            mx = sum(a.mid_ns for a in xs) / n
+            my = sum(a.vehicle_ns for a in xs) / n
+            sxx = sum((a.mid_ns - mx) ** 2 for a in xs)
+            if sxx > 0:
+                rate = sum((a.mid_ns - mx) * (a.vehicle_ns - my) for a in xs) / sxx
+        best = min(xs, key=lambda a: a.rtt_ns)
+        return TimesyncEstimate(best.vehicle_ns - best.mid_ns, best.mid_ns, rate, best.rtt_ns, n)
+
+    def realtime(self) -> bool:
+        """Whether the vehicle clock runs at our rate (enough answers over enough time to tell)."""
+        est, xs = self.estimate, self._answers
+        if est is None or len(xs) < MIN_ANSWERS or xs[-1].mid_ns - xs[0].mid_ns < MIN_SPAN_NS:
+            return False
+        return abs(est.rate - 1.0) <= RATE_TOLERANCE
+
+
+def timesync_answer(msg: mavlink.MAVLink_message) -> tuple[int, int] | None:
+    """``(tc1, ts1)`` of a TIMESYNC answer (``tc1 ≠ 0``); None for any other message or a request."""
+    if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_TIMESYNC or int(msg.tc1) == 0:
+        return None
+    return int(msg.tc1), int(msg.ts1)

@@ -1,0 +1,206 @@
+"""TIMESYNC and the delay estimate, rotor-speed staleness: the estimator on its own, and the companion loop
+against a scripted autopilot over real loopback UDP that answers TIMESYNC as PX4 does (tc1 = its clock, ns
+since boot; ts1 echoed), on a manual wall clock."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_companion_faults import Rig
+
+from asd_mav.companion.app import Phase
+from asd_mav.link.timesync import TimesyncEstimator, timesync_answer
+from asd_mav.mav import mavlink
+from asd_mav.mcaplog.reader import load_topics
+from asd_mav.mcaplog.topics import CONTROLLER, TIMESYNC
+
+
+def test_the_shortest_round_trip_gives_the_offset_and_queueing_does_not_bias_it() -> None:
+    """Exchanges every 0.2 s over a 0.4 ms link each way plus one-sided queueing (seeded, mean 0.5 ms each
+    way): the round trip is the shortest of the window, the offset is off by at most half that exchange's
+    asymmetry (≤ half its queueing), a far smaller error than the mean queueing, the rate 1 (real time)."""
+    rng = np.random.default_rng(11)
+    offset_ns = 7_654_321_000  # vehicle clock − ours
+    est = TimesyncEstimator(window=25)
+    t = 1_000_000_000
+    rtts = []
+    for _ in range(40):
+        up = 400_000 + int(rng.exponential(500_000))
+        down = 400_000 + int(rng.exponential(500_000))
+        ts1 = est.request(t)
+        assert est.answer(t + up + offset_ns, ts1, t + up + down) is not None
+        rtts.append(up + down)
+        t += 200_000_000
+    e = est.estimate
+    assert e is not None and est.realtime() and e.answers == 25
+    assert e.rtt_ns == min(rtts[-25:])
+    queueing_ns = e.rtt_ns - 800_000
+    assert abs(e.offset_ns - offset_ns) <= queueing_ns / 2 + 1
+    assert abs(e.offset_ns - offset_ns) < 250_000  # the mean queueing each way is 500 µs
+    assert e.rate == pytest.approx(1.0, abs=1e-3)
+    assert e.one_way_s == pytest.approx(e.rtt_ns / 2e9, rel=1e-12)
+
+
+def test_a_vehicle_clock_at_another_rate_is_not_real_time_and_foreign_answers_are_ignored() -> None:
+    est = TimesyncEstimator()
+    t = 0
+    for _ in range(10):  # the vehicle clock runs at half our rate (a lockstep SITL slower than real time)
+        ts1 = est.request(t)
+        assert est.answer(5_000_000 + t // 2, ts1, t + 1_000_000) is not None
+        t += 200_000_000
+        assert not est.realtime()
+    e = est.estimate
+    assert e is not None and e.rate == pytest.approx(0.5, rel=1e-6)
+    assert est.answer(123, 999, t) is None and est.unmatched == 1  # not one of our requests
+    ts1 = est.request(t)
+    assert est.answer(0, ts1, t + 1) is None  # a vehicle clock of 0 is no answer
+    assert est.answer(100, ts1, ts1 - 1) is None  # answered before it was asked: impossible
+    assert est.unmatched == 3
+
+
+def test_a_pymavlink_responder_over_udp_gives_its_clock_offset() -> None:
+    """A PX4-style responder on a real UDP socket (its clock: our monotonic clock + 3 s): the estimate's
+    offset is within the shortest round trip of 3 s, and ``timesync_answer`` reads its answers."""
+    responder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    responder.bind(("127.0.0.1", 0))
+    responder.settimeout(0.1)
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client.settimeout(1.0)
+    offset_ns = 3_000_000_000
+    stop = threading.Event()
+
+    def serve() -> None:
+        mav = mavlink.MAVLink(None, 1, 1)
+        parser = mavlink.MAVLink(None, 255, 0)
+        while not stop.is_set():
+            try:
+                data, addr = responder.recvfrom(65535)
+            except TimeoutError:
+                continue
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() == "TIMESYNC" and m.tc1 == 0:
+                    ans = mav.timesync_encode(time.monotonic_ns() + offset_ns, m.ts1)
+                    responder.sendto(ans.pack(mav), addr)
+
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    try:
+        mav = mavlink.MAVLink(None, 1, 191)
+        parser = mavlink.MAVLink(None, 1, 191)
+        est = TimesyncEstimator()
+        for _ in range(12):
+            ts1 = est.request(time.monotonic_ns())
+            client.sendto(mav.timesync_encode(0, ts1).pack(mav), responder.getsockname())
+            data, _ = client.recvfrom(65535)
+            now = time.monotonic_ns()
+            (msg,) = parser.parse_buffer(data) or []
+            got = timesync_answer(msg)
+            assert got is not None and got[1] == ts1
+            assert est.answer(got[0], got[1], now) is not None
+            time.sleep(0.05)
+    finally:
+        stop.set()
+        th.join(2.0)
+        responder.close()
+        client.close()
+    e = est.estimate
+    assert e is not None and e.answers == 12
+    assert abs(e.offset_ns - offset_ns) <= e.rtt_ns  # the offset is known to within the round trip
+    assert est.realtime()  # the responder's clock runs at ours
+    assert timesync_answer(mavlink.MAVLink(None, 1, 1).timesync_encode(0, 5)) is None  # a request
+
+
+class TimesyncRig(Rig):
+    """The scripted autopilot also answers TIMESYNC with its vehicle clock (ns since boot)."""
+
+    answer_timesync = True
+
+    def step(
+        self, gyro: tuple[float, float, float] = (0.0, 0.0, 0.0), roll: float = 0.0, dt_us: int = 2000
+    ) -> None:
+        n = len(self.fake.received)
+        super().step(gyro, roll, dt_us)
+        if self.answer_timesync:
+            f = self.fake
+            for m in f.received[n:]:
+                if m.get_type() == "TIMESYNC" and m.tc1 == 0:
+                    f._send(f.mav.timesync_encode(f.time_us * 1000, m.ts1))
+
+
+@pytest.fixture
+def trig(tmp_path: Path) -> Iterator[TimesyncRig]:
+    r = TimesyncRig(tmp_path)
+    yield r
+    r.close()
+
+
+def test_the_delay_estimate_reaches_the_controller_once_the_vehicle_clock_is_known_to_be_real_time(
+    trig: TimesyncRig, tmp_path: Path
+) -> None:
+    """Each TIMESYNC answer arrives one 2 ms step after its request (the manual clock): round trip 2 ms, so
+    one-way 1 ms; a sample's receipt maps to 1 ms before its own stamp (clamped: age 0) and the loop holds it
+    for 0 ms of the manual clock, so delay_s = 1 ms (known from 5 answers over ≥ 0.5 s: before take-off)."""
+    trig.until(lambda: trig.comp.phase is Phase.TAKEOFF)
+    for _ in range(600):
+        trig.step()
+    delays = [s.delay_s for s in trig.ctrl.samples]
+    assert len(delays) > 500
+    assert all(d is not None and d == pytest.approx(0.001, abs=1e-9) for d in delays)
+    est = trig.comp.timesync.estimate
+    assert est is not None and est.rtt_ns == 2_000_000 and est.rate == pytest.approx(1.0, abs=1e-9)
+    trig.log.close()
+    cols = load_topics(tmp_path / "c.mcap", [CONTROLLER, TIMESYNC]).topics
+    ctl, ts = cols[CONTROLLER], cols[TIMESYNC]
+    assert len(ts["rtt_ns"]) >= 5 and bool(ts["realtime"][-1])
+    d = np.asarray(ctl["delay_est_us"], dtype=float)
+    assert len(d) == len(delays) and np.max(np.abs(d - 1000.0)) < 1e-6
+    assert (np.asarray(ctl["skipped"]) == 0).all()
+
+
+def test_without_timesync_answers_or_in_lockstep_the_delay_stays_unknown(tmp_path: Path) -> None:
+    r = TimesyncRig(tmp_path)
+    r.answer_timesync = False  # an autopilot that does not answer TIMESYNC
+    try:
+        r.until(lambda: r.comp.phase is Phase.TAKEOFF)
+        for _ in range(400):
+            r.step()
+        assert r.ctrl.samples and all(s.delay_s is None for s in r.ctrl.samples)
+        asked = [m for m in r.fake.received if m.get_type() == "TIMESYNC"]
+        assert len(asked) >= 3 and all(m.tc1 == 0 for m in asked)
+        assert all(a.ts1 < b.ts1 for a, b in itertools.pairwise(asked))  # our clock, rising
+    finally:
+        r.close()
+    r = TimesyncRig(tmp_path / "lockstep")
+    r.comp._timesync_ns = 0  # as Companion(realtime=False) is built for a lockstep SITL
+    try:
+        r.until(lambda: r.comp.phase is Phase.TAKEOFF)
+        for _ in range(400):
+            r.step()
+        assert all(s.delay_s is None for s in r.ctrl.samples)
+        assert not [m for m in r.fake.received if m.get_type() == "TIMESYNC"]
+    finally:
+        r.close()
+
+
+def test_a_rotor_speed_older_than_rotor_stale_s_is_not_given_to_the_controller(trig: TimesyncRig) -> None:
+    trig.until(lambda: trig.comp.phase is Phase.TAKEOFF)
+    f = trig.fake
+    f._send(f.mav.esc_telemetry_1_to_4_encode([0] * 4, [0] * 4, [0] * 4, [0] * 4, [6000] * 4, [0] * 4))
+    n = len(trig.ctrl.samples)
+    stale_steps = round(trig.comp.cfg.rotor_stale_s / 0.002)
+    for _ in range(stale_steps + 20):
+        trig.step()
+    got = [s.rotor_speed_rad_s for s in trig.ctrl.samples[n:]]
+    w = 6000 * 2 * math.pi / 60
+    fresh = [x for x in got if x is not None]
+    assert fresh and all(x == pytest.approx(w, rel=1e-12) for x in fresh)
+    assert stale_steps - 2 <= len(fresh) <= stale_steps + 2  # for rotor_stale_s of vehicle time, then None
+    assert got[-10:] == [None] * 10
