@@ -12,7 +12,12 @@ Latency is measured the same way for both: from the monotonic clock read right a
 HIGHRES_IMU left the socket, to right after the answering ``sendto``. A deadline miss is a latency above one
 loop period. Goal: companion p99 within 1.3× the echo's p99.
 
-    .venv/bin/python bench/loop_latency.py [--rates 250 500 1000] [--duration-s 5] [--json]
+    .venv/bin/python bench/loop_latency.py [--rates 250 500 1000] [--duration-s 5] [--cpu-load N] [--json]
+
+``--cpu-load N`` runs N busy processes (pure Python loops, normal scheduling) for the whole measurement, as a
+companion computer busy with other work. For the companion the SITL's log also says how every sample fared:
+answered (a setpoint carries its stamp), conflated (skipped for a newer one: no setpoint carries its stamp)
+and stale (answered although two newer samples had already been sent: a queue the companion did not drain).
 
 The highest rate each keeps up with: ``bench/max_rate.py`` (uses :func:`echo_run` and :func:`companion_run`).
 """
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import socket
 import subprocess
@@ -32,10 +38,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from asd_mav.companion.latency import LatencyStats
 from asd_mav.companion.setup import make_plan, set_realtime_priority
 from asd_mav.companion.sim import SimOptions, run_sim, stop_process
 from asd_mav.mav import mavlink
+from asd_mav.mcaplog.reader import load_topics
 from asd_mav.testing.latency import latency_stats
 
 
@@ -61,6 +70,46 @@ class LoopRun:
         if self.outcome is not None:
             d["outcome"] = self.outcome
         return d
+
+
+def busy_loop(stop_at: float) -> None:
+    """One busy process: spin until ``stop_at`` (time.monotonic())."""
+    x = 0
+    while time.monotonic() < stop_at:
+        x += 1
+
+
+def start_cpu_load(n: int, seconds: float) -> list[multiprocessing.Process]:
+    """``n`` busy processes for at most ``seconds`` (they end by themselves)."""
+    stop_at = time.monotonic() + seconds
+    procs = [multiprocessing.Process(target=busy_loop, args=(stop_at,), daemon=True) for _ in range(n)]
+    for p in procs:
+        p.start()
+    return procs
+
+
+def answer_counts(sitl_log: Path, rate_hz: float) -> dict[str, int]:
+    """answered / conflated / stale samples over the answered window of the SITL's log (module docstring)."""
+    d = load_topics(sitl_log, {IMU: ["time_usec", WALL], SETPOINT: ["time_usec", WALL]}).topics
+    imu, sp = d.get(IMU, {}), d.get(SETPOINT, {})
+    if "time_usec" not in imu or "time_usec" not in sp:
+        return {"answered": 0, "conflated": 0, "stale": 0}
+    t_imu, w_imu = imu["time_usec"].astype(np.int64), imu[WALL].astype(np.int64)
+    stamps, first = np.unique(sp["time_usec"].astype(np.int64), return_index=True)
+    w_sp = sp[WALL].astype(np.int64)[first]
+    answered = np.isin(t_imu, stamps)
+    idx = np.flatnonzero(answered)
+    if idx.size == 0:
+        return {"answered": 0, "conflated": 0, "stale": 0}
+    window = slice(idx[0], idx[-1] + 1)
+    t_w, w_w = t_imu[window], w_imu[window]
+    pos = np.searchsorted(t_w, stamps)  # each answered sample's index among those sent
+    ok = (pos < len(t_w)) & (t_w[np.minimum(pos, len(t_w) - 1)] == stamps)
+    pos, w_ans = pos[ok], w_sp[ok]
+    two_newer = np.minimum(pos + 2, len(t_w) - 1)
+    stale = int(np.sum((pos + 2 < len(t_w)) & (w_w[two_newer] < w_ans)))
+    n = int(answered[window].sum())
+    return {"answered": n, "conflated": int(len(t_w) - n), "stale": stale}
 
 
 def echo_run(rate_hz: float, duration_s: float, out: Path, sitl_args: Sequence[str] = ()) -> LoopRun:
@@ -126,6 +175,11 @@ def companion_run(rate_hz: float, duration_s: float, out: Path, sitl_args: Seque
     return LoopRun(rate_hz, res.companion.latency, res.sitl_log, res.companion.outcome.value)
 
 
+IMU = "/mavlink/out/HIGHRES_IMU"
+SETPOINT = "/mavlink/in/SET_ACTUATOR_CONTROL_TARGET"
+WALL = "_wall_ns"
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rates", type=float, nargs="+", default=[250.0, 500.0, 1000.0], help="loop rates, Hz")
@@ -138,15 +192,18 @@ def main() -> int:
         metavar="N",
         help="SCHED_FIFO priority for both runs (root)",
     )
+    p.add_argument("--cpu-load", type=int, default=0, metavar="N", help="N busy processes during the runs")
     args = p.parse_args()
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
     rows = []
+    load_procs = start_cpu_load(args.cpu_load, len(args.rates) * (2 * args.duration_s + 90.0))
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out) if args.out else Path(tmp)
         for rate in args.rates:
             echo = echo_run(rate, args.duration_s, out).as_dict()
-            comp = companion_run(rate, args.duration_s, out).as_dict()
+            run = companion_run(rate, args.duration_s, out)
+            comp = {**run.as_dict(), **answer_counts(run.sitl_log, rate)}
             rows.append(
                 {
                     "rate_hz": rate,
@@ -155,8 +212,12 @@ def main() -> int:
                     "p99_ratio": comp["p99_us"] / echo["p99_us"],
                 }
             )
+    for lp in load_procs:
+        lp.terminate()
+        lp.join(5)
     load = os.getloadavg()[0]
     prio = f"SCHED_FIFO {args.rt_priority}" if args.rt_priority is not None else "normal scheduling"
+    prio += f", {args.cpu_load} busy processes" if args.cpu_load else ""
     if args.json:
         print(json.dumps({"rows": rows, "load_average": load, "scheduling": prio}))
         return 0
@@ -171,6 +232,8 @@ def main() -> int:
             )
         ok = "meets" if r["p99_ratio"] <= 1.3 else "misses"
         print(f"{'':>6}  p99 companion / echo = {r['p99_ratio']:.2f} ({ok} the 1.3× goal)")
+        c = r["companion"]
+        print(f"{'':>6}  samples: {c['answered']} answered, {c['conflated']} conflated, {c['stale']} stale")
     return 0
 
 

@@ -11,7 +11,10 @@ per simulated second (``RUSAGE_CHILDREN``). Two configurations, interleaved ``--
   ``/sitl/truth`` at 1 kHz), as ``asd-mav sim`` does;
 - **logs off**: neither writes a log.
 
-The on/off ratios are the cost of logging inside the loop. Related figures live elsewhere, not repeated
+The on/off ratios are the cost of logging inside the loop. With logs on it also times, on the loop thread,
+each iteration's hand-over of its log messages (``Companion._flush_logs``: building the MAVLink messages'
+payloads and queueing them and the ``/controller`` record for the writer thread): p50/p99/max µs per
+iteration that stepped the controller (goal: p99 ≤ 20 µs). Related figures live elsewhere, not repeated
 here: per-message logging cost in ``bench/analyze_speed.py``; in-process and bare-responder lockstep speed in
 ``bench/sim_speed.py``; real-time loop latency against a bare echo in ``bench/loop_latency.py``.
 On a shared machine the wall figures include waiting for a core; the CPU figures are the steadier ones.
@@ -51,10 +54,24 @@ def fly(duration_s: float, logs: bool, out: Path, k: int) -> dict[str, Any]:
     if not logs:
         i = cmd.index("--log")
         del cmd[i : i + 2]
-    log = SessionLog(out / f"companion-{k}.mcap", metadata=plan.metadata()) if logs else None
+    log = (
+        SessionLog(out / f"companion-{k}.mcap", metadata=plan.metadata(), background=True) if logs else None
+    )
     cpu_child0 = children_cpu_s()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     comp = Companion(transport, plan.config, plan.build_controller(), plan.output, plan.scenario, log=log)
+    log_ns: list[int] = []
+    flush = comp._flush_logs
+
+    def timed_flush() -> None:  # the loop thread's share of logging, per iteration that stepped
+        steps = comp.steps
+        t0 = time.perf_counter_ns()
+        flush()
+        if comp.steps != getattr(timed_flush, "last", -1):
+            log_ns.append(time.perf_counter_ns() - t0)
+        timed_flush.last = steps  # type: ignore[attr-defined]
+
+    comp._flush_logs = timed_flush  # type: ignore[method-assign]
     cpu0, wall0 = time.process_time(), time.monotonic()
     try:
         res = comp.run(max_wall_s=30 + 20 * duration_s)
@@ -76,7 +93,17 @@ def fly(duration_s: float, logs: bool, out: Path, k: int) -> dict[str, Any]:
         "companion_cpu_us_per_step": cpu / max(1, res.steps) * 1e6,
         "sitl_cpu_s_per_sim_s": sitl_cpu / max(1e-9, res.sim_time_s),
         "steps": res.steps,
+        **(log_cost_us(log_ns) if logs else {}),
     }
+
+
+def log_cost_us(ns: list[int]) -> dict[str, float]:
+    """p50/p99/max of the loop thread's logging per stepped iteration, µs."""
+    if not ns:
+        return {}
+    s = sorted(ns)
+    q = lambda p: s[min(len(s) - 1, int(p * len(s)))] / 1000.0  # noqa: E731
+    return {"log_loop_p50_us": q(0.5), "log_loop_p99_us": q(0.99), "log_loop_max_us": s[-1] / 1000.0}
 
 
 def main() -> int:
@@ -86,7 +113,7 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="timing-"))
-    runs = []
+    runs: list[dict[str, Any]] = []
     for _ in range(args.repeats):
         for logs in (True, False):
             runs.append(fly(args.duration_s, logs, out, len(runs)))
@@ -97,8 +124,9 @@ def main() -> int:
         return statistics.median(x[key] for x in runs if x["logs"] is logs)
 
     keys = ("speed_sim_per_wall", "companion_cpu_us_per_step", "sitl_cpu_s_per_sim_s")
-    summary = {
-        "on": {k: med(k, True) for k in keys},
+    log_keys = ("log_loop_p50_us", "log_loop_p99_us", "log_loop_max_us")
+    summary: dict[str, Any] = {
+        "on": {k: med(k, True) for k in keys + log_keys},
         "off": {k: med(k, False) for k in keys},
         "ratio_on_off": {k: med(k, True) / med(k, False) for k in keys},
         "runs": runs,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import gc
 import os
 import signal
 import sys
@@ -324,4 +325,8 @@ def open_flight(
         controller_factory=plan.controller_for_period if adapt_to_rate else None,
         realtime=realtime,
     )
+    # setup's objects (configs, designs, pymavlink's tables) move to the permanent generation: the collector's
+    # rare full passes during the flight then scan only what the flight allocates
+    gc.collect()
+    gc.freeze()
     return Flight(comp, transport, log)
