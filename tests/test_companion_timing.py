@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 from test_companion_faults import Rig
 
-from asd_mav.companion.app import Phase
+from asd_mav.companion.app import Companion, Phase
+from asd_mav.companion.setup import make_plan
 from asd_mav.link.timesync import TimesyncEstimator, timesync_answer
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.reader import load_topics
@@ -119,9 +120,24 @@ def test_a_pymavlink_responder_over_udp_gives_its_clock_offset() -> None:
 
 
 class TimesyncRig(Rig):
-    """The scripted autopilot also answers TIMESYNC with its vehicle clock (ns since boot)."""
+    """A companion built for real time (``realtime=True``); the scripted autopilot also answers TIMESYNC with
+    its vehicle clock (ns since boot)."""
 
     answer_timesync = True
+
+    def __init__(self, tmp_path: Path) -> None:
+        super().__init__(tmp_path)
+        plan = make_plan(scenario="hover")
+        self.comp = Companion(
+            self.transport,
+            plan.config,
+            self.ctrl,
+            plan.output,
+            plan.scenario,
+            log=self.log,
+            clock=self.clock,
+            realtime=True,
+        )
 
     def step(
         self, gyro: tuple[float, float, float] = (0.0, 0.0, 0.0), roll: float = 0.0, dt_us: int = 2000
@@ -178,8 +194,7 @@ def test_without_timesync_answers_or_in_lockstep_the_delay_stays_unknown(tmp_pat
         assert all(a.ts1 < b.ts1 for a, b in itertools.pairwise(asked))  # our clock, rising
     finally:
         r.close()
-    r = TimesyncRig(tmp_path / "lockstep")
-    r.comp._timesync_ns = 0  # as Companion(realtime=False) is built for a lockstep SITL
+    r = Rig(tmp_path / "lockstep")  # Companion(realtime=False), as for a lockstep SITL
     try:
         r.until(lambda: r.comp.phase is Phase.TAKEOFF)
         for _ in range(400):

@@ -24,7 +24,7 @@ from asd_mav.mcaplog.topics import WALL_FIELD
 pytestmark = pytest.mark.slow
 
 #: /controller fields measured on the wall clock: they differ between runs by nature
-WALL_FIELDS = ("latency_us", "deadline_miss")  # (payloads() drops the writer's WALL_FIELD itself)
+WALL_FIELDS = ("latency_us", "deadline_miss", "hold_us")  # (payloads() drops the writer's WALL_FIELD itself)
 
 
 def fly(out: Path, seed: int) -> SimResult:

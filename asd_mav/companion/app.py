@@ -115,10 +115,11 @@ class Companion:
         notify: Notify | None = None,
         target_system: int | None = None,
         controller_factory: ControllerFactory | None = None,
-        realtime: bool | None = None,
+        realtime: bool = False,
     ) -> None:
-        """``realtime``: False when the vehicle is a lockstep simulation (no TIMESYNC, no delay estimate:
-        the SITL applies each setpoint at its sample's time); None: told by the vehicle clock's rate."""
+        """``realtime``: the vehicle may run in real time (an autopilot, a real-time SITL): ask TIMESYNC and
+        give the controller ``delay_s`` once the vehicle clock is seen to run at our rate. False (a lockstep
+        SITL, which applies each setpoint at its sample's time; the in-process runner): neither."""
         self.cfg = cfg
         self.scenario = scenario
         self.output = output
@@ -190,7 +191,7 @@ class Companion:
         self._window_us = cfg.effective_rate_window_s * 1e6
         self._realtime = realtime
         self.timesync = TimesyncEstimator()
-        self._timesync_ns = round(cfg.timesync_interval_s * 1e9) if realtime is not False else 0
+        self._timesync_ns = round(cfg.timesync_interval_s * 1e9) if realtime else 0
         self._timesync_next_ns = 0
         self._window: tuple[int, int, int] | None = None  # (start stamp, steps, skipped) of the rate window
         self._lat = LatencyHistogram(self._period_ns)  # bounded: a long flight does not grow memory
@@ -301,7 +302,7 @@ class Companion:
         runs in real time. Also the hold so far, ns."""
         hold_ns = self._clock.monotonic_ns() - recv_mono_ns
         est = self.timesync.estimate
-        if self._realtime is False or est is None or not self.timesync.realtime():
+        if not self._realtime or est is None or not self.timesync.realtime():
             return None, hold_ns
         age_ns = max(0.0, est.vehicle_ns(recv_mono_ns) - t_us * 1000)
         return (age_ns + hold_ns) / 1e9 + est.one_way_s, hold_ns

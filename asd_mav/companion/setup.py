@@ -272,7 +272,7 @@ def open_flight(
     exclusive: bool = True,
     option: str = "--log",
     adapt_to_rate: bool = True,
-    realtime: bool | None = None,
+    realtime: bool = True,
 ) -> Flight:
     """The one place a flight is wired: signing on the transport (``guard``), the session log at
     ``log_path`` with the plan's metadata (and the transport, the key's fingerprint, ``metadata``), the
