@@ -39,10 +39,11 @@ import json
 import math
 import os
 import platform
-import queue
 import subprocess
 import sys
 import threading
+import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from importlib import metadata as _importlib_metadata
 from pathlib import Path
@@ -238,10 +239,11 @@ class SessionLog:
         #: messages dropped because the writer thread's queue was full (background mode)
         self.dropped = 0
         self._dropped_logged = 0
-        self._queue: queue.Queue[tuple[Any, ...]] | None = None
+        self._queue: deque[tuple[Any, ...]] | None = None
+        self._queue_max = queue_max_items
         self._thread: threading.Thread | None = None
         if background:
-            self._queue = queue.Queue(maxsize=queue_max_items)
+            self._queue = deque()
             self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
             self._thread.start()
 
@@ -288,10 +290,11 @@ class SessionLog:
         return self.vehicle_time_ns(), self._clock.wall_ns() if wall_ns is None else wall_ns
 
     def _put(self, item: tuple[Any, ...]) -> None:
-        assert self._queue is not None
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
+        q = self._queue
+        assert q is not None
+        if len(q) < self._queue_max:
+            q.append(item)  # atomic, no lock and no wake-up: the writer thread looks every DRAIN_SLEEP_S
+        else:
             self.dropped += 1
 
     def _write_payload(
@@ -445,19 +448,21 @@ class SessionLog:
         """The writer thread: every queued item in order; a flush at least every ``flush_interval_ns``."""
         q = self._queue
         assert q is not None
-        timeout_s = self._flush_interval_ns / 1e9
         while True:
-            try:
-                item = q.get(timeout=timeout_s)
-            except queue.Empty:
-                item = (_FLUSH,)
+            if not q:
+                time.sleep(DRAIN_SLEEP_S)
+                mono = self._clock.monotonic_ns()
+                if mono - self._last_flush_ns >= self._flush_interval_ns:
+                    self.flush(mono)
+                continue
+            item = q.popleft()
             if item[0] is _STOP:
                 return
             try:
                 self._do(item)
             except Exception as exc:  # never let the thread die silently: the log stops, the flight goes on
                 self._failed(OSError(errno.EIO, f"{type(exc).__name__}: {exc}"))
-            if self.dropped != self._dropped_logged and not q.full():
+            if self.dropped != self._dropped_logged and len(q) < self._queue_max:
                 n, self._dropped_logged = self.dropped - self._dropped_logged, self.dropped
                 self._write_payload(
                     T.EVENTS,
@@ -490,10 +495,7 @@ class SessionLog:
         thread, q = self._thread, self._queue
         if thread is None or q is None or not thread.is_alive():
             return
-        try:
-            q.put((_STOP,), timeout=CLOSE_WAIT_S)
-        except queue.Full:
-            return
+        q.append((_STOP,))
         thread.join(CLOSE_WAIT_S)
 
     def _end_after_error(self) -> None:
@@ -536,6 +538,8 @@ class SessionLog:
 _WRITE, _ENCODED, _EVENT, _RECORD, _FLUSH, _STOP = (object() for _ in range(6))
 #: how long close() waits for the writer thread to write what is queued (s)
 CLOSE_WAIT_S = 30.0
+#: the writer thread looks at its queue this often (s): batches, no wake-up per message for the loop to pay
+DRAIN_SLEEP_S = 0.005
 
 
 def _event(kind: str, text: str, fields: Mapping[str, Any]) -> dict[str, Any]:
