@@ -47,7 +47,7 @@ from asd_mav.link import (
 )
 from asd_mav.link.clock import Stamp, VehicleClock
 from asd_mav.link.fastpath import peek_highres_imu
-from asd_mav.link.sensors import Sensed, SensorSource, check_imu, sense
+from asd_mav.link.sensors import Sensed, SensorSource, check_imu, is_imu_from, sense
 from asd_mav.link.timesync import TimesyncEstimator, timesync_answer
 from asd_mav.link.transport import DatagramTransport, RawDatagram
 from asd_mav.mav import mavlink
@@ -186,7 +186,6 @@ class Companion:
         self.unsafe_setpoints = 0
         self.steps = 0
         self.conflated = 0  # HIGHRES_IMU samples skipped for a newer one (every other one is answered)
-        self._conflations = 0  # times samples were conflated
         self._skipped = 0  # samples conflated since the last controller step
         self._window_us = cfg.effective_rate_window_s * 1e6
         self._realtime = realtime
@@ -328,48 +327,35 @@ class Companion:
                 self._handle_queued([transport.parse(r) for r in batch])
 
     def _handle_queued(self, rxs: list[Received]) -> None:
-        """Datagrams that queued up: every message handled in order, then the newest valid HIGHRES_IMU
-        answered; the older ones are conflated into it (counted, logged with the verdict "conflated")."""
-        imus: list[tuple[Sensed, int, mavlink.MAVLink_message]] = []
-        for rx in rxs:
-            for msg in self.link.handle(rx):
-                s = sense(msg, self.link.sim_time_us)
-                if s is None:
-                    if (ts := timesync_answer(msg)) is not None:
-                        self._on_timesync(*ts, rx.recv_mono_ns)
-                    continue
-                if s.source is SensorSource.IMU:
-                    imus.append((s, rx.recv_mono_ns, msg))
-                else:
-                    self._on_sensor(s, rx.recv_mono_ns)
-                    set_verdict(msg, _verdict(s))
-        if not imus:
-            return
-        pick = next((i for i in range(len(imus) - 1, -1, -1) if isinstance(imus[i][0].sample, ImuSample)), -1)
-        newest, recv_ns, msg = imus.pop(pick)
-        if imus and self._outcome is None:
-            self._conflate(imus)
-        assert isinstance(newest.sample, ImuSample | Reject)
-        self._answer_imu(newest.time_us, newest.sample, recv_ns)
-        set_verdict(msg, self._imu_verdict)
+        """Datagrams that queued up, handled in order as if read one per iteration (tick, sequence and logs
+        after each), except that a HIGHRES_IMU of the target with a newer one queued behind it is conflated
+        into it (counted, logged with the verdict "conflated") instead of answered."""
+        target = self.link.target
+        last = -1
+        for i, rx in enumerate(rxs):
+            if any(is_imu_from(m, target) for m in rx.messages):
+                last = i
+        for i, rx in enumerate(rxs):
+            self._handle(rx, False, conflate=i < last)
+            if i == len(rxs) - 1 or self._outcome is not None:
+                return
+            self.link.tick()
+            self._advance()
+            self._flush_logs()
+            if self._outcome is not None:
+                return
 
-    def _conflate(self, older: list[tuple[Sensed, int, mavlink.MAVLink_message]]) -> None:
-        n = len(older)
-        self.conflated += n
-        self._skipped += n
-        for _, _, m in older:
-            set_verdict(m, CONFLATED)
-        self._conflations += 1
-        k = self._conflations
-        if k <= 5 or k % 100 == 0:
+    def _conflate(self, msg: mavlink.MAVLink_message, t_us: int) -> None:
+        self.conflated += 1
+        self._skipped += 1
+        set_verdict(msg, CONFLATED)
+        n = self.conflated
+        if n <= 5 or n % 100 == 0:
             self._events.event(
-                "conflated",
-                f"{n} queued HIGHRES_IMU conflated into the newest ({self.conflated} so far)",
-                older[-1][0].time_us,
-                conflated=self.conflated,
+                "conflated", f"HIGHRES_IMU conflated into a newer one queued behind it ({n} so far)", t_us
             )
 
-    def _handle(self, rx: Received, answered: bool) -> None:
+    def _handle(self, rx: Received, answered: bool, *, conflate: bool = False) -> None:
         msgs = self.link.handle(rx)
         if answered:  # the datagram was one HIGHRES_IMU frame, answered by the fast path already
             for msg in msgs:
@@ -377,7 +363,9 @@ class Companion:
             return
         for msg in msgs:
             s = sense(msg, self.link.sim_time_us)
-            if s is not None:
+            if s is not None and conflate and s.source is SensorSource.IMU and self._outcome is None:
+                self._conflate(msg, s.time_us)
+            elif s is not None:
                 self._on_sensor(s, rx.recv_mono_ns)
                 set_verdict(msg, self._imu_verdict if s.source is SensorSource.IMU else _verdict(s))
             elif (ts := timesync_answer(msg)) is not None:

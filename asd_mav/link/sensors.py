@@ -169,3 +169,12 @@ def sense(msg: mavlink.MAVLink_message, received_us: int) -> Sensed | None:
     else:
         t = int(msg.time_boot_ms) * 1000
     return Sensed(source, t, sample)
+
+
+def is_imu_from(msg: mavlink.MAVLink_message, source: tuple[int, int] | None) -> bool:
+    """Whether ``msg`` is a HIGHRES_IMU from ``source`` (sysid, compid), before any decoding."""
+    return (
+        source is not None
+        and msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
+        and (msg.get_srcSystem(), msg.get_srcComponent()) == source
+    )

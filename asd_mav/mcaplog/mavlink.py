@@ -68,16 +68,23 @@ def log_mavlink(
     log: SessionLog, direction: Direction, msg: mavlink.MAVLink_message, wall_ns: int | None = None
 ) -> None:
     """Log ``msg`` on ``/mavlink/<direction>/<NAME>`` with its fields, source ids and (when one was noted)
-    its verdict as JSON; ``wall_ns``: when it was received or sent (default: now)."""
+    its verdict as JSON; ``wall_ns``: when it was received or sent (default: now). The payload is built by
+    the log's writer thread when it has one."""
+    log.write_built(
+        T.mavlink_topic(direction, msg.get_type()),
+        message_payload,
+        msg,
+        publish_time_ns=message_time_ns(msg),
+        wall_ns=wall_ns,
+    )
+
+
+def message_payload(msg: mavlink.MAVLink_message) -> dict[str, object]:
+    """A message's logged fields: its own, the source ids and (when one was noted) its verdict."""
     payload = message_fields(msg)
     payload[T.SRC_SYSTEM_FIELD] = msg.get_srcSystem()
     payload[T.SRC_COMPONENT_FIELD] = msg.get_srcComponent()
     verdict = getattr(msg, _VERDICT_ATTR, None)
     if verdict is not None:
         payload[T.VERDICT_FIELD] = verdict
-    log.write(
-        T.mavlink_topic(direction, msg.get_type()),
-        payload,
-        publish_time_ns=message_time_ns(msg),
-        wall_ns=wall_ns,
-    )
+    return payload

@@ -283,6 +283,25 @@ class SessionLog:
         else:
             self._write_payload(topic, payload, publish_time_ns, log_ns, wall)
 
+    def write_built(
+        self,
+        topic: str,
+        build: Callable[[Any], Mapping[str, Any]],
+        source: Any,
+        *,
+        publish_time_ns: int | None = None,
+        wall_ns: int | None = None,
+    ) -> None:
+        """:meth:`write` of ``build(source)``, built on the writer thread in background mode (``source``
+        must not change afterwards): the MAVLink messages in and out, whose field dicts cost the loop time."""
+        if self._closed:
+            return
+        log_ns, wall = self._stamp(publish_time_ns, wall_ns)
+        if self._queue is not None:
+            self._put((_BUILD, topic, build, source, publish_time_ns, log_ns, wall))
+        else:
+            self._write_payload(topic, build(source), publish_time_ns, log_ns, wall)
+
     def _stamp(self, publish_time_ns: int | None, wall_ns: int | None) -> tuple[int, int]:
         """A message's log time (vehicle clock, ns) and wall time, read when it is logged."""
         if publish_time_ns is not None and publish_time_ns > self._latest_pub_ns:
@@ -478,6 +497,9 @@ class SessionLog:
             self._write_payload(*item[1:])
         elif kind is _ENCODED:
             self._add(*item[1:])
+        elif kind is _BUILD:
+            _, topic, build, source, pub, log_ns, wall = item
+            self._write_payload(topic, build(source), pub, log_ns, wall)
         elif kind is _EVENT:
             _, ekind, text, fields, pub, log_ns, wall = item
             self._write_payload(T.EVENTS, _event(ekind, text, fields), pub, log_ns, wall)
@@ -535,7 +557,7 @@ class SessionLog:
 
 
 # the writer thread's work items (the first element of each queued tuple)
-_WRITE, _ENCODED, _EVENT, _RECORD, _FLUSH, _STOP = (object() for _ in range(6))
+_WRITE, _ENCODED, _BUILD, _EVENT, _RECORD, _FLUSH, _STOP = (object() for _ in range(7))
 #: how long close() waits for the writer thread to write what is queued (s)
 CLOSE_WAIT_S = 30.0
 #: the writer thread looks at its queue this often (s): batches, no wake-up per message for the loop to pay
