@@ -176,7 +176,8 @@ QBALL = (ROOT / "configs" / "qball_x4.toml").read_text(encoding="utf-8")
         ("epsilon_s = 0.2", "epsilon_s = -1.0", "filter.epsilon_s"),
         ("q = 100.0", "q = 0.0", "filter.q"),
         ("omega0_rad_s = 500.0", "omega0_rad_s = 1600.0", "filter.omega0_rad_s"),
-        ("loop_period_s = 0.002", "loop_period_s = 0.007", "filter.omega0_rad_s"),
+        ("analysis_periods_s = [0.006, 0.004, 0.002, 0.001]", "analysis_periods_s = [0.007]", "omega0_rad_s"),
+        ('method = "tustin"', 'method = "tustin"\nloop_period_s = 0.002', "discrete.loop_period_s"),
         ("epsilon_s = 0.2", "", "filter.epsilon_s"),
         ("inertia_kg_m2 = [0.03, 0.03, 0.04]", "inertia_kg_m2 = [0.03, 0.03]", "airframe.inertia_kg_m2"),
         ("gains = [-3.0, -4.2, -0.26666666666666666]", "gains = [-3.0, -4.2]", "actuator_design.gains"),
@@ -195,6 +196,23 @@ def test_config_errors_name_field_and_file(tmp_path: Path, old: str, new: str, f
     msg = str(info.value)
     assert str(path) in msg
     assert field in msg
+
+
+def test_the_flown_loop_period_is_checked_against_the_band_pass() -> None:
+    """The period the companion flies (not a second copy in the controller file) must put Nyquist above ω0:
+    at 0.007 s (π/T = 449 rad/s < 500) bandpass and tracked are refused naming the period; pi has no
+    band-pass and builds."""
+    from asd_mav.control import ControlLimits, OutputMode, build_controller
+
+    cfg = load_controller_config(ROOT / "configs" / "qball_x4.toml")
+    for kind in ("bandpass", "tracked"):
+        with pytest.raises(ConfigError, match=r"loop_period_s.*Nyquist"):
+            build_controller(
+                cfg, kind=kind, output=OutputMode.ACTUATOR, loop_period_s=0.007, limits=ControlLimits()
+            )
+    lim = ControlLimits()
+    ctl = build_controller(cfg, kind="pi", output=OutputMode.ACTUATOR, loop_period_s=0.007, limits=lim)
+    assert ctl.period_s == 0.007  # type: ignore[attr-defined]
 
 
 def test_observer_form_with_clipping_does_not_wind_up() -> None:

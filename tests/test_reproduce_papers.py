@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 from numpy.testing import assert_allclose
 
+from asd_mav.analysis.spectrum import db
 from asd_mav.cli import main
 from asd_mav.reproduce import pi_paper
-from asd_mav.reproduce.vibration import VibrationSetup, db, run_speed
+from asd_mav.reproduce.vibration import VibrationSetup, run_speed
 
 
 def test_fig1_both_controllers_stabilise_pi_is_better() -> None:
@@ -42,7 +43,7 @@ def test_vibration_direction_short_run() -> None:
     pi = run_speed("pi", 500.0, setup, 20.0)
     trk = run_speed("tracked", 500.0, setup, 20.0)
     bp = run_speed("bandpass", 500.0, replace(setup, delay_samples=0), 20.0)  # +0.134 /s, not yet saturated
-    assert db(trk.late_rate_amp_rad_s / pi.late_rate_amp_rad_s) < -30.0
+    assert db(trk.late_rate_amp_rad_s, pi.late_rate_amp_rad_s) < -30.0
     assert bp.late_rate_amp_rad_s > 1.5 * bp.early_rate_amp_rad_s  # windows 5 s apart: e^(0.134·5) ≈ 1.95
     assert_allclose(pi.late_rate_amp_rad_s, 0.1 / 500.0, rtol=0.02)
 

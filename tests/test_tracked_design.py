@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 from scipy.signal import lfilter
 
 from asd_mav.control import AsdAttitudeController, build_controller, load_controller_config
-from asd_mav.control.tracked import TrackedOptions, build_tracked
+from asd_mav.control.tracked import build_tracked
 from asd_mav.control.types import AttitudeSample, ControlLimits, OutputMode
 from asd_mav.design.sampled import AxisPlant, analyse_loop, asd_reference_controller, harmonic_response
 from asd_mav.design.tracked import TrackedAxisParams, design_tracked_axis
@@ -143,13 +143,13 @@ def test_second_harmonic_option_cancels_2w() -> None:
 
 
 def _tracked(lag_s: float = 0.01, inertia: float = 0.02) -> object:
-    opts = TrackedOptions(roll_pitch=TrackedAxisParams(inertia_kg_m2=inertia, lag_s=lag_s, delay_samples=1))
     return build_tracked(
         (inertia, inertia, 2 * inertia),
         output=OutputMode.ACTUATOR,
         loop_period_s=T,
         limits=ControlLimits(),
-        options=opts,
+        roll_pitch=TrackedAxisParams(inertia_kg_m2=inertia, lag_s=lag_s, delay_samples=1),
+        omega0_rad_s=500.0,
     )
 
 
@@ -186,7 +186,14 @@ def test_bad_input_and_rates_refused() -> None:
     with pytest.raises(ValueError, match="rate_rad_s"):
         ctl.step(AttitudeSample(0.0, T, (0.0, 0.0, 0.0), (math.nan, 0.0, 0.0), 500.0))  # type: ignore[attr-defined]
     with pytest.raises(ConfigError, match="output"):
-        build_tracked((0.03, 0.03, 0.04), output=OutputMode.RATES, loop_period_s=T, limits=ControlLimits())
+        build_tracked(
+            (0.03, 0.03, 0.04),
+            output=OutputMode.RATES,
+            loop_period_s=T,
+            limits=ControlLimits(),
+            roll_pitch=TrackedAxisParams(),
+            omega0_rad_s=500.0,
+        )
     with pytest.raises(ValueError, match="q"):
         bandpass_coefficients(500.0, T, 0.4)
 
@@ -229,17 +236,20 @@ def test_rotor_speed_ramp_is_followed_without_growth() -> None:
         return 480.0 + 10.0 * min(max(t - 1.0, 0.0), 2.0)
 
     dist = Disturbance(0.1, 0.2, w)
-    opts = TrackedOptions(
-        roll_pitch=TrackedAxisParams(
-            inertia_kg_m2=0.02,
-            lag_s=0.01,
-            delay_samples=1,
-            k_state_feedback=(80.0, 18.0),
-            c_output=(10.0, 1.0),
-        )
+    roll_pitch = TrackedAxisParams(
+        inertia_kg_m2=0.02,
+        lag_s=0.01,
+        delay_samples=1,
+        k_state_feedback=(80.0, 18.0),
+        c_output=(10.0, 1.0),
     )
     ctl = build_tracked(
-        (0.02, 0.02, 0.04), output=OutputMode.ACTUATOR, loop_period_s=T, limits=ControlLimits(), options=opts
+        (0.02, 0.02, 0.04),
+        output=OutputMode.ACTUATOR,
+        loop_period_s=T,
+        limits=ControlLimits(),
+        roll_pitch=roll_pitch,
+        omega0_rad_s=500.0,
     )
     run = run_axis(plant, ctl, dt_s=T, duration_s=3.5, disturbance=dist, delay_samples=1)  # type: ignore[arg-type]
     ref = run_axis(plant, _pi(), dt_s=T, duration_s=3.5, disturbance=dist, delay_samples=1)

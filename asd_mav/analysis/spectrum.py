@@ -12,6 +12,7 @@ the spread of a wandering rotor speed.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -118,3 +119,13 @@ def attenuation_db(amplitude: float, reference_amplitude: float) -> float:
     if not (amplitude > 0 and reference_amplitude > 0):
         return float("nan")
     return float(20.0 * np.log10(reference_amplitude / amplitude))
+
+
+def db(amplitude: float, reference: float) -> float:
+    """``20 log10(amplitude / reference)`` (negative: ``amplitude`` is smaller): −inf for an amplitude of 0,
+    NaN when the reference is not > 0 or either is not a finite number ≥ 0."""
+    if not (math.isfinite(amplitude) and math.isfinite(reference) and amplitude >= 0.0 and reference > 0.0):
+        return math.nan
+    if amplitude == 0.0:
+        return -math.inf
+    return 20.0 * math.log10(amplitude / reference)

@@ -12,20 +12,19 @@ multiplied by J0 so the output is a torque N·m)::
     I      ← clip(I + Ki e_r T, ±i_limit) unless τ saturates in the direction of e_r (anti-windup)
 
 RATES output sends ``rate_sp`` (the angle P only) and leaves the rate loop to the autopilot.
-The tuning lives in ``configs/px4pid.toml`` and is written down, with its poles and margins, in
-``docs/controllers.md``.
+The tuning is the ``[px4pid]`` section of a controller config (:class:`~asd_mav.design.config.Px4PidConfig`),
+the notch's nominal centre its ``[filter] omega0_rad_s``; poles and margins in ``docs/controllers.md``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from asd_mav.configio import load_file
 from asd_mav.control.types import AttitudeCommand, AttitudeSample, ControlLimits, OutputMode, periods_to_step
+from asd_mav.design.config import Px4PidAxisGains, Px4PidConfig
 from asd_mav.design.sampled import DiscreteLti
 from asd_mav.design.tracking import ResonatorState, RotorSpeedTracker, bandpass_coefficients, coupled_form
 from asd_mav.errors import ConfigError
@@ -35,69 +34,8 @@ __all__ = [
     "Px4PidAxisGains",
     "Px4PidConfig",
     "build_px4pid",
-    "load_px4pid_config",
     "px4pid_axis_lti",
 ]
-
-
-def _pos(name: str, v: float, allow_zero: bool = False) -> None:
-    ok = math.isfinite(v) and (v >= 0.0 if allow_zero else v > 0.0)
-    if not ok:
-        raise ConfigError(name, f"must be {'>= 0' if allow_zero else '> 0'}, got {v!r}")
-
-
-@dataclass(frozen=True, slots=True)
-class Px4PidAxisGains:
-    """One axis: angle P (1/s), rate P (1/s), rate I (1/s²), rate D (dimensionless), integrator limit
-    (rad/s²).
-
-    Rate gains act in angular acceleration (rad/s² per rad/s); the torque is J0 times that.
-    """
-
-    angle_p_1_s: float
-    rate_p_1_s: float
-    rate_i_1_s2: float
-    rate_d: float
-    integrator_limit_rad_s2: float
-
-    def __post_init__(self) -> None:
-        _pos("angle_p_1_s", self.angle_p_1_s)
-        _pos("rate_p_1_s", self.rate_p_1_s)
-        _pos("rate_i_1_s2", self.rate_i_1_s2, allow_zero=True)
-        _pos("rate_d", self.rate_d, allow_zero=True)
-        _pos("integrator_limit_rad_s2", self.integrator_limit_rad_s2, allow_zero=True)
-
-
-@dataclass(frozen=True, slots=True)
-class Px4PidConfig:
-    """The whole cascade (``configs/px4pid.toml``)."""
-
-    roll_pitch: Px4PidAxisGains
-    yaw: Px4PidAxisGains
-    gyro_cutoff_hz: float = 30.0
-    notch_enabled: bool = True
-    notch_q: float = 5.0
-    notch_on_yaw: bool = False
-    omega0_rad_s: float = 500.0
-    rotor_filter_s: float = 0.05
-    retune_threshold_rad_s: float = 0.05
-    omega_min_rad_s: float = 150.0
-    omega_max_rad_s: float = 1200.0
-
-    def __post_init__(self) -> None:
-        for name in ("gyro_cutoff_hz", "notch_q", "omega0_rad_s", "rotor_filter_s", "omega_min_rad_s"):
-            _pos(name, getattr(self, name))
-        _pos("omega_max_rad_s", self.omega_max_rad_s)
-        _pos("retune_threshold_rad_s", self.retune_threshold_rad_s, allow_zero=True)
-        if self.notch_q <= 0.5:
-            raise ConfigError("notch_q", f"must be > 0.5, got {self.notch_q}")
-        if not self.omega_min_rad_s <= self.omega0_rad_s <= self.omega_max_rad_s:
-            raise ConfigError("omega0_rad_s", "must lie within [omega_min_rad_s, omega_max_rad_s]")
-
-
-def load_px4pid_config(path: str | Path) -> Px4PidConfig:
-    """Load ``configs/px4pid.toml``-style files (errors name file and field)."""
-    return load_file(Px4PidConfig, path)
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,11 +153,14 @@ class Px4PidAttitudeController:
         output: OutputMode,
         loop_period_s: float,
         limits: ControlLimits,
+        omega0_rad_s: float,
     ) -> None:
         if not (math.isfinite(loop_period_s) and loop_period_s > 0.0):
             raise ConfigError("loop_period_s", f"must be > 0, got {loop_period_s}")
         lpf = _lpf2(cfg.gyro_cutoff_hz, loop_period_s)
-        if cfg.notch_enabled and not cfg.omega0_rad_s * loop_period_s < math.pi:
+        if not (math.isfinite(omega0_rad_s) and cfg.omega_min_rad_s <= omega0_rad_s <= cfg.omega_max_rad_s):
+            raise ConfigError("omega0_rad_s", "must lie within [omega_min_rad_s, omega_max_rad_s]")
+        if cfg.notch_enabled and not omega0_rad_s * loop_period_s < math.pi:
             raise ConfigError("omega0_rad_s", "notch centre must lie below Nyquist π/T")
         self._cfg = cfg
         self._output = output
@@ -228,7 +169,7 @@ class Px4PidAttitudeController:
         for i in range(3):
             gains = cfg.yaw if i == 2 else cfg.roll_pitch
             use_notch = cfg.notch_enabled and (i < 2 or cfg.notch_on_yaw)
-            notch = ResonatorState(cfg.omega0_rad_s, loop_period_s, cfg.notch_q) if use_notch else None
+            notch = ResonatorState(omega0_rad_s, loop_period_s, cfg.notch_q) if use_notch else None
             self._axes.append(
                 _Axis(
                     gains,
@@ -242,10 +183,10 @@ class Px4PidAttitudeController:
             )
         cap = min(cfg.omega_max_rad_s, 0.95 * math.pi / loop_period_s)
         self._tracker = RotorSpeedTracker(
-            cfg.omega0_rad_s,
+            omega0_rad_s,
             cfg.rotor_filter_s,
             cfg.omega_min_rad_s,
-            max(cap, cfg.omega0_rad_s),
+            max(cap, omega0_rad_s),
             cfg.retune_threshold_rad_s,
         )
 
@@ -306,16 +247,18 @@ def build_px4pid(
     cfg: Px4PidConfig,
     inertia_kg_m2: tuple[float, float, float],
     *,
+    omega0_rad_s: float,
     output: OutputMode,
     loop_period_s: float,
     limits: ControlLimits,
 ) -> Px4PidAttitudeController:
-    """The runtime cascade for J0 = diag(inertia_kg_m2) at ``loop_period_s``."""
-    return Px4PidAttitudeController(cfg, inertia_kg_m2, output, loop_period_s, limits)
+    """The runtime cascade for J0 = diag(inertia_kg_m2) at ``loop_period_s``, its notch first at
+    ``omega0_rad_s``."""
+    return Px4PidAttitudeController(cfg, inertia_kg_m2, output, loop_period_s, limits, omega0_rad_s)
 
 
 def px4pid_axis_lti(
-    cfg: Px4PidConfig, inertia_kg_m2: float, dt_s: float, omega0_rad_s: float | None = None, yaw: bool = False
+    cfg: Px4PidConfig, inertia_kg_m2: float, dt_s: float, omega0_rad_s: float, yaw: bool = False
 ) -> DiscreteLti:
     """One axis of the (unsaturated) cascade as a :class:`DiscreteLti` m = [e, p] → τ, notch at ω0.
 
@@ -324,7 +267,7 @@ def px4pid_axis_lti(
     g = cfg.yaw if yaw else cfg.roll_pitch
     f = _lpf2(cfg.gyro_cutoff_hz, dt_s)
     use_notch = cfg.notch_enabled and (not yaw or cfg.notch_on_yaw)
-    w0 = cfg.omega0_rad_s if omega0_rad_s is None else omega0_rad_s
+    w0 = omega0_rad_s
     n = 6
     # p_n = p − (s1 + D p) = −s1 + (1 − D) p ; rows over [x | m]
     pn_x = np.zeros(n)

@@ -20,49 +20,30 @@ Only ACTUATOR output: an 80 Hz cancellation cannot be passed through an autopilo
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 from asd_mav.control.types import AttitudeCommand, AttitudeSample, ControlLimits, OutputMode, periods_to_step
-from asd_mav.design.config import AxisModel, ControllerConfig, axis_design
+from asd_mav.design.config import AxisModel, ControllerConfig, TrackedConfig, axis_design
 from asd_mav.design.tracked import TrackedAxisDesign, TrackedAxisParams, design_tracked_axis
 from asd_mav.design.tracking import ResonatorState, RotorSpeedTracker
 from asd_mav.errors import ConfigError
 
 __all__ = [
+    "OMEGA_MAX_RAD_S",
+    "OMEGA_MIN_RAD_S",
     "TrackedAttitudeController",
-    "TrackedOptions",
     "build_tracked",
     "tracked_axis_params",
     "tracked_from_config",
 ]
 
 
-@dataclass(frozen=True, slots=True)
-class TrackedOptions:
-    """Options of the tracked controller (defaults: Qball airframe, 15 rad/s actuator, one-sample delay).
+#: the band-pass centre follows the measured rotor speed within [OMEGA_MIN_RAD_S, OMEGA_MAX_RAD_S] (rad/s),
+#: widened to include the nominal ω0: below, the lift harmonic is too weak to matter; above, no multicopter
+OMEGA_MIN_RAD_S = 150.0
+OMEGA_MAX_RAD_S = 1200.0
 
-    ``roll_pitch`` is the design of the roll and pitch axes (its inertia is replaced per axis);
-    ``omega0_rad_s`` the nominal centre used until rotor telemetry arrives; ``rotor_filter_s`` the time
-    constant of the rotor-speed low-pass; ``retune_threshold_rad_s`` the change of the filtered speed that
-    triggers a retune; ``omega_min_rad_s``/``omega_max_rad_s`` the clamp of the centre.
-    """
-
-    roll_pitch: TrackedAxisParams = field(default_factory=TrackedAxisParams)
-    omega0_rad_s: float = 500.0
-    rotor_filter_s: float = 0.02
-    retune_threshold_rad_s: float = 0.02
-    omega_min_rad_s: float = 150.0
-    omega_max_rad_s: float = 1200.0
-
-    def __post_init__(self) -> None:
-        for name in ("omega0_rad_s", "rotor_filter_s", "omega_min_rad_s", "omega_max_rad_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ConfigError(name, f"must be > 0, got {v}")
-        if not (math.isfinite(self.retune_threshold_rad_s) and self.retune_threshold_rad_s >= 0.0):
-            raise ConfigError("retune_threshold_rad_s", f"must be >= 0, got {self.retune_threshold_rad_s}")
-        if not self.omega_min_rad_s <= self.omega0_rad_s <= self.omega_max_rad_s:
-            raise ConfigError("omega0_rad_s", "must lie within [omega_min_rad_s, omega_max_rad_s]")
+_DEFAULT_RUNTIME = TrackedConfig()
 
 
 class _Axis:
@@ -173,17 +154,19 @@ class TrackedAttitudeController:
         self,
         designs: tuple[TrackedAxisDesign, TrackedAxisDesign, TrackedAxisDesign],
         limits: ControlLimits,
-        options: TrackedOptions,
+        omega0_rad_s: float,
+        tracked: TrackedConfig,
     ) -> None:
+        if not (math.isfinite(omega0_rad_s) and omega0_rad_s > 0.0):
+            raise ConfigError("omega0_rad_s", f"must be > 0, got {omega0_rad_s}")
         self._period_s = designs[0].dt_s
-        self._opt = options
-        self._axes = [_Axis(d, limits.torque_max_nm[i], options.omega0_rad_s) for i, d in enumerate(designs)]
+        self._axes = [_Axis(d, limits.torque_max_nm[i], omega0_rad_s) for i, d in enumerate(designs)]
         self._tracker = RotorSpeedTracker(
-            options.omega0_rad_s,
-            options.rotor_filter_s,
-            options.omega_min_rad_s,
-            options.omega_max_rad_s,
-            options.retune_threshold_rad_s,
+            omega0_rad_s,
+            tracked.rotor_filter_s,
+            min(OMEGA_MIN_RAD_S, omega0_rad_s),
+            max(OMEGA_MAX_RAD_S, omega0_rad_s),
+            tracked.retune_threshold_rad_s,
         )
 
     @property
@@ -245,12 +228,16 @@ def build_tracked(
     output: OutputMode,
     loop_period_s: float,
     limits: ControlLimits,
-    options: TrackedOptions = TrackedOptions(),
+    roll_pitch: TrackedAxisParams,
+    omega0_rad_s: float,
+    tracked: TrackedConfig = _DEFAULT_RUNTIME,
 ) -> TrackedAttitudeController:
     """Design the three axes at ``loop_period_s`` and return the runtime controller.
 
-    ``inertia_kg_m2`` is J0 per axis (kg m², body FRD). RATES output is refused (ConfigError naming
-    ``output``): the band-pass would have to pass through the autopilot's rate loop.
+    ``inertia_kg_m2`` is J0 per axis (kg m², body FRD), replacing ``roll_pitch``'s inertia per axis (yaw has
+    no band-pass); ``omega0_rad_s`` the centre until rotor telemetry arrives; ``tracked`` the runtime
+    settings (rotor-speed filter). RATES output is refused (ConfigError naming ``output``): the band-pass
+    would have to pass through the autopilot's rate loop.
     """
     if output is not OutputMode.ACTUATOR:
         raise ConfigError(
@@ -260,7 +247,7 @@ def build_tracked(
         )
     if not (math.isfinite(loop_period_s) and loop_period_s > 0.0):
         raise ConfigError("loop_period_s", f"must be > 0, got {loop_period_s}")
-    base = options.roll_pitch
+    base = roll_pitch
     params = (
         replace(base, inertia_kg_m2=inertia_kg_m2[0]),
         replace(base, inertia_kg_m2=inertia_kg_m2[1]),
@@ -270,7 +257,7 @@ def build_tracked(
         designs = tuple(design_tracked_axis(p, loop_period_s) for p in params)
     except ValueError as exc:
         raise ConfigError("tracked", str(exc)) from None
-    return TrackedAttitudeController((designs[0], designs[1], designs[2]), limits, options)
+    return TrackedAttitudeController((designs[0], designs[1], designs[2]), limits, omega0_rad_s, tracked)
 
 
 def tracked_axis_params(cfg: ControllerConfig) -> TrackedAxisParams:
@@ -301,24 +288,25 @@ def tracked_from_config(
     output: OutputMode,
     loop_period_s: float,
     limits: ControlLimits,
+    roll_pitch: TrackedAxisParams | None = None,
 ) -> TrackedAttitudeController:
     """The tracked controller for a ``ControllerConfig`` (what ``build_controller(kind="tracked")`` calls).
 
     J0 from ``[airframe]``; ω0 and harmonics from ``[filter]``; delay, q, ε, spread and the rotor-speed
-    filter from ``[tracked]`` (:class:`~asd_mav.design.config.TrackedConfig`). With ``actuator_design.model =
+    filter from ``[tracked]`` (:class:`~asd_mav.design.config.TrackedConfig`); ``roll_pitch``, when given,
+    replaces the roll/pitch design :func:`tracked_axis_params` derives from the config. With
+    ``actuator_design.model =
     "actuator_lag"`` (Qball) the model lag is 1/bandwidth and the inner loop the Qball defaults of
     :class:`TrackedAxisParams`; with ``"rigid"`` (vibration paper) the inner k and output c come from the
     configured design (``k = −K``) and the model lag is ``tracked.rigid_lag_s`` (the paper's propeller t_p,
     which its design model leaves out).
     """
-    w0 = cfg.filter.omega0_rad_s
-    opts = TrackedOptions(
-        roll_pitch=tracked_axis_params(cfg),
-        omega0_rad_s=w0,
-        rotor_filter_s=cfg.tracked.rotor_filter_s,
-        omega_min_rad_s=min(150.0, w0),
-        omega_max_rad_s=max(1200.0, w0),
-    )
     return build_tracked(
-        cfg.airframe.inertia_kg_m2, output=output, loop_period_s=loop_period_s, limits=limits, options=opts
+        cfg.airframe.inertia_kg_m2,
+        output=output,
+        loop_period_s=loop_period_s,
+        limits=limits,
+        roll_pitch=tracked_axis_params(cfg) if roll_pitch is None else roll_pitch,
+        omega0_rad_s=cfg.filter.omega0_rad_s,
+        tracked=cfg.tracked,
     )

@@ -12,10 +12,13 @@ Layout shared by every controller file::
                        output_eigenvalue (optional; default: the slowest / the first chosen)
     [rates_design]     model = "rate_loop", per-axis model for RATES output: x = [angle_err, rate],
                        rate' = ω_i (rate_cmd − rate), bandwidth_rad_s = ω_i (required), gains or eigenvalues
-    [filter]           epsilon_s, omega0_rad_s, q, harmonics, bandpass_on_yaw
-    [discrete]         loop_period_s, analysis_periods_s, method ("tustin" | "zoh"), prewarp
+    [filter]           epsilon_s, omega0_rad_s, q, harmonics, bandpass_on_yaw (omega0_rad_s is the
+                       nominal rotor speed of every kind: band-pass, tracked and px4pid notch centre)
+    [discrete]         analysis_periods_s, method ("tustin" | "zoh"), prewarp (the flight's loop period is
+                       the companion's ``loop_rate_hz``; :func:`check_loop_period` checks it at build time)
     [tracked]          (optional) --controller tracked: delay_samples, q, epsilon_s, rigid_lag_s,
-                       rotor_filter_s, spread_rad_s (see TrackedConfig)
+                       rotor_filter_s, retune_threshold_rad_s, spread_rad_s (see TrackedConfig)
+    [px4pid]           (required by --controller px4pid) the PX4-style cascade's tuning (see Px4PidConfig)
 
 This module is pure data and validation; reading the file is :func:`load_controller_config`.
 """
@@ -138,15 +141,13 @@ class FilterConfig:
 
 @dataclass(frozen=True, slots=True)
 class DiscreteConfig:
-    """Loop period T (s), the analysis grid of periods (s), method and prewarping at ω0 (Tustin only)."""
+    """The analysis grid of periods (s), method and prewarping at ω0 (Tustin only)."""
 
-    loop_period_s: float = 0.002
     analysis_periods_s: tuple[float, ...] = (0.006, 0.004, 0.002, 0.001)
     method: DiscreteKind = DiscreteKind.TUSTIN
     prewarp: bool = True
 
     def __post_init__(self) -> None:
-        _positive("loop_period_s", self.loop_period_s)
         for i, t in enumerate(self.analysis_periods_s):
             _positive(f"analysis_periods_s[{i}]", t)
 
@@ -159,7 +160,8 @@ class TrackedConfig:
     beyond the hold (0: the lockstep SITL applies the setpoint stamped t from t; a real autopilot's mixer
     adds its own cycle, measure it). ``q`` and ``epsilon_s``: band-pass quality and low-pass ε (s).
     ``rigid_lag_s``: the actuator lag (s) the model adds to a ``rigid`` design (the paper's propeller t_p).
-    ``rotor_filter_s``: time constant (s) of the low-pass on the mean ESC rotor speed (the centre ϖ).
+    ``rotor_filter_s``: time constant (s) of the low-pass on the mean ESC rotor speed (the centre ϖ);
+    ``retune_threshold_rad_s``: the change of the filtered speed that retunes the band-passes.
     ``spread_rad_s``: 0 puts one band-pass per harmonic at hϖ; > 0 a pair at h(ϖ ± spread), a notch that
     stays deep over the split between the rotors of an axis while they hold a torque τ: the two rotors of a
     plus-frame axis turn ≈ 2 τ ϖ / (r m g) apart (r arm, m g the hover thrust); choose about half the
@@ -171,6 +173,7 @@ class TrackedConfig:
     epsilon_s: float = 0.5
     rigid_lag_s: float = 0.01
     rotor_filter_s: float = 0.02
+    retune_threshold_rad_s: float = 0.02
     spread_rad_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -180,10 +183,65 @@ class TrackedConfig:
             raise ConfigError("q", f"must be > 0.5, got {self.q}")
         _positive("epsilon_s", self.epsilon_s)
         _positive("rotor_filter_s", self.rotor_filter_s)
-        for name in ("rigid_lag_s", "spread_rad_s"):
+        for name in ("rigid_lag_s", "retune_threshold_rad_s", "spread_rad_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ConfigError(name, f"must be >= 0, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
+class Px4PidAxisGains:
+    """One axis of the PX4-style cascade: angle P (1/s), rate P (1/s), rate I (1/s²), rate D
+    (dimensionless), integrator limit (rad/s²).
+
+    Rate gains act in angular acceleration (rad/s² per rad/s); the torque is J0 times that.
+    """
+
+    angle_p_1_s: float
+    rate_p_1_s: float
+    rate_i_1_s2: float
+    rate_d: float
+    integrator_limit_rad_s2: float
+
+    def __post_init__(self) -> None:
+        _positive("angle_p_1_s", self.angle_p_1_s)
+        _positive("rate_p_1_s", self.rate_p_1_s)
+        for name in ("rate_i_1_s2", "rate_d", "integrator_limit_rad_s2"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ConfigError(name, f"must be >= 0, got {v!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Px4PidConfig:
+    """``[px4pid]``: the PX4-style cascade (``--controller px4pid``, :mod:`asd_mav.control.px4pid`).
+
+    The notch's nominal centre is ``[filter] omega0_rad_s``; ``rotor_filter_s`` and
+    ``retune_threshold_rad_s`` smooth the ESC rotor speed it follows, clamped to
+    ``[omega_min_rad_s, omega_max_rad_s]``.
+    """
+
+    roll_pitch: Px4PidAxisGains
+    yaw: Px4PidAxisGains
+    gyro_cutoff_hz: float = 30.0
+    notch_enabled: bool = True
+    notch_q: float = 5.0
+    notch_on_yaw: bool = False
+    rotor_filter_s: float = 0.05
+    retune_threshold_rad_s: float = 0.05
+    omega_min_rad_s: float = 150.0
+    omega_max_rad_s: float = 1200.0
+
+    def __post_init__(self) -> None:
+        for name in ("gyro_cutoff_hz", "notch_q", "rotor_filter_s", "omega_min_rad_s", "omega_max_rad_s"):
+            _positive(name, getattr(self, name))
+        v = self.retune_threshold_rad_s
+        if not (math.isfinite(v) and v >= 0.0):
+            raise ConfigError("retune_threshold_rad_s", f"must be >= 0, got {v!r}")
+        if self.notch_q <= 0.5:
+            raise ConfigError("notch_q", f"must be > 0.5, got {self.notch_q}")
+        if not self.omega_min_rad_s <= self.omega_max_rad_s:
+            raise ConfigError("omega_min_rad_s", "must not exceed omega_max_rad_s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -200,24 +258,42 @@ class ControllerConfig:
     )
     discrete: DiscreteConfig = field(default_factory=DiscreteConfig)
     tracked: TrackedConfig = field(default_factory=TrackedConfig)
+    px4pid: Px4PidConfig | None = None
 
     def __post_init__(self) -> None:
         if self.rates_design.model is not AxisModel.RATE_LOOP:
             raise ConfigError("rates_design.model", "must be 'rate_loop'")
         if self.actuator_design.model is AxisModel.RATE_LOOP:
             raise ConfigError("actuator_design.model", "must be 'actuator_lag' or 'rigid'")
-        top = max(k for k in self.filter.harmonics) * self.filter.omega0_rad_s
-        periods = [("discrete.loop_period_s", self.discrete.loop_period_s)] + [
-            (f"discrete.analysis_periods_s[{i}]", t) for i, t in enumerate(self.discrete.analysis_periods_s)
-        ]
-        for name, t in periods:
-            nyq = math.pi / t
-            if top >= nyq:
-                raise ConfigError(
-                    "filter.omega0_rad_s",
-                    f"band-pass at {top:g} rad/s is at or above the Nyquist frequency π/T = {nyq:.4g} rad/s "
-                    f"of {name} = {t:g} s",
-                )
+        for i, t in enumerate(self.discrete.analysis_periods_s):
+            _check_nyquist(self.filter, "filter.omega0_rad_s", f"discrete.analysis_periods_s[{i}]", t)
+        p = self.px4pid
+        if p is not None and not p.omega_min_rad_s <= self.filter.omega0_rad_s <= p.omega_max_rad_s:
+            raise ConfigError(
+                "filter.omega0_rad_s",
+                f"the px4pid notch centre {self.filter.omega0_rad_s:g} must lie within "
+                f"[px4pid.omega_min_rad_s, px4pid.omega_max_rad_s] = "
+                f"[{p.omega_min_rad_s:g}, {p.omega_max_rad_s:g}]",
+            )
+
+
+def _check_nyquist(flt: FilterConfig, field_name: str, period_name: str, period_s: float) -> None:
+    top = max(flt.harmonics) * flt.omega0_rad_s
+    nyq = math.pi / period_s
+    if top >= nyq:
+        raise ConfigError(
+            field_name,
+            f"band-pass at {top:g} rad/s is at or above the Nyquist frequency π/T = {nyq:.4g} rad/s "
+            f"of {period_name} = {period_s:g} s",
+        )
+
+
+def check_loop_period(cfg: ControllerConfig, loop_period_s: float) -> None:
+    """The flight's loop period (s): finite, > 0, and its Nyquist frequency above the highest band-pass
+    harmonic of ``[filter]`` (ConfigError naming ``loop_period_s``)."""
+    if not (math.isfinite(loop_period_s) and loop_period_s > 0):
+        raise ConfigError("loop_period_s", f"must be > 0, got {loop_period_s}")
+    _check_nyquist(cfg.filter, "loop_period_s", "the loop period", loop_period_s)
 
 
 def axis_model(cfg: AxisDesignConfig) -> tuple[FloatArray, FloatArray]:

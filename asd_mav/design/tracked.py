@@ -64,7 +64,7 @@ class TrackedAxisParams:
     exact primary system (used for yaw).
     ``spread_rad_s`` > 0 cancels at h(ϖ ± spread) instead of hϖ alone: a notch that stays deep when the
     two rotors of an axis turn a few rad/s apart (they do while they hold a steady torque), at the cost of a
-    second band-pass per harmonic (the runtime sets the half-width from the measured rotor pair).
+    second band-pass per harmonic.
     """
 
     inertia_kg_m2: float = 0.03
@@ -164,8 +164,7 @@ class TrackedAxisDesign:
     ) -> tuple[float, ...]:
         """Frequencies (rad/s) where ``1 − M F = 0``: each harmonic hϖ, or h(ϖ ± w) for a half-width w > 0.
 
-        ``half_width_rad_s`` defaults to ``params.spread_rad_s`` (the runtime passes the measured half-width
-        of an axis's rotor pair). Frequencies at or above 0.95 of Nyquist are dropped (that harmonic is not
+        ``half_width_rad_s`` defaults to ``params.spread_rad_s`` (the analysis may pass another). Frequencies at or above 0.95 of Nyquist are dropped (that harmonic is not
         cancelled).
         """
         s = self.params.spread_rad_s if half_width_rad_s is None else half_width_rad_s
@@ -182,10 +181,13 @@ class TrackedAxisDesign:
         omega0_rad_s: float,
         target_scale: complex | None = None,
         half_width_rad_s: float | None = None,
+        advance_s: float = 0.0,
     ) -> tuple[tuple[float, float], ...]:
         """(α_i, β_i) of the band-pass centred on each cancel frequency so that ``1 − M F = 0`` there.
 
-        Each target is multiplied by the hold correction κ(ω) (or by ``target_scale`` when given).
+        Each target is multiplied by the hold correction κ(ω) (or by ``target_scale`` when given), and by
+        ``e^{jω·advance_s}``: the band-pass branch's command leads by ``advance_s`` (s) at ω, for a plant that
+        applies it ``advance_s`` later than the model assumes (exact for the tone at ω).
         """
         ws = self.cancel_frequencies(omega0_rad_s, half_width_rad_s)
         if not ws:
@@ -198,6 +200,7 @@ class TrackedAxisDesign:
             (c1 / (1j * w) + c2)
             * (1.0 / self.model_response(w) - self.f1_response(w))
             * (self.correction_at(w) if target_scale is None else target_scale)
+            * (cmath.exp(1j * w * advance_s) if advance_s else 1.0)
             for w in ws
         ]
         if len(ws) == 1:
@@ -226,10 +229,14 @@ class TrackedAxisDesign:
         omega0_rad_s: float,
         target_scale: complex | None = None,
         half_width_rad_s: float | None = None,
+        advance_s: float = 0.0,
     ) -> DiscreteLti:
         """The controller frozen at ϖ (and notch half-width): m = [φ, p] → τ N·m, for
         :func:`asd_mav.design.sampled.analyse_loop`.
 
+        ``advance_s``: the band-pass branch of the torque leads by that much at each cancel frequency (see
+        :meth:`resonator_gains`) while the model is driven by the command it was designed for, as the runtime
+        controller does for a measured delay beyond the designed one.
         State: [model (n_m), F1 (1), per harmonic (s1, s2, yq_prev)].
         """
         p = self.params
@@ -239,6 +246,9 @@ class TrackedAxisDesign:
         nm = am.shape[0]
         ws = self.cancel_frequencies(omega0_rad_s, half_width_rad_s)
         gains = self.resonator_gains(omega0_rad_s, target_scale, half_width_rad_s)
+        gains_out = (
+            self.resonator_gains(omega0_rad_s, target_scale, half_width_rad_s, advance_s) if advance_s else gains
+        )
         n = nm + 1 + 3 * len(ws)
         cvec = np.array([[p.c_output[0], p.c_output[1]]])
         # d_l = y − y_p = cvec m − cm xm  → as a row over [state | m]
@@ -257,12 +267,13 @@ class TrackedAxisDesign:
         u_x += n0 * dl_x
         u_x[0, nm] += n1 - n0 * d1
         u_m += n0 * dl_m
+        o_x, o_m = u_x.copy(), u_m.copy()  # the same sum with the advanced gains: the torque sent
         a = np.zeros((n, n))
         b = np.zeros((n, 2))
         a[nm, :] += dl_x[0]
         a[nm, nm] += -d1
         b[nm, :] += dl_m[0]
-        for i, (w, (alpha, beta)) in enumerate(zip(ws, gains, strict=True)):
+        for i, (w, (alpha, beta), (alpha_o, beta_o)) in enumerate(zip(ws, gains, gains_out, strict=True)):
             cf = coupled_form(bandpass_coefficients(w, self.dt_s, p.q))
             i1, i2, i3 = nm + 1 + 3 * i, nm + 2 + 3 * i, nm + 3 + 3 * i
             # yq = s1 + D d_l ; out = α yq + β yq_prev
@@ -272,6 +283,9 @@ class TrackedAxisDesign:
             u_x += alpha * yq_x
             u_x[0, i3] += beta
             u_m += alpha * yq_m
+            o_x += alpha_o * yq_x
+            o_x[0, i3] += beta_o
+            o_m += alpha_o * yq_m
             a[i1, i1] += cf.ar
             a[i1, i2] += -cf.ai
             a[i2, i1] += cf.ai
@@ -282,14 +296,14 @@ class TrackedAxisDesign:
             b[i2, :] += cf.b2 * dp_m[0]
             a[i3, :] += yq_x[0]
             b[i3, :] += yq_m[0]
-        u_x, u_m = -u_x, -u_m
+        u_x, u_m, o_x, o_m = -u_x, -u_m, -o_x, -o_m
         # the model is driven by u (linear analysis: no saturation)
         a[:nm, :] += bm @ u_x
         a[:nm, :nm] += am
         b[:nm, :] += bm @ u_m
         kvec = np.array([[p.k_state_feedback[0], p.k_state_feedback[1]]])
         j = p.inertia_kg_m2
-        return DiscreteLti(a, b, j * u_x, j * (u_m - kvec), self.dt_s)
+        return DiscreteLti(a, b, j * o_x, j * (o_m - kvec), self.dt_s)
 
 
 def _primary_system(

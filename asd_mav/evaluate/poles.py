@@ -1,21 +1,19 @@
-"""Sampled-loop poles of the controllers the evaluation flies (``asd_mav.design.sampled.analyse_loop`` via
-``asd_mav.reproduce.vibration.loop_analysis``): one axis, ZOH at 2 ms, the real lag, and the loop delay the
-lockstep SITL has (none beyond the hold: it applies the setpoint stamped t from t on). The tracked rows are
-designed from the controller configs' ``[tracked]`` sections, as flown; ``tracked_d1`` is the same design
-with one sample of model delay the plant does not have (a wrong delay)."""
+"""Sampled-loop poles of the controllers the evaluation flies (``asd_mav.design.sampled.analyse_loop`` of
+the registry's ``asd_mav.control.factory.axis_lti``): one axis, ZOH at 2 ms, the real lag, and the loop
+delay the lockstep SITL has (none beyond the hold: it applies the setpoint stamped t from t on). The
+tracked rows are designed from the controller configs' ``[tracked]`` sections, as flown; ``tracked_d1`` is
+the same design with one sample of model delay the plant does not have (a wrong delay)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from asd_mav.control import load_controller_config
-from asd_mav.control.tracked import tracked_axis_params
-from asd_mav.design.sampled import analyse_loop
-from asd_mav.design.tracked import TrackedAxisDesign, design_tracked_axis
+from asd_mav.control.factory import axis_lti
+from asd_mav.design.sampled import AxisPlant, analyse_loop
 from asd_mav.evaluate.grid import QBALL_CONFIG, VIBRATION_CONFIG
 from asd_mav.evaluate.variants import PLANT_DELAY_SAMPLES, VARIANTS, with_tracked
-from asd_mav.reproduce.vibration import VibrationSetup, loop_analysis
 
 #: loop delay of the lockstep SITL beyond the hold, samples
 SITL_DELAY_SAMPLES = 0
@@ -43,52 +41,35 @@ class PoleRow:
     phase_margin_deg: float
 
 
-def vibration_setup() -> VibrationSetup:
-    """The SITL vibration airframes' axis: J = 0.02, t_p = 0.01, 2 ms, the SITL's loop delay."""
-    return replace(VibrationSetup(), delay_samples=SITL_DELAY_SAMPLES)
-
-
-def qball_setup() -> VibrationSetup:
-    """The SITL Qball axis (J = 0.03, 1/15 s motor) with the Qball controller config."""
-    return replace(
-        vibration_setup(),
-        inertia_kg_m2=0.03,
-        lag_s=1.0 / 15.0,
-        controller_config=QBALL_CONFIG,
-    )
-
+#: the SITL airframes' roll axes: name, plant (J kg m², lag s) and the controller config flown on it
+PLANTS: tuple[tuple[str, AxisPlant, Path], ...] = (
+    ("vibration (t_p = 0.01, J = 0.02)", AxisPlant(0.02, 0.01), VIBRATION_CONFIG),
+    ("Qball (1/15 s, J = 0.03)", AxisPlant(0.03, 1.0 / 15.0), QBALL_CONFIG),
+)
+#: the loop period the evaluation flies, s
+LOOP_PERIOD_S = 0.002
 
 #: the tracked rows: the configured design and the evaluation variants' [tracked] overrides
 TRACKED_ROWS: dict[str, dict[str, float | int]] = {"tracked": {}, **{k: v[1] for k, v in VARIANTS.items()}}
 
 
-def _tracked_design(
-    config: Path, overrides: dict[str, float | int], setup: VibrationSetup
-) -> TrackedAxisDesign:
-    params = tracked_axis_params(with_tracked(load_controller_config(config), overrides))
-    return design_tracked_axis(params, setup.dt_s)
-
-
 def pole_rows(omegas_rad_s: tuple[float, ...] = (500.0,)) -> list[PoleRow]:
     """Every kind and the tracked variants on both plants at each ϖ."""
     rows = []
-    for plant, setup, config in (
-        ("vibration (t_p = 0.01, J = 0.02)", vibration_setup(), VIBRATION_CONFIG),
-        ("Qball (1/15 s, J = 0.03)", qball_setup(), QBALL_CONFIG),
-    ):
-        designs = {k: _tracked_design(config, v, setup) for k, v in TRACKED_ROWS.items()}
+    for plant_name, plant, config in PLANTS:
+        cfg = load_controller_config(config)
         for w in omegas_rad_s:
             for kind in ("pi", "bandpass", *TRACKED_ROWS, "px4pid"):
-                if kind in designs:
-                    lti = designs[kind].lti(w)
-                    plant_delay = setup.delay_samples + PLANT_DELAY_SAMPLES.get(kind, 0)
-                    res = analyse_loop(setup.plant, lti, plant_delay, focus_rad_s=(w,))
+                if kind in TRACKED_ROWS:
+                    lti = axis_lti(with_tracked(cfg, TRACKED_ROWS[kind]), "tracked", LOOP_PERIOD_S, w)
                 else:
-                    res = loop_analysis(kind, w, setup)
+                    lti = axis_lti(cfg, kind, LOOP_PERIOD_S, w)
+                delay = SITL_DELAY_SAMPLES + PLANT_DELAY_SAMPLES.get(kind, 0)
+                res = analyse_loop(plant, lti, delay, focus_rad_s=(w,))
                 m = res.margins
                 rows.append(
                     PoleRow(
-                        plant, kind, w, complex(res.slowest_pole_s), float(res.slowest_decay_per_s),
+                        plant_name, kind, w, complex(res.slowest_pole_s), float(res.slowest_decay_per_s),
                         float(m.modulus_margin), float(m.gain_margin_db), float(m.phase_margin_deg),
                     )
                 )  # fmt: skip

@@ -13,15 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from asd_mav.analysis.spectrum import db
 from asd_mav.evaluate.metrics import LineFit, RunMetrics
-
-
-def db(a: float, ref: float) -> float:
-    """20 log10(a / ref); NaN when either is not a positive number."""
-    if not (a > 0 and ref > 0):
-        return float("nan")
-    return 20.0 * math.log10(a / ref)
-
 
 Key = tuple[str, str, int]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
@@ -13,25 +13,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from asd_mav.analysis.spectrum import db
 from asd_mav.design.config import load_controller_config
 from asd_mav.design.discretize import fig6_data
 from asd_mav.design.tracked import TrackedAxisParams
+from asd_mav.evaluate.grid import SWEEP_RAD_S
 from asd_mav.reproduce import pi_paper
 from asd_mav.reproduce.axis_sim import lockin_amplitude
-from asd_mav.reproduce.vibration import VibrationSetup, db, loop_analysis, run_speed
+from asd_mav.reproduce.result import Result
+from asd_mav.reproduce.vibration import VibrationSetup, loop_analysis, run_speed
 
 __all__ = ["RESULTS", "Result", "run_all"]
-
-SWEEP_RAD_S: tuple[float, ...] = (350.0, 400.0, 450.0, 500.0, 550.0, 600.0, 650.0)
-
-
-@dataclass(frozen=True, slots=True)
-class Result:
-    """One reproduced result: its name, the PNG written and the line of numbers."""
-
-    name: str
-    png: Path
-    line: str
 
 
 def _fig1(out: Path, _d: float) -> Iterator[Result]:
@@ -124,10 +116,10 @@ def _vib_spectra(out: Path, duration: float) -> Iterator[Result]:
         ax.legend()
         parts.append(
             f"ϖ={w:g}: pi {ref_e:.3e} rad/s; bandpass "
-            f"{db(res['bandpass'].early_rate_amp_rad_s / ref_e):+.1f} dB "
-            f"early, {db(res['bandpass'].late_rate_amp_rad_s / ref_l):+.1f} dB at {duration:g} s; tracked "
-            f"{db(res['tracked'].early_rate_amp_rad_s / ref_e):+.1f} dB early, "
-            f"{db(res['tracked'].late_rate_amp_rad_s / ref_l):+.1f} dB late"
+            f"{db(res['bandpass'].early_rate_amp_rad_s, ref_e):+.1f} dB "
+            f"early, {db(res['bandpass'].late_rate_amp_rad_s, ref_l):+.1f} dB at {duration:g} s; tracked "
+            f"{db(res['tracked'].early_rate_amp_rad_s, ref_e):+.1f} dB early, "
+            f"{db(res['tracked'].late_rate_amp_rad_s, ref_l):+.1f} dB late"
         )
     axes[0].set_ylabel("roll-rate amplitude (rad/s)")
     fig.suptitle("Vibration paper Fig. 4/5: t_p = 0.01, T = 2 ms (ZOH, no delay), d = 0.1 sin ϖt + 0.2")
@@ -215,7 +207,7 @@ def _tracked_sweep(out: Path, duration: float) -> Iterator[Result]:
         ref = run_speed("pi", w, setup, duration)
         for k in kinds:
             r = run_speed(k, w, setup, duration)
-            rows[k].append(db(r.late_rate_amp_rad_s / ref.late_rate_amp_rad_s))
+            rows[k].append(db(r.late_rate_amp_rad_s, ref.late_rate_amp_rad_s))
         an = loop_analysis("tracked", w, setup)
         decay.append(an.slowest_decay_per_s)
         parts.append(
@@ -258,7 +250,7 @@ def _qball_lag(out: Path, duration: float) -> Iterator[Result]:
         parts.append(f"{k}: {r.late_rate_amp_rad_s:.3e} rad/s, max|τ| {r.max_torque_nm:.3f} N m")
     ref = float(parts[0].split()[1])
     trk = float(parts[1].split()[1])
-    parts.append(f"tracked vs pi {db(trk / ref):+.1f} dB")
+    parts.append(f"tracked vs pi {db(trk, ref):+.1f} dB")
     ax.set_xlim(0, 150)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("roll-rate amplitude (rad/s)")

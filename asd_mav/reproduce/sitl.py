@@ -19,12 +19,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from asd_mav.analysis.spectrum import db
 from asd_mav.evaluate.grid import QBALL_CONFIG, VIBRATION_CONFIG, Case, Job
 from asd_mav.evaluate.metrics import RunMetrics
-from asd_mav.evaluate.report import db
 from asd_mav.evaluate.runner import run_jobs
 from asd_mav.mcaplog.reader import load_topics
-from asd_mav.reproduce.figures import Result
+from asd_mav.reproduce.result import Result
 
 #: simulated scenario seconds of the vibration flights (capped: the SITL runs at ≈ 0.3–0.5× real time here)
 VIB_MAX_S = 20.0

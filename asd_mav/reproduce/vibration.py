@@ -2,34 +2,29 @@
 comparison.
 
 Roll axis of :mod:`asd_mav.reproduce.axis_sim`: J = 0.02 kg m², propeller lag t_p = 0.01 s, d = 0.1 sin
-ϖt + 0.2
-rad/s², T = 2 ms, ``delay_samples`` of computation delay (default 1: the real loop). Controllers: the runtime
-``pi`` and ``bandpass`` of ``configs/vibration.toml`` (:func:`asd_mav.control.build_controller`), ``tracked``
-(:mod:`asd_mav.control.tracked`, designed with the same lag and delay) and ``px4pid``
-(``configs/px4pid.toml``).
-The SITL-based runs (Qball with payload, vibration through MAVLink) are the evaluation's; hook:
-:func:`controller_for` builds the same controllers the companion flies.
+ϖt + 0.2 rad/s², T = 2 ms, ``delay_samples`` of computation delay (default 1: the real loop). Every
+controller comes from the registry :mod:`asd_mav.control.factory` with ``configs/vibration.toml`` (J0 set to
+the setup's): ``pi``, ``bandpass`` and ``px4pid`` as configured, ``tracked`` with the roll/pitch design of
+:meth:`VibrationSetup.tracked_params` (the same lag and delay as the plant).
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from asd_mav.control import ControlLimits, OutputMode, build_controller, load_controller_config
-from asd_mav.control.px4pid import build_px4pid, load_px4pid_config, px4pid_axis_lti
-from asd_mav.control.tracked import TrackedOptions, build_tracked
+from asd_mav.control.factory import axis_lti
 from asd_mav.control.types import AttitudeController
-from asd_mav.design.sampled import AxisPlant, SampledLoopResult, analyse_loop, channel_lti
-from asd_mav.design.tracked import TrackedAxisParams, design_tracked_axis
+from asd_mav.design.config import AirframeConfig, ControllerConfig
+from asd_mav.design.sampled import AxisPlant, SampledLoopResult, analyse_loop
+from asd_mav.design.tracked import TrackedAxisParams
 from asd_mav.paths import CONFIG_DIR
 from asd_mav.reproduce.axis_sim import AxisRun, Disturbance, lockin_amplitude, run_axis
 
 __all__ = [
-    "KINDS",
     "SpeedResult",
     "VibrationSetup",
     "controller_for",
@@ -37,7 +32,6 @@ __all__ = [
     "run_speed",
 ]
 
-KINDS: tuple[str, ...] = ("pi", "bandpass", "tracked", "px4pid")
 _CONFIGS = CONFIG_DIR
 
 
@@ -51,9 +45,7 @@ class VibrationSetup:
     delay_samples: int = 1
     amplitude_rad_s2: float = 0.1
     constant_rad_s2: float = 0.2
-    design_omega_rad_s: float = 500.0
     controller_config: Path = _CONFIGS / "vibration.toml"
-    px4pid_config: Path = _CONFIGS / "px4pid.toml"
     tracked_q: float = 20.0
     tracked_k: tuple[float, float] = (80.0, 18.0)  # the paper's inner loop (fine with t_p = 0.01)
     tracked_c: tuple[float, float] = (10.0, 1.0)
@@ -72,30 +64,23 @@ class VibrationSetup:
             c_output=self.tracked_c,
         )
 
+    def config(self) -> ControllerConfig:
+        """``controller_config`` with J0 = (J, J, 2J) of this setup."""
+        j = self.inertia_kg_m2
+        cfg = load_controller_config(self.controller_config)
+        return replace(cfg, airframe=AirframeConfig((j, j, 2.0 * j)))
+
 
 def controller_for(kind: str, setup: VibrationSetup) -> AttitudeController:
-    """The runtime controller of ``kind`` for this setup (the companion builds the same ones)."""
-    j = (setup.inertia_kg_m2, setup.inertia_kg_m2, 2.0 * setup.inertia_kg_m2)
-    limits = ControlLimits()
-    if kind in ("pi", "bandpass"):
-        cfg = load_controller_config(setup.controller_config)
-        return build_controller(
-            cfg, kind=kind, output=OutputMode.ACTUATOR, loop_period_s=setup.dt_s, limits=limits
-        )
-    if kind == "tracked":
-        opts = TrackedOptions(roll_pitch=setup.tracked_params(), omega0_rad_s=setup.design_omega_rad_s)
-        return build_tracked(
-            j, output=OutputMode.ACTUATOR, loop_period_s=setup.dt_s, limits=limits, options=opts
-        )
-    if kind == "px4pid":
-        return build_px4pid(
-            load_px4pid_config(setup.px4pid_config),
-            j,
-            output=OutputMode.ACTUATOR,
-            loop_period_s=setup.dt_s,
-            limits=limits,
-        )
-    raise ValueError(f"kind: unknown controller {kind!r} (expected one of {list(KINDS)})")
+    """The runtime controller of ``kind`` for this setup (the registry the companion builds from)."""
+    return build_controller(
+        setup.config(),
+        kind=kind,
+        output=OutputMode.ACTUATOR,
+        loop_period_s=setup.dt_s,
+        limits=ControlLimits(),
+        roll_pitch=setup.tracked_params() if kind == "tracked" else None,
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,32 +118,7 @@ def run_speed(kind: str, omega_rad_s: float, setup: VibrationSetup, duration_s: 
 
 
 def loop_analysis(kind: str, omega_rad_s: float, setup: VibrationSetup) -> SampledLoopResult:
-    """Sampled-loop poles and margins of ``kind`` with the setup's plant, lag and delay (tracked at ϖ)."""
-    from asd_mav.control.factory import axis_filters, discrete_method
-    from asd_mav.design.channel import discrete_channel
-    from asd_mav.design.config import axis_design
-
-    plant = setup.plant
-    if kind in ("pi", "bandpass"):
-        cfg = load_controller_config(setup.controller_config)
-        spec = axis_filters(cfg, kind)[0]
-        method, warp = discrete_method(cfg, spec)
-        ch = discrete_channel(axis_design(cfg.actuator_design), spec, setup.dt_s, method, warp)
-        lag = None
-        if len(ch.c) == 3 and cfg.actuator_design.bandwidth_rad_s is not None:
-            lag = math.exp(-cfg.actuator_design.bandwidth_rad_s * setup.dt_s)
-        lti = channel_lti(ch, cfg.airframe.inertia_kg_m2[0], lag)
-    elif kind == "tracked":
-        lti = design_tracked_axis(setup.tracked_params(), setup.dt_s).lti(omega_rad_s)
-    elif kind == "px4pid":
-        lti = px4pid_axis_lti(
-            load_px4pid_config(setup.px4pid_config), setup.inertia_kg_m2, setup.dt_s, omega_rad_s
-        )
-    else:
-        raise ValueError(f"kind: unknown controller {kind!r}")
-    return analyse_loop(plant, lti, setup.delay_samples, focus_rad_s=(omega_rad_s,))
-
-
-def db(ratio: float) -> float:
-    """20 log10 of an amplitude ratio (−inf for 0)."""
-    return 20.0 * math.log10(ratio) if ratio > 0.0 else -math.inf
+    """Sampled-loop poles and margins of ``kind`` with the setup's plant, lag and delay (filters at ϖ)."""
+    roll_pitch = setup.tracked_params() if kind == "tracked" else None
+    lti = axis_lti(setup.config(), kind, setup.dt_s, omega_rad_s, roll_pitch=roll_pitch)
+    return analyse_loop(setup.plant, lti, setup.delay_samples, focus_rad_s=(omega_rad_s,))
