@@ -11,6 +11,9 @@ from typing import TYPE_CHECKING
 
 from asd_mav.errors import ConfigError
 
+#: wall seconds per scenario second the busy processes may run at most (real-time flights take ≈ 1–2)
+CPU_LOAD_WALL_PER_S = 4.0
+
 if TYPE_CHECKING:
     from asd_mav.evaluate.metrics import RunMetrics
 
@@ -47,6 +50,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="with --realtime: fly under SCHED_FIFO priority N, the SITL too (Linux, root)",
     )
     parser.add_argument(
+        "--cpu-load",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --realtime: N busy processes (normal scheduling) run while the flights fly, stopped after",
+    )
+    parser.add_argument(
+        "--link-jitter",
+        nargs="?",
+        const="jitter_p99_5ms",
+        default=None,
+        metavar="PROFILE",
+        help="with --realtime: the UDP impairment proxy between companion and SITL (default profile "
+        "jitter_p99_5ms: p99 ≈ 5 ms added to the sample-to-setpoint round trip)",
+    )
+    parser.add_argument(
         "--seeds",
         type=int,
         nargs="+",
@@ -69,6 +88,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from asd_mav.evaluate.conditions import LINK_JITTER, CpuLoad
     from asd_mav.evaluate.grid import ALL, DEFAULT_SEEDS, case_for, full_grid, jobs_for, quick_grid
     from asd_mav.evaluate.report import from_json, write_report
     from asd_mav.evaluate.runner import run_jobs
@@ -94,6 +114,12 @@ def run(args: argparse.Namespace) -> int:
         from asd_mav.companion.setup import set_realtime_priority
 
         set_realtime_priority(args.rt_priority)  # flights run in this process; the SITL child inherits it
+    if (args.cpu_load or args.link_jitter) and not args.realtime:
+        flag = "--cpu-load" if args.cpu_load else "--link-jitter"
+        raise ConfigError(flag, "only with --realtime (lockstep timing does not depend on it)")
+    if args.link_jitter is not None and args.link_jitter not in LINK_JITTER:
+        known = list(LINK_JITTER)
+        raise ConfigError("--link-jitter", f"unknown profile {args.link_jitter!r} (expected one of {known})")
     if args.scenarios:
         kinds = tuple(args.controllers) or ALL
         cases = tuple(case_for(s, kinds, args.duration_s or 12.0) for s in args.scenarios)
@@ -101,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
         cases = quick_grid() if args.quick else full_grid()
     jobs = jobs_for(cases, controllers=tuple(args.controllers), duration_s=args.duration_s, quick=args.quick,
                     seeds=tuple(args.seeds or ((1,) if args.quick else DEFAULT_SEEDS)),
-                    realtime=args.realtime)  # fmt: skip
+                    realtime=args.realtime, link_jitter=args.link_jitter)  # fmt: skip
     if not jobs:
         raise ConfigError("--controllers", "no flight left to run")
 
@@ -109,14 +135,17 @@ def run(args: argparse.Namespace) -> int:
         if not sys.stderr.isatty():
             print(f"done {r.scenario}/{r.controller}/seed{r.seed}", file=sys.stderr, flush=True)
 
-    results = run_jobs(
-        jobs,
-        args.out / "logs",
-        workers=workers,
-        keep_logs=not args.no_logs,
-        resume=args.resume,
-        on_result=progress,
-    )
+    # the busy processes end by themselves after a generous bound on the whole evaluation's wall time
+    bound_s = sum(CPU_LOAD_WALL_PER_S * (j.duration_s + 15.0) for j in jobs)
+    with CpuLoad(args.cpu_load, bound_s):
+        results = run_jobs(
+            jobs,
+            args.out / "logs",
+            workers=workers,
+            keep_logs=not args.no_logs,
+            resume=args.resume,
+            on_result=progress,
+        )
     md = write_report(results, args.out, command=command)
     print(md.read_text())
     return 0 if all(r.outcome != "error" for r in results) else 1

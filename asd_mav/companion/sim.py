@@ -61,6 +61,8 @@ class SimOptions:
     stall_wall_s: float = 30.0  # lockstep: no simulated-time progress for this long (wall) = a stalled SITL
     sitl_args: tuple[str, ...] = ()  # extra SITL options (e.g. for benchmarks)
     signing_key: Path | None = None  # MAVLink 2 signing key file for both sides (32 raw bytes or 64 hex)
+    #: given the companion's UDP port, the port the SITL is to send to (a link impairment proxy between them)
+    link_proxy: Callable[[int], int] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -176,6 +178,8 @@ def run_sim(
     if guard is not None:
         transport.enable_signing(guard)
     port = transport.local_address[1]
+    if opts.link_proxy is not None:
+        port = opts.link_proxy(port)
     cmd = sitl_command(port, plan, opts, sitl_log)
     stderr_path = opts.out_dir / f".{stamp}-sitl.stderr"
     start = clk.monotonic_ns()

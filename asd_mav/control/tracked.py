@@ -14,6 +14,13 @@ low-pass (``rotor_filter_s``), clamped to ``[omega_min, omega_max]``; without te
 nominal ω0. When ϖ moves, the band-passes are retuned in place (their coupled-form state keeps its meaning,
 see :mod:`asd_mav.design.tracking`) and (α, β) are re-solved so that ``1 − M F = 0`` at the new ϖ.
 Yaw uses the same structure without band-pass (the lift fluctuation does not reach yaw).
+
+Timing (:mod:`asd_mav.control.supervisor`): with a measured sample-to-effect delay
+(``AttitudeSample.delay_s``) the band-pass branch of the torque is advanced by ϖΔ, Δ = the smoothed delay
+− the designed ``delay_samples``·T (bounded), through (α, β) re-solved with that lead, while the model M
+keeps the command it was designed for (the plant gets the advanced one Δ late: the same). The branch's
+gain g ∈ [0, 1] (in the sum above: Σ → g Σ) comes from the supervisor, which fades it out when it does
+harm. With ``delay_s`` None and a cancellation that works the gain stays 1.0 and nothing is advanced.
 Only ACTUATOR output: an 80 Hz cancellation cannot be passed through an autopilot's rate loop.
 """
 
@@ -22,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+from asd_mav.control.supervisor import ADVANCE_MAX_S, SIDE_BAND, DelayEstimate, HarmonicSupervisor, LowBand
 from asd_mav.control.types import AttitudeCommand, AttitudeSample, ControlLimits, OutputMode, periods_to_step
 from asd_mav.design.config import AxisModel, ControllerConfig, TrackedConfig, axis_design
 from asd_mav.design.tracked import TrackedAxisDesign, TrackedAxisParams, design_tracked_axis
@@ -58,16 +66,25 @@ class _Axis:
         "cr",
         "des",
         "dl",
+        "dp",
         "f1_d1",
         "f1_n0",
         "f1_n1",
         "gains",
+        "gains_out",
+        "h",
         "j",
         "k0",
         "k1",
         "limit",
+        "mon_d",
+        "mon_r",
+        "mon_s",
         "nm",
         "res",
+        "tone_d",
+        "tone_r",
+        "tone_s",
         "u",
         "u_sat",
         "xf",
@@ -93,6 +110,11 @@ class _Axis:
         freqs = des.cancel_frequencies(omega0_rad_s)
         self.res = [ResonatorState(w, des.dt_s, p.q) for w in freqs]
         self.gains = des.resonator_gains(omega0_rad_s)
+        self.gains_out = self.gains
+        # the supervisor's view of the tone at the centre: disturbance (d_p) and what the body keeps (r)
+        self.mon_d = ResonatorState(omega0_rad_s, des.dt_s, p.q) if freqs else None
+        self.mon_r = ResonatorState(omega0_rad_s, des.dt_s, p.q) if freqs else None
+        self.mon_s = ResonatorState(SIDE_BAND * omega0_rad_s, des.dt_s, p.q) if freqs else None
         self.reset()
 
     def reset(self) -> None:
@@ -101,9 +123,13 @@ class _Axis:
         for r in self.res:
             r.reset()
         self.yq_prev = [0.0] * len(self.res)
-        self.y = self.dl = self.u = self.u_sat = 0.0
+        self.y = self.dl = self.dp = self.u = self.u_sat = self.h = 0.0
+        self.tone_d = self.tone_r = self.tone_s = 0.0
+        for m in (self.mon_d, self.mon_r, self.mon_s):
+            if m is not None:
+                m.reset()
 
-    def retune(self, omega0_rad_s: float) -> None:
+    def retune(self, omega0_rad_s: float, advance_s: float) -> None:
         freqs = self.des.cancel_frequencies(omega0_rad_s)
         if len(freqs) != len(self.res):  # a harmonic crossed the Nyquist guard: rebuild that set
             self.res = [ResonatorState(w, self.des.dt_s, self.des.params.q) for w in freqs]
@@ -112,8 +138,20 @@ class _Axis:
             for r, w in zip(self.res, freqs, strict=True):
                 r.retune(w)
         self.gains = self.des.resonator_gains(omega0_rad_s)
+        self.advance(omega0_rad_s, advance_s)
+        for m in (self.mon_d, self.mon_r):
+            if m is not None:
+                m.retune(omega0_rad_s)
+        if self.mon_s is not None:
+            self.mon_s.retune(SIDE_BAND * omega0_rad_s)
 
-    def step(self, e: float, r: float) -> tuple[float, bool]:
+    def advance(self, omega0_rad_s: float, advance_s: float) -> None:
+        """Lead the band-pass branch of the torque by ``advance_s`` (s) at each cancel frequency."""
+        des = self.des
+        self.gains_out = des.resonator_gains(omega0_rad_s, advance_s=advance_s) if advance_s else self.gains
+
+    def step(self, e: float, r: float, g: float) -> tuple[float, bool]:
+        """One period: torque N·m and whether it saturated; ``g`` the band-pass branch's gain (0…1)."""
         y = self.c0 * e + self.c1 * r
         xm = self.xm
         yp = 0.0
@@ -126,12 +164,26 @@ class _Axis:
         f = self.f1_n0 * dl + (self.f1_n1 - self.f1_n0 * self.f1_d1) * self.xf
         self.xf = -self.f1_d1 * self.xf + dl
         prev = self.yq_prev
+        gains, gains_out = self.gains, self.gains_out
+        advanced = gains_out is not gains
+        f_low = f
+        fo = f
         for i, res in enumerate(self.res):
             yq = res.step(dp)
-            alpha, beta = self.gains[i]
-            f += alpha * yq + beta * prev[i]
+            alpha, beta = gains[i]
+            f += g * (alpha * yq + beta * prev[i])
+            if advanced:
+                alpha, beta = gains_out[i]
+                fo += g * (alpha * yq + beta * prev[i])
             prev[i] = yq
-        u = -f
+        if not advanced:
+            fo = f
+        if self.mon_d is not None and self.mon_r is not None and self.mon_s is not None:
+            self.tone_d = self.mon_d.step(dp)
+            self.tone_r = self.mon_r.step(r)
+            self.tone_s = self.mon_s.step(dp)
+        self.h = f_low - fo  # the band-pass branch's share of u (sent)
+        u = -fo
         kx = self.k0 * e + self.k1 * r
         tau = self.j * (u - kx)
         lim = self.limit
@@ -141,9 +193,11 @@ class _Axis:
         elif tau < -lim:
             tau, sat = -lim, True
         u_sat = tau / self.j + kx if sat else u
+        # the model sees the command it was designed for: the sent one without the lead, cut as it was cut
+        u_model = -f + (u_sat - u) if advanced else u_sat
         am, bm = self.am, self.bm
-        self.xm = [sum(am[i][k] * xm[k] for k in range(self.nm)) + bm[i] * u_sat for i in range(self.nm)]
-        self.y, self.dl, self.u, self.u_sat = y, dl, u, u_sat
+        self.xm = [sum(am[i][k] * xm[k] for k in range(self.nm)) + bm[i] * u_model for i in range(self.nm)]
+        self.y, self.dl, self.dp, self.u, self.u_sat = y, dl, dp, u, u_sat
         return tau, sat
 
 
@@ -161,6 +215,11 @@ class TrackedAttitudeController:
             raise ConfigError("omega0_rad_s", f"must be > 0, got {omega0_rad_s}")
         self._period_s = designs[0].dt_s
         self._axes = [_Axis(d, limits.torque_max_nm[i], omega0_rad_s) for i, d in enumerate(designs)]
+        self._design_delay_s = designs[0].params.delay_samples * self._period_s
+        self._delay = DelayEstimate()
+        self._supervisor = HarmonicSupervisor()
+        self._low = (LowBand(), LowBand())
+        self._advance_s = 0.0
         self._tracker = RotorSpeedTracker(
             omega0_rad_s,
             tracked.rotor_filter_s,
@@ -187,17 +246,43 @@ class TrackedAttitudeController:
         """The centre the band-passes are tuned to now (rad/s)."""
         return self._tracker.centre_rad_s
 
+    @property
+    def harmonic_gain(self) -> float:
+        """The band-pass branch's gain now (0…1, the supervisor's)."""
+        return self._supervisor.gain
+
     def reset(self) -> None:
-        """Zero state; the centre goes back to the nominal ω0 until telemetry arrives."""
+        """Zero state; the centre goes back to the nominal ω0 until telemetry arrives, the delay estimate
+        and the supervisor start again."""
         for a in self._axes:
             a.reset()
+        self._delay.reset()
+        self._supervisor.reset()
+        for lb in self._low:
+            lb.reset()
+        if self._advance_s:
+            self._advance_s = 0.0
+            for a in self._axes:
+                a.advance(self._tracker.centre_rad_s, 0.0)
         if self._tracker.reset():
             self._retune()
 
     def _retune(self) -> None:
         w = self._tracker.centre_rad_s
         for a in self._axes:
-            a.retune(w)
+            a.retune(w, self._advance_s)
+
+    def _follow_delay(self, delay_s: float, dt_s: float) -> None:
+        """Smooth the measured delay; re-solve the lead when it moved by more than 0.01 rad at ϖ."""
+        est = self._delay
+        est.update(delay_s, dt_s)
+        assert est.mean_s is not None
+        lead = min(max(est.mean_s - self._design_delay_s, -self._design_delay_s), ADVANCE_MAX_S)
+        w = self._tracker.centre_rad_s
+        if abs(lead - self._advance_s) * w > 0.01:
+            self._advance_s = lead
+            for a in self._axes:
+                a.advance(w, lead)
 
     def step(self, sample: AttitudeSample) -> AttitudeCommand:
         """Advance round(dt/T) ∈ {1, 2, 3} periods holding ``sample``; non-finite input: ValueError, no
@@ -208,12 +293,33 @@ class TrackedAttitudeController:
         w, dt = sample.rotor_speed_rad_s, sample.dt_s
         if self._tracker.update(w, dt):
             self._retune()
+        spread = None
+        if sample.delay_s is not None:
+            self._follow_delay(sample.delay_s, dt)
+            spread = self._delay.spread_s * self._tracker.centre_rad_s
         ax, ay, az = self._axes
+        g = self._supervisor.gain
         for _ in range(n):
-            o0, s0 = ax.step(e0, r0)
-            o1, s1 = ay.step(e1, r1)
-            o2, s2 = az.step(e2, r2)
-        internals: dict[str, float] = {"omega0_rad_s": self._tracker.centre_rad_s}
+            o0, s0 = ax.step(e0, r0, g)
+            o1, s1 = ay.step(e1, r1, g)
+            o2, s2 = az.step(e2, r2, g)
+        share = max(abs(ax.h) * ax.j / ax.limit, abs(ay.h) * ay.j / ay.limit)
+        dist = math.hypot(ax.tone_d, ay.tone_d)
+        left = math.hypot(ax.tone_r, ay.tone_r)
+        side = math.hypot(ax.tone_s, ay.tone_s)
+        low = math.hypot(self._low[0].step(ax.dp, dt), self._low[1].step(ay.dp, dt))
+        sup = self._supervisor
+        sup.update(dt, dist, left, side, low, share, spread, max(abs(e0), abs(e1)))
+        est = self._delay.mean_s
+        internals: dict[str, float] = {
+            "omega0_rad_s": self._tracker.centre_rad_s,
+            "harmonic_gain": g,
+            "harmonic_reason": float(sup.reason),
+            "harmonic_residual": sup.residual,
+            "advance_s": self._advance_s,
+            "delay_est_s": est if est is not None else math.nan,
+            "delay_spread_s": self._delay.spread_s,
+        }
         for name, a in (("roll", ax), ("pitch", ay), ("yaw", az)):
             internals[f"y_{name}"] = a.y
             internals[f"d_l_{name}"] = a.dl

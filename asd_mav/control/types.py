@@ -38,7 +38,10 @@ class AttitudeCommand:
     """One command, always finite and within the limits.
 
     internals: ``y_<axis>``, ``d_l_<axis>``, ``u_<axis>`` (unsaturated), ``u_sat_<axis>`` (applied) for
-    axis in roll, pitch, yaw, and ``omega0_rad_s`` (band-pass centre, 0.0 without one): for logs.
+    axis in roll, pitch, yaw, and ``omega0_rad_s`` (band-pass centre, 0.0 without one): for logs. ``tracked``
+    adds ``harmonic_gain`` (its band-pass branch's gain 0…1), ``harmonic_reason`` (the supervisor's reason
+    code, :data:`asd_mav.control.supervisor.REASONS`), ``harmonic_residual``, ``advance_s``, ``delay_est_s``
+    and ``delay_spread_s``.
     """
 
     torque_nm: tuple[float, float, float] | None  # ACTUATOR mode: body torques N m, within limits
@@ -77,6 +80,8 @@ AXES: tuple[str, str, str] = ("roll", "pitch", "yaw")
 #: inputs beyond these magnitudes are not physical (and would let states grow without bound)
 MAX_ANGLE_ERROR_RAD = 100.0
 MAX_RATE_RAD_S = 1000.0
+#: a sample-to-effect delay beyond this (s) is no delay a controller can use: the link has failed
+MAX_DELAY_S = 0.5
 
 
 def periods_to_step(sample: AttitudeSample, period_s: float) -> int:
@@ -99,6 +104,9 @@ def periods_to_step(sample: AttitudeSample, period_s: float) -> int:
     w = sample.rotor_speed_rad_s
     if w is not None and not isf(w):
         raise ValueError(f"rotor_speed_rad_s: must be finite, got {w}")
+    d = sample.delay_s
+    if d is not None and not (isf(d) and 0.0 <= d <= MAX_DELAY_S):
+        raise ValueError(f"delay_s: must be finite and within [0, {MAX_DELAY_S:g}] s, got {d}")
     n = int(dt / period_s + 0.5)
     if n > 3:
         raise ValueError(f"dt_s: {dt} s is more than 3 periods of {period_s} s (reset the controller)")

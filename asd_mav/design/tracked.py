@@ -164,8 +164,8 @@ class TrackedAxisDesign:
     ) -> tuple[float, ...]:
         """Frequencies (rad/s) where ``1 − M F = 0``: each harmonic hϖ, or h(ϖ ± w) for a half-width w > 0.
 
-        ``half_width_rad_s`` defaults to ``params.spread_rad_s`` (the analysis may pass another). Frequencies at or above 0.95 of Nyquist are dropped (that harmonic is not
-        cancelled).
+        ``half_width_rad_s`` defaults to ``params.spread_rad_s`` (the analysis may pass another).
+        Frequencies at or above 0.95 of Nyquist are dropped (that harmonic is not cancelled).
         """
         s = self.params.spread_rad_s if half_width_rad_s is None else half_width_rad_s
         out: list[float] = []
@@ -246,9 +246,9 @@ class TrackedAxisDesign:
         nm = am.shape[0]
         ws = self.cancel_frequencies(omega0_rad_s, half_width_rad_s)
         gains = self.resonator_gains(omega0_rad_s, target_scale, half_width_rad_s)
-        gains_out = (
-            self.resonator_gains(omega0_rad_s, target_scale, half_width_rad_s, advance_s) if advance_s else gains
-        )
+        gains_out = gains
+        if advance_s:
+            gains_out = self.resonator_gains(omega0_rad_s, target_scale, half_width_rad_s, advance_s)
         n = nm + 1 + 3 * len(ws)
         cvec = np.array([[p.c_output[0], p.c_output[1]]])
         # d_l = y − y_p = cvec m − cm xm  → as a row over [state | m]

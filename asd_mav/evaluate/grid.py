@@ -59,6 +59,7 @@ class Job:
     seed: int = 1
     quick: bool = False
     realtime: bool = False
+    link_jitter: str | None = None  # a LINK_JITTER profile of asd_mav.evaluate.conditions (real time only)
 
     @property
     def name(self) -> str:
@@ -126,6 +127,7 @@ def jobs_for(
     quick: bool = False,
     seeds: tuple[int, ...] = (1,),
     realtime: bool = False,
+    link_jitter: str | None = None,
 ) -> list[Job]:
     """The flights of ``cases``, one per seed (optionally only ``controllers``; ``duration_s`` overrides every
     case's)."""
@@ -137,7 +139,7 @@ def jobs_for(
             if controllers and k not in controllers:
                 continue
             dur = duration_s if duration_s is not None else c.duration_s
-            out += [Job(c, k, dur, s, quick, realtime) for s in seeds]
+            out += [Job(c, k, dur, s, quick, realtime, link_jitter) for s in seeds]
     # longest first, so that the parallel workers finish together
     out.sort(key=lambda j: -j.duration_s)
     return out

@@ -3,6 +3,7 @@ worker processes, and measure each flight (``asd_mav.evaluate.metrics``)."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import shutil
 import sys
@@ -10,10 +11,15 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from asd_mav.evaluate.conditions import LinkProxy
 from asd_mav.evaluate.grid import Job
 from asd_mav.evaluate.metrics import Envelope, RunMetrics, measure
 from asd_mav.mcaplog.reader import load_topics
+
+if TYPE_CHECKING:
+    from asd_mav.companion.setup import CompanionPlan
 
 #: scenario seconds skipped before measuring (controller and hold transients after SETTLE)
 SKIP_S = 2.0
@@ -80,15 +86,13 @@ def run_job(
 
 def _fly(job: Job, log_dir: Path, *, keep_logs: bool, analyze_logs: bool, start: float) -> RunMetrics:
     from asd_mav.companion.setup import make_plan
-    from asd_mav.companion.sim import SimOptions, run_sim
-    from asd_mav.evaluate.variants import PLANT_DELAY_SAMPLES, VARIANTS, base_kind, variant_plan
+    from asd_mav.evaluate.variants import VARIANTS, base_kind, variant_plan
 
     kind = base_kind(job.controller)
     plan = make_plan(controller=kind, scenario=job.case.scenario_path, duration_s=job.duration_s)
     plan = dataclasses.replace(plan, controller_path=job.case.controller_config)
     if job.controller in VARIANTS:
         plan = variant_plan(plan, job.controller)
-    delay = PLANT_DELAY_SAMPLES.get(job.controller, 0)
     if job.quick:  # a lower, shorter hover before the scenario
         fl = dataclasses.replace(plan.config.flight, takeoff_altitude_m=0.4, settle_s=0.5)
         plan = dataclasses.replace(plan, config=dataclasses.replace(plan.config, flight=fl))
@@ -98,6 +102,27 @@ def _fly(job: Job, log_dir: Path, *, keep_logs: bool, analyze_logs: bool, start:
     # a guard against a hung flight only: lockstep flights on a loaded 2-core machine ran at 0.1× real time
     # (a 12 s scenario took > 130 s of wall time and ended as a fault), so the budget is 100× the flight
     wall_limit = 100.0 * (job.duration_s + 10.0)
+    with LinkProxy(job.link_jitter, job.seed) if job.link_jitter else contextlib.nullcontext() as link:
+        return _fly_with(
+            job, plan, out, wall_limit, link, keep_logs=keep_logs, analyze_logs=analyze_logs, start=start
+        )
+
+
+def _fly_with(
+    job: Job,
+    plan: CompanionPlan,
+    out: Path,
+    wall_limit: float,
+    link: LinkProxy | None,
+    *,
+    keep_logs: bool,
+    analyze_logs: bool,
+    start: float,
+) -> RunMetrics:
+    from asd_mav.companion.sim import SimOptions, run_sim
+    from asd_mav.evaluate.variants import PLANT_DELAY_SAMPLES
+
+    delay = PLANT_DELAY_SAMPLES.get(job.controller, 0)
     opts = SimOptions(
         out_dir=out,
         seed=job.seed,
@@ -105,6 +130,7 @@ def _fly(job: Job, log_dir: Path, *, keep_logs: bool, analyze_logs: bool, start:
         lockstep=not job.realtime,
         sitl_args=(() if job.realtime else ("--lockstep-timeout-ms", repr(LOCKSTEP_TIMEOUT_MS)))
         + (("--actuator-delay-s", repr(delay * plan.config.loop_period_s)) if delay else ()),
+        link_proxy=link.attach if link is not None else None,
     )
     res = run_sim(plan, opts)
     try:

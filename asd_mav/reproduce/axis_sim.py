@@ -73,15 +73,20 @@ def run_axis(
     duration_s: float,
     disturbance: Disturbance,
     axis: int = 0,
-    delay_samples: int = 0,
+    delay_samples: int | Callable[[int], int] = 0,
     substeps: int = 2,
     rotor_speed: Callable[[float], float | None] | None = None,
     initial_angle_rad: float = 0.0,
+    report_delay: bool = False,
 ) -> AxisRun:
     """Fly one axis (``axis`` 0 roll, 1 pitch) for ``duration_s`` of simulated time.
 
     ``rotor_speed(t)`` is what the controller is told (default: the disturbance frequency, i.e. perfect
     telemetry of the rotor speed that makes the vibration). The other axes see zero error.
+    ``delay_samples``: periods from a sample to the plant applying its command, fixed or per step k
+    (``delay_samples(k)`` in 0..3: the plant holds the command of step k − d(k)). ``report_delay``: each
+    sample tells the controller its delay (``AttitudeSample.delay_s`` = d(k)·T), as a companion measuring it
+    would.
     """
     ct = plant_matrices(plant)
     n = ct.a.shape[0]
@@ -92,7 +97,8 @@ def run_axis(
     x[n + 1] = disturbance.amplitude_rad_s2  # g2 = A cos(0): g1 = A sin(ϖt)
     x[n + 2] = disturbance.constant_rad_s2
     cache: dict[float, np.ndarray] = {}
-    pending = [0.0] * delay_samples
+    delay_at = delay_samples if callable(delay_samples) else (lambda _k, d=delay_samples: d)
+    history = [0.0] * 4  # the last 4 commands, newest last
     tel = rotor_speed if rotor_speed is not None else disturbance.omega_at
     m = steps * substeps
     out_t = np.empty(m)
@@ -112,17 +118,21 @@ def run_axis(
         r = [0.0, 0.0, 0.0]
         e[axis] = float(x[0])
         r[axis] = float(x[1])
-        cmd = controller.step(AttitudeSample(t, dt_s, (e[0], e[1], e[2]), (r[0], r[1], r[2]), tel(t)))
+        d_k = delay_at(k)
+        if not 0 <= d_k <= 3:
+            raise ValueError(f"delay_samples: must be 0..3, got {d_k} at step {k}")
+        rep = d_k * dt_s if report_delay else None
+        cmd = controller.step(
+            AttitudeSample(t, dt_s, (e[0], e[1], e[2]), (r[0], r[1], r[2]), tel(t), delay_s=rep)
+        )
         tq = cmd.torque_nm if cmd.torque_nm is not None else zero3
         tau_cmd = float(tq[axis])
         cmd_t[k] = t
         cmd_tau[k] = tau_cmd
         sat[k] = cmd.saturated[axis]
-        if delay_samples:
-            pending.append(tau_cmd)
-            tau = pending.pop(0)
-        else:
-            tau = tau_cmd
+        history.append(tau_cmd)
+        history.pop(0)
+        tau = history[-1 - d_k]
         x[n + 3] = tau
         for j in range(substeps):
             ts = t + j * h

@@ -1,0 +1,272 @@
+"""Timing of the harmonic cancellation: the measured delay it is advanced by, and a supervisor that fades it
+out when it does harm (plain floats, one call per sample).
+
+The band-pass branch of ``tracked`` cancels the rotor tone with a torque several times the disturbance it
+cancels, so its timing matters: a timing error δ at ϖ leaves a residual ``|1 − e^{−jϖδ}|`` of that torque.
+
+* :class:`DelayEstimate` smooths the measured sample-to-effect delay (``AttitudeSample.delay_s``, s) and
+  measures its spread. A constant part beyond the designed delay is corrected exactly for the tone by
+  advancing the branch by ϖΔ; the spread cannot be corrected.
+* :class:`HarmonicSupervisor` gives the branch a gain 0…1. It fades it out (a raised-cosine ramp, no jump)
+  when the cancellation does not help: the timing spread exceeds what ϖΔ tolerates (``ϖ σ > SPREAD_OFF_RAD``),
+  or the body-rate tone it leaves is not well below the tone it cancels (``RESIDUAL_OFF``) while it commands
+  a torque that matters, or — measured by comparison — it adds more low-frequency model error (the 1–40 Hz
+  part of ``d_p``: a timing error of the cancelling torque shakes the body there) than the loop holds without
+  it. That comparison starts when the low band is large against the tone cancelled (``SUSPECT_LOW_BAND``):
+  the branch fades out, the low band is measured off, the branch fades back in after a hold and is measured
+  on; more than ``LOW_BAND_HARM`` times the off energy sends it out again, with a hold that doubles at each
+  relapse (hysteresis). Each change of target is one reason code (:data:`REASONS`) in the internals.
+
+Nothing here acts in a flight whose timing is exact and whose cancellation works (the lockstep SITL): the
+gain stays exactly 1.0 and the controller's arithmetic is unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = [
+    "REASONS",
+    "DelayEstimate",
+    "HarmonicSupervisor",
+    "LowBand",
+]
+
+#: the supervisor's reason codes (``harmonic_reason`` in the controller internals)
+REASONS: dict[int, str] = {
+    0: "on: the cancellation helps",
+    1: "off: timing spread beyond what the phase advance tolerates",
+    2: "off: the body-rate tone left is not well below the tone cancelled",
+    3: "on again after the hold: comparing the low-frequency model error with the one measured off",
+    4: "off to compare: the low-frequency model error is large against the tone cancelled",
+    5: "off: the cancellation adds low-frequency model error (more than the loop holds without it)",
+}
+REASON_OK, REASON_SPREAD, REASON_RESIDUAL, REASON_BACK, REASON_PROBE, REASON_LOW_BAND = 0, 1, 2, 3, 4, 5
+
+#: smoothing of the delay estimate and of the supervisor's energies (s)
+DELAY_FILTER_S = 0.2
+ENERGY_FILTER_S = 0.25
+#: the tone residual is judged on a longer average: the body-rate tone left is near the gyro noise
+RESIDUAL_FILTER_S = 1.0
+#: innovations of the delay estimate are clipped to this (s): a stall moves the spread, not the mean
+DELAY_STEP_MAX_S = 0.004
+#: the advance is bounded to this beyond the designed delay (s); more is a fault of the link, not a delay
+ADVANCE_MAX_S = 0.01
+#: fade out when ϖ·σ(delay) exceeds this (rad), back in below half of it
+SPREAD_OFF_RAD = 0.35
+SPREAD_ON_RAD = 0.5 * SPREAD_OFF_RAD
+#: fade out when RMS body-rate tone / RMS disturbance tone at ϖ exceeds this (−3 dB: little left to win; a
+#: phase error of 40° at ϖ leaves 0.68)
+RESIDUAL_OFF = 0.7
+#: ... judged only while the branch commands at least this RMS torque (fraction of the axis's limit) against
+#: a disturbance tone of at least this RMS body rate (rad/s) that stands out of its neighbourhood: its
+#: energy at least TONE_CONTRAST times that of the same band-pass at SIDE_BAND·ϖ (gyro noise and the model
+#: error of a manoeuvre or a touchdown are broadband; the SITL's vibration airframes at 350–650 rad/s have
+#: ≥ 1.8e-3)
+TORQUE_SIGNIFICANT = 0.005
+TONE_MIN_RAD_S = 1e-3
+TONE_CONTRAST = 4.0
+SIDE_BAND = 0.75
+#: ... and in steady flight: an angle error above MANOEUVRE_RAD (a reference step, a gust) and QUIET_S after
+#: it are no time to judge a cancellation (the model error of a manoeuvre is not the tone's)
+MANOEUVRE_RAD = math.radians(3.0)
+QUIET_S = 1.5
+#: the low band of the model error d_p (rad/s): 1–40 Hz, the tilt a timing error shakes
+LOW_BAND_LO_RAD_S = 2.0 * math.pi * 1.0
+LOW_BAND_HI_RAD_S = 2.0 * math.pi * 40.0
+#: compare on and off when the low-band energy exceeds this many times the cancelled tone's energy
+SUSPECT_LOW_BAND = 300.0
+#: off for good (until the next hold) when on has more than this many times the low-band energy of off
+LOW_BAND_HARM = 2.0
+#: no judgement until the filters have settled after a reset (s)
+WARMUP_S = 1.0
+#: fade time (s), settling at either end before measuring (s), the on-again comparison (s), first hold before
+#: fading back in (s) and its cap after relapses (s)
+FADE_S = 0.5
+SETTLE_S = 0.5
+CHECK_S = 1.0
+HOLD_S = 4.0
+HOLD_MAX_S = 64.0
+
+
+class DelayEstimate:
+    """Smoothed sample-to-effect delay ``mean_s`` and its spread ``spread_s`` (RMS deviation), s."""
+
+    __slots__ = ("_var", "mean_s", "spread_s")
+
+    def __init__(self) -> None:
+        self.mean_s: float | None = None
+        self.spread_s = 0.0
+        self._var = 0.0
+
+    def reset(self) -> None:
+        self.mean_s = None
+        self.spread_s = 0.0
+        self._var = 0.0
+
+    def update(self, delay_s: float, dt_s: float) -> None:
+        """One measured delay (s) ``dt_s`` after the previous one."""
+        if self.mean_s is None:
+            self.mean_s = delay_s
+            return
+        a = min(1.0, dt_s / DELAY_FILTER_S)
+        dev = delay_s - self.mean_s
+        self._var += a * (dev * dev - self._var)
+        self.spread_s = math.sqrt(self._var)
+        self.mean_s += a * min(max(dev, -DELAY_STEP_MAX_S), DELAY_STEP_MAX_S)
+
+
+class LowBand:
+    """First-order band 1–40 Hz (difference of two low-passes) of one signal, per sample of ``dt_s``."""
+
+    __slots__ = ("_fast", "_slow")
+
+    def __init__(self) -> None:
+        self._fast = 0.0
+        self._slow = 0.0
+
+    def reset(self) -> None:
+        self._fast = self._slow = 0.0
+
+    def step(self, x: float, dt_s: float) -> float:
+        self._fast += min(1.0, dt_s * LOW_BAND_HI_RAD_S) * (x - self._fast)
+        self._slow += min(1.0, dt_s * LOW_BAND_LO_RAD_S) * (x - self._slow)
+        return self._fast - self._slow
+
+
+class HarmonicSupervisor:
+    """The harmonic branch's gain 0…1 from the timing spread, the tone it leaves and the low-frequency model
+    error it adds (see the module)."""
+
+    __slots__ = (
+        "_age_s",
+        "_check_s",
+        "_e_dist",
+        "_e_left",
+        "_e_low",
+        "_e_low_off",
+        "_e_side",
+        "_e_torque",
+        "_good_s",
+        "_hold_s",
+        "_in_state_s",
+        "_quiet_s",
+        "_ramp",
+        "_relapse_s",
+        "_suspect",
+        "gain",
+        "reason",
+        "residual",
+        "target",
+    )
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.gain = 1.0
+        self.target = 1.0
+        self.reason = REASON_OK
+        self.residual = 0.0
+        self._ramp = 1.0
+        self._age_s = 0.0
+        self._e_dist = 0.0
+        self._e_side = 0.0
+        self._e_left = 0.0
+        self._e_low = 0.0
+        self._e_low_off = math.nan  # low-band energy measured with the branch off (none yet)
+        self._e_torque = 0.0
+        self._hold_s = HOLD_S
+        self._good_s = 0.0  # time the timing has been good while off, s
+        self._in_state_s = 0.0  # time at the current end of the ramp (fully on or fully off), s
+        self._check_s = 0.0  # > 0: fully on again after being off, comparing against the off energy
+        self._quiet_s = 0.0  # time since the last manoeuvre, s
+        self._relapse_s = math.inf
+        self._suspect = SUSPECT_LOW_BAND
+
+    @property
+    def low_band_ratio(self) -> float:
+        """Low-band model error energy / disturbance tone energy (the suspicion measure)."""
+        return self._e_low / self._e_dist if self._e_dist > 0.0 else 0.0
+
+    def update(
+        self,
+        dt_s: float,
+        dist_tone: float,
+        left_tone: float,
+        side_tone: float,
+        low_band: float,
+        torque_share: float,
+        spread_rad: float | None,
+        angle_error_rad: float = 0.0,
+    ) -> float:
+        """One sample: ``dist_tone``/``left_tone`` the disturbance's and the body's rate at ϖ (rad/s,
+        band-pass outputs), ``side_tone`` the disturbance's at SIDE_BAND·ϖ, ``low_band`` the 1–40 Hz model
+        error (rad/s), ``torque_share`` the branch's torque / the
+        torque limit, ``spread_rad`` ϖ·σ(delay) or None (no delay measured), ``angle_error_rad`` the largest
+        roll/pitch error now. Returns the gain for the next sample."""
+        a = min(1.0, dt_s / ENERGY_FILTER_S)
+        b = min(1.0, dt_s / RESIDUAL_FILTER_S)
+        self._e_dist += b * (dist_tone * dist_tone - self._e_dist)
+        self._e_side += b * (side_tone * side_tone - self._e_side)
+        self._e_left += b * (left_tone * left_tone - self._e_left)
+        self._e_low += a * (low_band * low_band - self._e_low)
+        self._e_torque += a * (torque_share * torque_share - self._e_torque)
+        self._age_s += dt_s
+        self._relapse_s += dt_s
+        self._quiet_s = 0.0 if abs(angle_error_rad) > MANOEUVRE_RAD else self._quiet_s + dt_s
+        if self._e_dist > 0.0:
+            self.residual = math.sqrt(self._e_left / self._e_dist)
+        at_end = self._ramp >= 1.0 if self.target > 0.5 else self._ramp <= 0.0
+        self._in_state_s = self._in_state_s + dt_s if at_end else 0.0
+        if self._age_s >= WARMUP_S:
+            self._judge(dt_s, spread_rad)
+        step = dt_s / FADE_S
+        self._ramp = min(self._ramp + step, 1.0) if self.target > 0.5 else max(self._ramp - step, 0.0)
+        self.gain = 0.5 - 0.5 * math.cos(math.pi * self._ramp) if 0.0 < self._ramp < 1.0 else self._ramp
+        return self.gain
+
+    def _judge(self, dt_s: float, spread_rad: float | None) -> None:
+        settled = self._in_state_s >= SETTLE_S
+        if self.target < 0.5:
+            if settled:  # the reference: what the loop holds without the branch
+                self._e_low_off = self._e_low
+            good = spread_rad is None or spread_rad < SPREAD_ON_RAD
+            self._good_s = self._good_s + dt_s if good else 0.0
+            if self._good_s >= self._hold_s and self._in_state_s >= self._hold_s:
+                self._set(1.0, REASON_BACK)
+                self._check_s = CHECK_S
+                self._relapse_s = 0.0
+            return
+        if spread_rad is not None and spread_rad > SPREAD_OFF_RAD:
+            self._fade_out(REASON_SPREAD)
+            return
+        e = self._e_dist
+        tone = e >= TONE_MIN_RAD_S**2 and e >= TONE_CONTRAST * self._e_side
+        steady = settled and tone and self._quiet_s >= QUIET_S
+        if not (steady and math.sqrt(self._e_torque) >= TORQUE_SIGNIFICANT):
+            return
+        if self._check_s > 0.0:
+            if self._e_low > LOW_BAND_HARM * self._e_low_off:
+                self._fade_out(REASON_LOW_BAND)
+                return
+            self._check_s -= dt_s
+            if self._check_s <= 0.0:  # no harm found: suspect only well above what it is now
+                self._suspect = max(self._suspect, 2.0 * self.low_band_ratio)
+        if self.residual > RESIDUAL_OFF:
+            self._fade_out(REASON_RESIDUAL)
+        elif self._check_s <= 0.0 and self.low_band_ratio > self._suspect:
+            self._fade_out(REASON_PROBE)
+
+    def _set(self, target: float, reason: int) -> None:
+        self.target = target
+        self.reason = reason
+        self._in_state_s = 0.0
+
+    def _fade_out(self, reason: int) -> None:
+        # a relapse soon after coming back doubles the hold; a long good spell resets it
+        relapse = self._relapse_s < 2.0 * self._hold_s + CHECK_S + FADE_S
+        self._hold_s = min(2.0 * self._hold_s, HOLD_MAX_S) if relapse else HOLD_S
+        self._set(0.0, reason)
+        self._check_s = 0.0
+        self._good_s = 0.0

@@ -1,0 +1,205 @@
+"""Timing-aware cancellation: the phase advance for a measured delay (sampled analysis and runtime), the
+validation of ``delay_s``, and the supervisor that fades the band-pass branch out when it does harm.
+
+In-process (``asd_mav.reproduce.axis_sim``): the vibration paper's roll axis (J = 0.02, t_p = 0.01, T = 2 ms),
+``tracked`` of ``configs/vibration.toml`` designed for no delay beyond the hold (as the lockstep SITL), on a
+plant that applies each command one period later (an unmodelled delay), or 0 or 1 periods later at random (a
+jittery link). The disturbance is 2 rad/s² at ϖ plus 0.2 rad/s² (a tone well above the supervisor's floor).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from asd_mav.control.factory import axis_lti
+from asd_mav.control.supervisor import FADE_S, HOLD_S, REASONS
+from asd_mav.control.tracked import TrackedAttitudeController, tracked_axis_params
+from asd_mav.control.types import MAX_DELAY_S, AttitudeCommand, AttitudeSample, periods_to_step
+from asd_mav.design.config import load_controller_config
+from asd_mav.design.sampled import analyse_loop, harmonic_response
+from asd_mav.design.tracked import design_tracked_axis
+from asd_mav.reproduce.axis_sim import Disturbance, lockin_amplitude, run_axis
+from asd_mav.reproduce.vibration import VibrationSetup, controller_for
+
+T = 0.002
+VIB = load_controller_config("configs/vibration.toml")
+SETUP = replace(VibrationSetup(), delay_samples=0)  # the design assumes no delay beyond the hold
+AMPLITUDE = 2.0
+#: the roll design of configs/vibration.toml (what the companion flies) and of the in-process setup
+VIB_DESIGN = design_tracked_axis(tracked_axis_params(VIB), T)
+SETUP_DESIGN = design_tracked_axis(SETUP.tracked_params(), T)
+
+
+class Recorder:
+    """An AttitudeController that records every command of the one it wraps."""
+
+    def __init__(self, ctl: TrackedAttitudeController) -> None:
+        self.ctl = ctl
+        self.commands: list[AttitudeCommand] = []
+
+    def reset(self) -> None:
+        self.ctl.reset()
+
+    def step(self, sample: AttitudeSample) -> AttitudeCommand:
+        cmd = self.ctl.step(sample)
+        self.commands.append(cmd)
+        return cmd
+
+    def series(self, key: str) -> np.ndarray:
+        return np.array([c.internals[key] for c in self.commands])
+
+
+def _fly(
+    kind: str, omega: float, delay: int | Callable[[int], int], report: bool, duration_s: float = 12.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, Recorder | None]:
+    ctl = controller_for(kind, SETUP)
+    rec = Recorder(ctl) if isinstance(ctl, TrackedAttitudeController) else None
+    run = run_axis(
+        SETUP.plant,
+        rec if rec is not None else ctl,
+        dt_s=T,
+        duration_s=duration_s,
+        disturbance=Disturbance(AMPLITUDE, 0.2, omega),
+        delay_samples=delay,
+        report_delay=report,
+    )
+    return run.t_s, run.angle_rad, run.rate_rad_s, rec
+
+
+def _jitter(seed: int) -> Callable[[int], int]:
+    d = np.random.default_rng(seed).integers(0, 2, size=200_000)
+    return lambda k: int(d[k])
+
+
+def _rms(t: np.ndarray, x: np.ndarray, t0: float, t1: float) -> float:
+    sel = (t >= t0) & (t < t1)
+    return float(np.std(x[sel]))
+
+
+def test_delay_s_is_validated_naming_the_field() -> None:
+    def sample(d: float | None) -> AttitudeSample:
+        return AttitudeSample(0.0, T, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 500.0, delay_s=d)
+
+    assert periods_to_step(sample(None), T) == 1
+    assert periods_to_step(sample(0.003), T) == 1
+    for bad in (math.nan, math.inf, -1e-4, MAX_DELAY_S + 0.01):
+        with pytest.raises(ValueError, match=r"^delay_s: must be finite and within"):
+            periods_to_step(sample(bad), T)
+    ctl = controller_for("tracked", SETUP)
+    before = ctl.step(sample(0.001))
+    with pytest.raises(ValueError, match="delay_s"):
+        ctl.step(sample(math.nan))
+    assert ctl.step(sample(0.001)).internals["delay_est_s"] == before.internals["delay_est_s"]
+
+
+def test_the_advance_restores_the_margin_of_an_unmodelled_delay() -> None:
+    """One period of delay the design does not have: at 650 rad/s the sampled loop is unstable (modulus margin
+    0.01); advancing the branch by ϖT restores it (0.79, above the matched design's 0.63) and the line."""
+    plant = SETUP.plant
+    matched, late, advanced = [], [], []
+    for w in (350.0, 500.0, 650.0):
+        lti = axis_lti(VIB, "tracked", T, w)
+        lead = VIB_DESIGN.lti(w, advance_s=T)
+        matched.append(analyse_loop(plant, lti, 0, focus_rad_s=(w,)))
+        late.append(analyse_loop(plant, lti, 1, focus_rad_s=(w,)))
+        advanced.append(analyse_loop(plant, lead, 1, focus_rad_s=(w,)))
+        pi = harmonic_response(plant, axis_lti(VIB, "pi", T, w), w, 1).rate_amplitude_rad_s
+        line = harmonic_response(plant, lead, w, 1).rate_amplitude_rad_s
+        assert 20.0 * math.log10(line / pi) < -40.0
+    assert not late[2].stable and late[2].margins.modulus_margin < 0.05
+    for m, a in zip(matched, advanced, strict=True):
+        assert a.stable and a.slowest_decay_per_s > 1.9
+        assert a.margins.modulus_margin >= m.margins.modulus_margin - 0.05
+    assert min(a.margins.modulus_margin for a in advanced) > 0.6
+
+
+def test_runtime_with_a_measured_delay_is_the_advanced_lti() -> None:
+    """Told a constant delay of one period, the runtime controller is exactly ``lti(ϖ, advance_s=T)``."""
+    ctl = controller_for("tracked", SETUP)
+    lti = SETUP_DESIGN.lti(480.0, advance_s=T)
+    rng = np.random.default_rng(5)
+    xs = np.zeros(lti.a.shape[0])
+    for k in range(400):
+        e, r = 1e-3 * rng.standard_normal(2)
+        s = AttitudeSample(k * T, T, (float(e), 0.0, 0.0), (float(r), 0.0, 0.0), 480.0, delay_s=T)
+        cmd = ctl.step(s)
+        m = np.array([e, r])
+        ref = float((lti.c @ xs + lti.d @ m)[0])
+        xs = lti.a @ xs + lti.b @ m
+        assert cmd.torque_nm is not None
+        assert_allclose(cmd.torque_nm[0], ref, rtol=1e-7, atol=1e-12)
+    assert cmd.internals["advance_s"] == pytest.approx(T)
+
+
+def test_a_measured_delay_is_advanced_away_in_flight() -> None:
+    """The plant applies every command one period late: told so, tracked is ≥ 20 dB deeper than without."""
+    t, _, p_pi, _ = _fly("pi", 650.0, 1, report=False)
+    _, _, p_blind, _ = _fly("tracked", 650.0, 1, report=False)
+    _, _, p_told, rec = _fly("tracked", 650.0, 1, report=True)
+    ref = lockin_amplitude(t, p_pi, 650.0, 7.0, 12.0)
+    blind = 20.0 * math.log10(lockin_amplitude(t, p_blind, 650.0, 7.0, 12.0) / ref)
+    told = 20.0 * math.log10(lockin_amplitude(t, p_told, 650.0, 7.0, 12.0) / ref)
+    assert told < -55.0 and told < blind - 20.0  # measured: −62 dB told, −36 dB blind
+    assert rec is not None and np.all(rec.series("harmonic_gain") == 1.0)
+
+
+def test_without_delay_and_with_exact_timing_nothing_changes() -> None:
+    """Lockstep timing, no delay measured: the gain is exactly 1 and nothing is advanced at any sample."""
+    _, _, _, rec = _fly("tracked", 500.0, 0, report=False, duration_s=8.0)
+    assert rec is not None
+    assert np.all(rec.series("harmonic_gain") == 1.0)
+    assert np.all(rec.series("advance_s") == 0.0)
+    assert np.all(rec.series("harmonic_reason") == 0.0)
+
+
+def test_a_measured_timing_spread_fades_the_branch_out_smoothly_and_back() -> None:
+    """0 or 1 periods of delay at random (measured) for 8 s, then a steady delay: the branch fades out with
+    the timing reason (no jump: at most the raised cosine's steepest step per sample), tracked's tilt is pi's
+    within 10 %, and after the hold the branch comes back."""
+    jit = _jitter(2)
+
+    def delay(k: int) -> int:
+        return jit(k) if k * T < 8.0 else 1
+
+    t, ang_pi, _, _ = _fly("pi", 500.0, delay, report=True, duration_s=20.0)
+    _, ang, _, rec = _fly("tracked", 500.0, delay, report=True, duration_s=20.0)
+    assert rec is not None
+    g = rec.series("harmonic_gain")
+    reason = rec.series("harmonic_reason")
+    assert REASONS[1].startswith("off: timing spread")
+    assert np.any(reason == 1.0)
+    assert np.max(np.abs(np.diff(g))) <= 0.5 * math.pi * T / FADE_S + 1e-12
+    tc = np.arange(len(g)) * T  # command times
+    off = (tc >= 4.0) & (tc < 8.0)
+    assert np.all(g[off] == 0.0)
+    assert _rms(t, ang, 4.0, 8.0) <= 1.1 * _rms(t, ang_pi, 4.0, 8.0)
+    back = np.nonzero((reason == 3.0) & (tc >= 8.0))[0]
+    assert len(back) and tc[back[0]] >= 8.0 + HOLD_S - 0.5
+    assert g[-1] == 1.0
+
+
+def test_an_unmeasured_jitter_is_found_by_comparison_and_faded_out() -> None:
+    """The same jitter, not measured (delay_s None): the supervisor compares the low-band model error with the
+    branch on and off, finds it adds more than the loop holds without, and keeps it off most of the time (on
+    again only to measure, at doubling intervals). Off for 2 s or more, tracked's tilt is within 1.5× pi's
+    (measured 1.2×: its low-pass loop is not pi's; with the branch on ≈ 80×, this plant has no sensor noise,
+    so pi's tilt is tiny)."""
+    _, ang_pi, _, _ = _fly("pi", 650.0, _jitter(3), report=False, duration_s=24.0)
+    _, ang, _, rec = _fly("tracked", 650.0, _jitter(3), report=False, duration_s=24.0)
+    assert rec is not None
+    g = rec.series("harmonic_gain")
+    reason = rec.series("harmonic_reason")
+    assert np.any(reason == 5.0)
+    late = np.arange(len(g)) * T >= 14.0
+    assert np.mean(g[late] == 0.0) > 0.8
+    # command k holds over run samples 2k, 2k + 1; a window of commands off for the 2 s before them
+    off_k = [k for k in range(1000, len(g)) if not np.any(g[k - 1000 : k + 1])]
+    assert len(off_k) > 4000
+    sel = np.repeat(np.isin(np.arange(len(g)), off_k), 2)
+    assert np.std(ang[sel]) <= 1.5 * np.std(ang_pi[sel])
