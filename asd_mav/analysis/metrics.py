@@ -132,3 +132,28 @@ def settled_mask(t_s: np.ndarray, settle_s: float, steps: list[StepResponse]) ->
         i0, i1 = np.searchsorted(t, [s.t_s, s.t_s + max(ts, 0.0)], side="left")
         mask[i0:i1] = False
     return mask
+
+
+def loop_delay(delay_us: np.ndarray, answers_us: np.ndarray) -> dict[str, float | int]:
+    """The loop-delay distribution of the setpoints a SITL applied (``/sitl/applied``): ``delay_us`` from
+    the sample each setpoint answers to when it was applied, ``answers_us`` that sample's time (vehicle µs).
+
+    Returns p50/p99/max (ms), ``period_ms`` (the median spacing of the answered samples), ``late_share``
+    (the fraction applied later than one period after their sample) and ``n``; {} without records.
+    """
+    d = np.asarray(delay_us, float)
+    d = d[np.isfinite(d)]
+    if len(d) == 0:
+        return {}
+    a = np.unique(np.asarray(answers_us, float))
+    period_us = float(np.median(np.diff(a))) if len(a) > 1 else math.nan
+    late = float(np.mean(d > period_us)) if math.isfinite(period_us) else math.nan
+    return {
+        "p50_ms": float(np.percentile(d, 50)) * 1e-3,
+        "p99_ms": float(np.percentile(d, 99)) * 1e-3,
+        "max_ms": float(np.max(d)) * 1e-3,
+        "period_ms": period_us * 1e-3,
+        "late_share": late,
+        "n": len(d),
+    }
+

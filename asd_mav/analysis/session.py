@@ -28,6 +28,7 @@ from asd_mav.analysis.metrics import (
     Stats,
     StepResponse,
     control_effort,
+    loop_delay,
     rms,
     settled_mask,
     step_responses,
@@ -59,6 +60,7 @@ SESSION_TOPICS: dict[str, list[str] | None] = {
     T.EVENTS: ["kind", "text", "fields"],
     T.OUTCOME: None,
     T.SITL_STATS: None,
+    T.SITL_APPLIED: ["delay_us", "answers_us"],
     T.mavlink_topic("in", "*"): [T.VERDICT_FIELD],  # every other input: counted when rejected
 }
 #: numeric fields the signals are built from: a log where they hold anything else is not ours
@@ -133,6 +135,8 @@ class SessionReport:
     outcome: dict[str, Any] = field(default_factory=dict)
     rejected_by_reason: dict[str, int] = field(default_factory=dict)  #: "MSG: verdict" -> messages left out
     scenario_start_s: float | None = None  #: step times count from here (s since boot)
+    #: the SITL's sample-to-applied delay of every setpoint (``/sitl/applied``; :func:`metrics.loop_delay`)
+    loop_delay: dict[str, float | int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN becomes None; a vibration line not above the noise floor is "≤ floor")."""
@@ -486,6 +490,7 @@ def analyze(
         outcome=log.record("outcome") or _last_row(log.topic(T.OUTCOME)),
         rejected_by_reason=dict(data.rejected),
         scenario_start_s=window[0] if window is not None else None,
+        loop_delay=_loop_delay(log.topic(T.SITL_APPLIED)),
         compare_path=compare.path if compare is not None else None,
         attenuation_db=atten,
         extra={
@@ -495,6 +500,12 @@ def analyze(
             "attenuation_source": attenuation_source(data, compare) if compare is not None else None,
         },
     )
+
+
+def _loop_delay(applied: dict[str, np.ndarray]) -> dict[str, float | int]:
+    if "delay_us" not in applied or "answers_us" not in applied:
+        return {}
+    return loop_delay(applied["delay_us"], applied["answers_us"])
 
 
 def _harmonics(

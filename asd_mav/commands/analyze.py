@@ -122,6 +122,14 @@ def format_report(r: SessionReport) -> str:
             f"  loop dt ms             mean {_f(dt['mean'])}  std {_f(dt['std'])}  p99 {_f(dt['p99'])}"
             f"  max {_f(dt['max'])}"
         )
+    ld = r.loop_delay
+    if ld.get("n"):
+        lines.append(
+            f"  loop delay ms          p50 {_f(ld['p50_ms'])}  p99 {_f(ld['p99_ms'])}  max {_f(ld['max_ms'])}"
+            f"  later than one period ({_f(ld['period_ms'])} ms) "
+            f"{_f(100.0 * float(ld['late_share']), '.1f')} %"
+            f"  (sample → applied, /sitl/applied, {ld['n']} setpoints)"
+        )
     lines.append(f"  rejected inputs        {r.rejected_inputs} (left out of the analysis)")
     for reason, n in sorted(r.rejected_by_reason.items()):
         lines.append(f"    {reason}: {n}")
