@@ -64,18 +64,19 @@ RESIDUAL_OFF = 0.7
 #: error of a manoeuvre or a touchdown are broadband; the SITL's vibration airframes at 350–650 rad/s have
 #: ≥ 1.8e-3)
 TORQUE_SIGNIFICANT = 0.005
-TONE_MIN_RAD_S = 1e-3
+TONE_MIN_RAD_S = 1.6e-3
 TONE_CONTRAST = 4.0
 SIDE_BAND = 0.75
-#: ... and in steady flight: an angle error above MANOEUVRE_RAD (a reference step, a gust) and QUIET_S after
-#: it are no time to judge a cancellation (the model error of a manoeuvre is not the tone's)
+#: ... and in steady flight: an angle error above MANOEUVRE_RAD (a reference step, a gust) or a saturated
+#: torque (a touchdown) and QUIET_S after it are no time to judge a cancellation (the model error of a
+#: manoeuvre is not the tone's)
 MANOEUVRE_RAD = math.radians(3.0)
 QUIET_S = 1.5
 #: the low band of the model error d_p (rad/s): 1–40 Hz, the tilt a timing error shakes
 LOW_BAND_LO_RAD_S = 2.0 * math.pi * 1.0
 LOW_BAND_HI_RAD_S = 2.0 * math.pi * 40.0
 #: compare on and off when the low-band energy exceeds this many times the cancelled tone's energy
-SUSPECT_LOW_BAND = 300.0
+SUSPECT_LOW_BAND = 15.0
 #: off for good (until the next hold) when on has more than this many times the low-band energy of off
 LOW_BAND_HARM = 2.0
 #: no judgement until the filters have settled after a reset (s)
@@ -199,12 +200,13 @@ class HarmonicSupervisor:
         torque_share: float,
         spread_rad: float | None,
         angle_error_rad: float = 0.0,
+        saturated: bool = False,
     ) -> float:
         """One sample: ``dist_tone``/``left_tone`` the disturbance's and the body's rate at ϖ (rad/s,
         band-pass outputs), ``side_tone`` the disturbance's at SIDE_BAND·ϖ, ``low_band`` the 1–40 Hz model
         error (rad/s), ``torque_share`` the branch's torque / the
         torque limit, ``spread_rad`` ϖ·σ(delay) or None (no delay measured), ``angle_error_rad`` the largest
-        roll/pitch error now. Returns the gain for the next sample."""
+        roll/pitch error now, ``saturated`` whether a roll/pitch torque saturated. Returns the gain for the next sample."""
         a = min(1.0, dt_s / ENERGY_FILTER_S)
         b = min(1.0, dt_s / RESIDUAL_FILTER_S)
         self._e_dist += b * (dist_tone * dist_tone - self._e_dist)
@@ -214,7 +216,8 @@ class HarmonicSupervisor:
         self._e_torque += a * (torque_share * torque_share - self._e_torque)
         self._age_s += dt_s
         self._relapse_s += dt_s
-        self._quiet_s = 0.0 if abs(angle_error_rad) > MANOEUVRE_RAD else self._quiet_s + dt_s
+        manoeuvre = saturated or abs(angle_error_rad) > MANOEUVRE_RAD
+        self._quiet_s = 0.0 if manoeuvre else self._quiet_s + dt_s
         if self._e_dist > 0.0:
             self.residual = math.sqrt(self._e_left / self._e_dist)
         at_end = self._ramp >= 1.0 if self.target > 0.5 else self._ramp <= 0.0
