@@ -204,9 +204,9 @@ class HarmonicSupervisor:
     ) -> float:
         """One sample: ``dist_tone``/``left_tone`` the disturbance's and the body's rate at ϖ (rad/s,
         band-pass outputs), ``side_tone`` the disturbance's at SIDE_BAND·ϖ, ``low_band`` the 1–40 Hz model
-        error (rad/s), ``torque_share`` the branch's torque / the
-        torque limit, ``spread_rad`` ϖ·σ(delay) or None (no delay measured), ``angle_error_rad`` the largest
-        roll/pitch error now, ``saturated`` whether a roll/pitch torque saturated. Returns the gain for the next sample."""
+        error (rad/s), ``torque_share`` the branch's torque / the torque limit, ``spread_rad`` ϖ·σ(delay) or
+        None (no delay measured), ``angle_error_rad`` the largest roll/pitch error now, ``saturated`` whether
+        a roll/pitch torque saturated. Returns the gain for the next sample."""
         a = min(1.0, dt_s / ENERGY_FILTER_S)
         b = min(1.0, dt_s / RESIDUAL_FILTER_S)
         self._e_dist += b * (dist_tone * dist_tone - self._e_dist)
