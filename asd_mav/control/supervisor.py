@@ -88,6 +88,8 @@ SETTLE_S = 0.5
 CHECK_S = 1.0
 HOLD_S = 4.0
 HOLD_MAX_S = 64.0
+#: after the comparison found harm, the first hold is at least this (s): the harm is measured, not suspected
+HARM_HOLD_S = 16.0
 
 
 class DelayEstimate:
@@ -270,6 +272,8 @@ class HarmonicSupervisor:
         # a relapse soon after coming back doubles the hold; a long good spell resets it
         relapse = self._relapse_s < 2.0 * self._hold_s + CHECK_S + FADE_S
         self._hold_s = min(2.0 * self._hold_s, HOLD_MAX_S) if relapse else HOLD_S
+        if reason == REASON_LOW_BAND:
+            self._hold_s = max(self._hold_s, HARM_HOLD_S)
         self._set(0.0, reason)
         self._check_s = 0.0
         self._good_s = 0.0
