@@ -3,6 +3,7 @@ profile (the UDP impairment proxy on real loopback sockets); the flags' errors."
 
 from __future__ import annotations
 
+import os
 import socket
 import time
 
@@ -18,11 +19,11 @@ def test_busy_processes_run_until_stopped() -> None:
     with CpuLoad(2, 60.0) as load:
         assert load.running == 2
         pids = [p.pid for p in load._procs]
+        for pid in pids:  # normal scheduling, whatever the evaluation's own policy
+            assert os.sched_getscheduler(pid) == os.SCHED_OTHER
     assert load.running == 0
     for pid in pids:  # reaped: no such process any more
         with pytest.raises(ProcessLookupError):
-            import os
-
             os.kill(pid, 0)
 
 

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import subprocess
 import sys
 import time
@@ -36,6 +37,13 @@ LINK_JITTER: dict[str, tuple[Impairment, Impairment]] = {
 }
 
 
+def _normal_scheduling() -> None:
+    """In the child: normal scheduling, also when the evaluation itself runs under SCHED_FIFO (a FIFO spinner
+    would take its core from the flight for good)."""
+    if hasattr(os, "sched_setscheduler"):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 class CpuLoad:
     """``n`` busy processes for at most ``max_s`` wall seconds (a context manager; ``n = 0``: none)."""
 
@@ -56,6 +64,7 @@ class CpuLoad:
                     stdin=subprocess.DEVNULL,
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL,
+                    preexec_fn=_normal_scheduling,
                 )
             )
         return self
