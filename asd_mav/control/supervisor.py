@@ -86,7 +86,7 @@ WARMUP_S = 1.0
 FADE_S = 0.5
 SETTLE_S = 0.5
 CHECK_S = 1.0
-HOLD_S = 4.0
+HOLD_S = 2.0
 HOLD_MAX_S = 64.0
 #: after the comparison found harm, the first hold is at least this (s): the harm is measured, not suspected
 HARM_HOLD_S = 16.0
