@@ -203,3 +203,18 @@ def test_an_unmeasured_jitter_is_found_by_comparison_and_faded_out() -> None:
     assert len(off_k) > 4000
     sel = np.repeat(np.isin(np.arange(len(g)), off_k), 2)
     assert np.std(ang[sel]) <= 1.5 * np.std(ang_pi[sel])
+
+
+def test_a_loop_running_away_is_faded_out_at_once() -> None:
+    """Two periods of delay the design does not have (unmeasured): the branch's loop grows at ≈ 12 /s
+    (sampled analysis); the supervisor takes the branch out with the runaway reason within 1 s and the flight
+    ends with the branch off and the tone back at pi's level (bounded: no divergence)."""
+    t, _, p_pi, _ = _fly("pi", 500.0, 2, report=False, duration_s=10.0)
+    _, _, p, rec = _fly("tracked", 500.0, 2, report=False, duration_s=10.0)
+    assert rec is not None
+    reason = rec.series("harmonic_reason")
+    first = int(np.argmax(reason == 6.0))
+    assert reason[first] == 6.0 and first * T < 2.0
+    assert rec.series("harmonic_gain")[-1] == 0.0
+    ref = lockin_amplitude(t, p_pi, 500.0, 6.0, 10.0)
+    assert lockin_amplitude(t, p, 500.0, 6.0, 10.0) < 1.5 * ref

@@ -40,8 +40,10 @@ REASONS: dict[int, str] = {
     3: "on again after the hold: comparing the low-frequency model error with the one measured off",
     4: "off to compare: the low-frequency model error is large against the tone cancelled",
     5: "off: the cancellation adds low-frequency model error (more than the loop holds without it)",
+    6: "off: the branch commands more than half the torque limit against a tone (a loop going unstable)",
 }
 REASON_OK, REASON_SPREAD, REASON_RESIDUAL, REASON_BACK, REASON_PROBE, REASON_LOW_BAND = 0, 1, 2, 3, 4, 5
+REASON_RUNAWAY = 6
 
 #: smoothing of the delay estimate and of the supervisor's energies (s)
 DELAY_FILTER_S = 0.2
@@ -64,6 +66,11 @@ RESIDUAL_OFF = 0.7
 #: error of a manoeuvre or a touchdown are broadband; the SITL's vibration airframes at 350–650 rad/s have
 #: ≥ 1.8e-3)
 TORQUE_SIGNIFICANT = 0.005
+#: a branch commanding more than this RMS share of the torque limit against a tone of more than RUNAWAY_TONE
+#: times TONE_MIN_RAD_S is running away (an unmodelled delay of two periods makes the 500 rad/s loop grow at
+#: 12 /s): out at once, in any flight phase (the Qball's touchdown: share 1.0 against a tone of 1.6e-3)
+TORQUE_RUNAWAY = 0.5
+RUNAWAY_TONE = 2.0
 TONE_MIN_RAD_S = 1.6e-3
 TONE_CONTRAST = 4.0
 SIDE_BAND = 0.75
@@ -233,6 +240,8 @@ class HarmonicSupervisor:
 
     def _judge(self, dt_s: float, spread_rad: float | None) -> None:
         settled = self._in_state_s >= SETTLE_S
+        e = self._e_dist
+        tone = e >= TONE_MIN_RAD_S**2 and e >= TONE_CONTRAST * self._e_side
         if self.target < 0.5:
             if settled:  # the reference: what the loop holds without the branch
                 self._e_low_off = self._e_low
@@ -246,8 +255,9 @@ class HarmonicSupervisor:
         if spread_rad is not None and spread_rad > SPREAD_OFF_RAD:
             self._fade_out(REASON_SPREAD)
             return
-        e = self._e_dist
-        tone = e >= TONE_MIN_RAD_S**2 and e >= TONE_CONTRAST * self._e_side
+        if tone and e > (RUNAWAY_TONE * TONE_MIN_RAD_S) ** 2 and math.sqrt(self._e_torque) > TORQUE_RUNAWAY:
+            self._fade_out(REASON_RUNAWAY)
+            return
         steady = settled and tone and self._quiet_s >= QUIET_S
         if not (steady and math.sqrt(self._e_torque) >= TORQUE_SIGNIFICANT):
             return
