@@ -95,7 +95,8 @@ SETTLE_S = 0.5
 CHECK_S = 1.0
 HOLD_S = 2.0
 HOLD_MAX_S = 64.0
-#: after the comparison found harm, the first hold is at least this (s): the harm is measured, not suspected
+#: after the comparison found harm or the branch ran away, the first hold is at least this (s): the harm is
+#: measured, not suspected
 HARM_HOLD_S = 16.0
 
 
@@ -282,7 +283,7 @@ class HarmonicSupervisor:
         # a relapse soon after coming back doubles the hold; a long good spell resets it
         relapse = self._relapse_s < 2.0 * self._hold_s + CHECK_S + FADE_S
         self._hold_s = min(2.0 * self._hold_s, HOLD_MAX_S) if relapse else HOLD_S
-        if reason == REASON_LOW_BAND:
+        if reason in (REASON_LOW_BAND, REASON_RUNAWAY):
             self._hold_s = max(self._hold_s, HARM_HOLD_S)
         self._set(0.0, reason)
         self._check_s = 0.0
