@@ -28,6 +28,7 @@ from asd_mav.companion.latency import LatencyHistogram, LatencyStats
 from asd_mav.companion.record import ControlStep, controller_record
 from asd_mav.companion.sequence import FlightSequence, Outcome, Phase, Touchdown, wrap_pi
 from asd_mav.control import AttitudeCommand, AttitudeController, AttitudeSample, OutputMode
+from asd_mav.control.supervisor import REASONS
 from asd_mav.link import (
     AttitudeMeasurement,
     ImuSample,
@@ -175,6 +176,7 @@ class Companion:
         self._clock_imu = VehicleClock(
             jump_max_us=self._far_us, late_us=late_us, back_samples=cfg.clock_back_samples
         )
+        self._harmonic_reason: float | None = None  # the cancellation supervisor's last reason code
         self._tilt_abort_rad = math.radians(lim.tilt_abort_deg)
         self._tilt_abort_us = lim.tilt_abort_s * 1e6
         self._tilt_since_us: int | None = None  # vehicle time the tilt went beyond tilt_abort_deg
@@ -614,8 +616,18 @@ class Companion:
         sample = AttitudeSample(t_us / 1e6, dt_s, e, imu.rate_rad_s, rotor, delay_s)
         cmd = self._step_held(sample) if skipped else self._ctrl.step(sample)
         self.steps += 1
+        self._note_harmonic(cmd, t_us)
         sp = Setpoint(self.kind, t_us, self._axes(cmd), ref.thrust_norm)
         return sp, ControlStep(t_us, dt_s, e, imu, cmd, ref, rotor, skipped, hold_ns, delay_s)
+
+    def _note_harmonic(self, cmd: AttitudeCommand, t_us: int) -> None:
+        """Log each change of the cancellation supervisor's verdict (``harmonic_reason``) as an event."""
+        code = cmd.internals.get("harmonic_reason")
+        if code is None or code == self._harmonic_reason:
+            return
+        self._harmonic_reason = code
+        text = REASONS.get(int(code), f"reason {code:g}")
+        self._events.event("harmonic", text, t_us, reason=int(code))
 
     def _watch_rate(self, dt_us: int, t_us: int) -> None:
         """Keep the HIGHRES_IMU stream at the design's rate: when ``RATE_SAMPLES`` intervals in a row are

@@ -44,6 +44,7 @@ def controller_record(
         "u_sat": [i.get(f"u_sat_{a}", 0.0) for a in AXES],
         "saturated": list(cmd.saturated),
         "omega0_rad_s": i.get("omega0_rad_s", 0.0),
+        "harmonic_gain": i.get("harmonic_gain"),
         "rotor_speed_rad_s": step.rotor_speed_rad_s if step.rotor_speed_rad_s is not None else 0.0,
     }
     if cmd.torque_nm is not None:

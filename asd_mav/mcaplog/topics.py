@@ -91,6 +91,7 @@ CONTROLLER_FIELDS: dict[str, dict[str, Any]] = {
     "u_sat": vector(3),
     "saturated": vector(3, BOOLEAN),
     "omega0_rad_s": NUMBER,
+    "harmonic_gain": NUMBER,  # the cancellation supervisor's gain 0…1 on the band-pass branch (null: none)
     "rotor_speed_rad_s": NUMBER,
     "torque_cmd_nm": vector(3),
     "rate_cmd_rad_s": vector(3),

@@ -1,0 +1,36 @@
+"""The cancellation supervisor as the companion logs it: a ``tracked`` flight (in process, lockstep ordering)
+on a SITL whose autopilot applies every actuator setpoint two periods late — a delay the design does not
+have, whose band-pass loop runs away — logs the supervisor's verdicts as ``harmonic`` events and its gain in
+``/controller``, and ends with the branch faded out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from asd_mav.control.supervisor import REASON_OK, REASON_RUNAWAY, REASONS
+from asd_mav.mcaplog import topics as T
+from asd_mav.mcaplog.reader import load_topics
+from asd_mav.sweep.flight import plan_for, sitl_config_for
+from asd_mav.sweep.inprocess import fly_inprocess
+from asd_mav.sweep.sample import draw_sample
+from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
+
+
+def test_a_runaway_branch_is_logged_as_an_event_and_its_gain_goes_to_zero(tmp_path: Path) -> None:
+    plan = plan_for("tracked", "vib_w500", 4.0)
+    values = draw_sample(load_spec(DEFAULT_SPEC), 0).as_dict()
+    values["actuator_delay_samples"] = 2  # two periods the design does not assume
+    r = fly_inprocess(plan, sitl_config_for(plan, values, "tracked"), 0, tmp_path, keep_logs=True)
+    assert r.companion_log is not None
+    assert r.companion.outcome.value == "completed", r.companion.text  # and it landed within the limits
+    data = load_topics(r.companion_log, {T.EVENTS: ["kind", "text"], T.CONTROLLER: ["harmonic_gain"]})
+    ev = data.topic(T.EVENTS)
+    texts = [str(t) for k, t in zip(ev["kind"], ev["text"], strict=True) if k == "harmonic"]
+    assert texts and texts[0] == REASONS[REASON_OK]  # the first verdict: on
+    assert REASONS[REASON_RUNAWAY] in texts  # then off, with the reason named
+    assert all(a != b for a, b in zip(texts, texts[1:], strict=False))  # one event per change
+    gain = np.asarray(data.topic(T.CONTROLLER)["harmonic_gain"], float)
+    assert np.all((gain >= 0.0) & (gain <= 1.0))
+    assert gain[0] == 1.0 and gain[-1] == 0.0
