@@ -5,6 +5,7 @@ have, whose band-pass loop runs away — logs the supervisor's verdicts as ``har
 
 from __future__ import annotations
 
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,7 @@ def test_a_runaway_branch_is_logged_as_an_event_and_its_gain_goes_to_zero(tmp_pa
     texts = [str(t) for k, t in zip(ev["kind"], ev["text"], strict=True) if k == "harmonic"]
     assert texts and texts[0] == REASONS[REASON_OK]  # the first verdict: on
     assert REASONS[REASON_RUNAWAY] in texts  # then off, with the reason named
-    assert all(a != b for a, b in zip(texts, texts[1:], strict=False))  # one event per change
+    assert all(a != b for a, b in pairwise(texts))  # one event per change
     gain = np.asarray(data.topic(T.CONTROLLER)["harmonic_gain"], float)
     assert np.all((gain >= 0.0) & (gain <= 1.0))
     assert gain[0] == 1.0 and gain[-1] == 0.0
