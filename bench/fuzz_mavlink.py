@@ -43,8 +43,11 @@ from asd_mav.companion.setup import make_plan
 from asd_mav.companion.sim import SimOptions, run_sim, stop_process, with_duration
 from asd_mav.link import LinkState
 from asd_mav.mav import mavlink
+from asd_mav.mcaplog import topics as T
 from asd_mav.testing.fuzz import DatagramFuzzer, Profile
 from asd_mav.testing.netstat import udp_drops
+
+SETPOINT_OUT = T.mavlink_topic("out", "SET_ACTUATOR_CONTROL_TARGET")
 
 C_T = 1.4 * 9.80665 / (4 * 500.0**2)
 GROUND_THRUST = 0.30
@@ -161,13 +164,13 @@ def fuzz_sitl(n: int, seed: int, per_sample: int, out: Path) -> dict[str, Any]:
         rc = stop_process(proc)  # type: ignore[arg-type]
         err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
         peer.sock.close()
-    topics = read_json_topics(log, ["/sitl/stats", "/sitl/truth"])
-    stats = topics["/sitl/stats"][-1][2]
+    topics = read_json_topics(log, [T.SITL_STATS, T.SITL_TRUTH])
+    stats = topics[T.SITL_STATS][-1][2]
     w_cmd = math.sqrt(GROUND_THRUST * 40.0 / (4 * C_T))
     w = np.array(
         [
             m["rotor_speed_rad_s"]
-            for _l, p, m in topics["/sitl/truth"]
+            for _l, p, m in topics[T.SITL_TRUTH]
             if t0_us * 1000 + 1e9 <= p <= t1_us * 1000
         ]
     )
@@ -239,19 +242,19 @@ def fuzz_companion(n: int, seed: int, out: Path, past_times: bool) -> dict[str, 
         return {"datagrams": n, "crashes": 1, "crash": crash}
     c = res.companion
     comp_log = read_json_topics(
-        res.companion_log, ["/mavlink/out/SET_ACTUATOR_CONTROL_TARGET", "/controller"]
+        res.companion_log, [SETPOINT_OUT, T.CONTROLLER]
     )
-    ctl = np.array([m["controls"][:4] for _l, _p, m in comp_log["/mavlink/out/SET_ACTUATOR_CONTROL_TARGET"]],
+    ctl = np.array([m["controls"][:4] for _l, _p, m in comp_log[SETPOINT_OUT]],
                    dtype=float)  # fmt: skip
     sane = bool(
         np.all(np.isfinite(ctl))
         and np.all(np.abs(ctl[:, :3]) <= 1)
         and np.all((ctl[:, 3] >= 0) & (ctl[:, 3] <= 1))
     )
-    sitl_topics = read_json_topics(res.sitl_log, ["/sitl/truth", "/sitl/stats"])
-    truth = sitl_topics["/sitl/truth"]
-    sitl_stats = sitl_topics["/sitl/stats"][-1][2] if sitl_topics["/sitl/stats"] else {}
-    ctrl_t = [p for _l, p, _m in comp_log["/controller"]]
+    sitl_topics = read_json_topics(res.sitl_log, [T.SITL_TRUTH, T.SITL_STATS])
+    truth = sitl_topics[T.SITL_TRUTH]
+    sitl_stats = sitl_topics[T.SITL_STATS][-1][2] if sitl_topics[T.SITL_STATS] else {}
+    ctrl_t = [p for _l, p, _m in comp_log[T.CONTROLLER]]
     rej = c.rejected
     return {
         "datagrams": n,

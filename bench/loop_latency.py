@@ -44,6 +44,7 @@ from asd_mav.companion.latency import LatencyStats
 from asd_mav.companion.setup import make_plan, set_realtime_priority
 from asd_mav.companion.sim import SimOptions, run_sim, stop_process
 from asd_mav.mav import mavlink
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.reader import load_topics
 from asd_mav.testing.latency import latency_stats
 
@@ -175,8 +176,8 @@ def companion_run(rate_hz: float, duration_s: float, out: Path, sitl_args: Seque
     return LoopRun(rate_hz, res.companion.latency, res.sitl_log, res.companion.outcome.value)
 
 
-IMU = "/mavlink/out/HIGHRES_IMU"
-SETPOINT = "/mavlink/in/SET_ACTUATOR_CONTROL_TARGET"
+IMU = T.mavlink_topic("out", "HIGHRES_IMU")
+SETPOINT = T.mavlink_topic("in", "SET_ACTUATOR_CONTROL_TARGET")
 WALL = "_wall_ns"
 
 

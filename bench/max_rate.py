@@ -53,6 +53,7 @@ from loop_latency import LoopRun, companion_run, echo_run
 from asd_mav.companion.config import CompanionConfig
 from asd_mav.companion.setup import set_realtime_priority
 from asd_mav.errors import ConfigError
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.reader import load_topics
 from sitl_plant.config import SimConfig
 
@@ -60,9 +61,10 @@ MISS_SHARE_MAX = 0.01  # deadline misses, share of answered samples
 ACHIEVED_MIN = 0.99  # streamed rate, share of the requested rate
 QUEUE_PERIODS_MAX = 2.0  # round-trip p50, periods: no standing queue
 
-IMU = "/mavlink/out/HIGHRES_IMU"
-SETPOINT = "/mavlink/in/SET_ACTUATOR_CONTROL_TARGET"  # the echo's and the companion's (actuator output)
-STATS = "/sitl/stats"
+IMU = T.mavlink_topic("out", "HIGHRES_IMU")
+#: the echo's and the companion's setpoint (actuator output)
+SETPOINT = T.mavlink_topic("in", "SET_ACTUATOR_CONTROL_TARGET")
+STATS = T.SITL_STATS
 
 
 @dataclass(frozen=True, slots=True)

@@ -34,6 +34,7 @@ from mcap.reader import make_reader
 from asd_mav.companion.app import Companion
 from asd_mav.companion.setup import make_plan, set_realtime_priority
 from asd_mav.companion.sim import SimOptions, run_sim, with_duration
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.reader import list_topics, load_topics
 
 
@@ -128,14 +129,14 @@ def main() -> int:
             else (b - a) / ((t_end - 60) / 60),
         }
     # deadline misses per wall second from the companion's /controller records (columnar reader: fast)
-    ctl = load_topics(res.companion_log, {"/controller": ["deadline_miss", "_wall_ns"]}).topic("/controller")
+    ctl = load_topics(res.companion_log, {T.CONTROLLER: ["deadline_miss", "_wall_ns"]}).topic(T.CONTROLLER)
     secs = (ctl["_wall_ns"].astype(np.int64) // 1_000_000_000).astype(np.int64)
     miss = ctl["deadline_miss"].astype(bool)
     per_s = np.bincount(secs - secs.min(), weights=miss) if len(secs) else np.zeros(1)
     worst = int(per_s.max())
     seconds_with_misses = int((per_s > 0).sum())
     counts = list_topics(res.companion_log)
-    tr = load_topics(res.sitl_log, {"/sitl/truth": ["euler_rad"]}).topic("/sitl/truth")
+    tr = load_topics(res.sitl_log, {T.SITL_TRUTH: ["euler_rad"]}).topic(T.SITL_TRUTH)
     tilt = np.degrees(np.abs(tr["euler_rad"][:, :2])).max(axis=1)
     t_tr = tr["t_pub_ns"] / 1e9
     over = np.nonzero(tilt > 5.0)[0]
@@ -143,7 +144,7 @@ def main() -> int:
     first_over_5 = float(t_tr[over[0]]) if len(over) else None
     sitl_stats: dict[str, Any] = {}
     with open(res.sitl_log, "rb") as f:
-        for _s, _ch, m in make_reader(f).iter_messages(topics=["/sitl/stats"]):
+        for _s, _ch, m in make_reader(f).iter_messages(topics=[T.SITL_STATS]):
             sitl_stats = json.loads(m.data)
     sitl_counts = list_topics(res.sitl_log)
     lat = c.latency
@@ -169,7 +170,9 @@ def main() -> int:
         "late_samples": c.late_samples,
         "rejected": c.rejected,
         "sitl_stats": sitl_stats,
-        "companion_log_counts": {k: v for k, v in sorted(counts.items()) if not k.startswith("/mavlink/in/")},
+        "companion_log_counts": {
+            k: v for k, v in sorted(counts.items()) if not k.startswith(f"{T.MAVLINK_PREFIX}in/")
+        },
         "sitl_log_messages": sum(sitl_counts.values()),
         "rss_samples": [(round(t, 1), r1, r2) for t, r1, r2 in samples[:: max(1, len(samples) // 30)]],
         "logs": [str(res.companion_log), str(res.sitl_log)],

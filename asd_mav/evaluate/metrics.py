@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.reader import load_topics
 
 TILT_BOUND_DEG = 30.0
@@ -234,17 +235,17 @@ def measure(
     else:
         truth = load_topics(
             sitl_log,
-            {"/sitl/truth": ["rate_rad_s", "euler_rad", "rotor_speed_rad_s", "rotor_angle_rad"]},
+            {T.SITL_TRUTH: ["rate_rad_s", "euler_rad", "rotor_speed_rad_s", "rotor_angle_rad"]},
             workers=1,
-        ).topic("/sitl/truth")
-        stats = load_topics(sitl_log, {"/sitl/stats": ["lockstep_timeouts"]}, workers=1).topic("/sitl/stats")
+        ).topic(T.SITL_TRUTH)
+        stats = load_topics(sitl_log, {T.SITL_STATS: ["lockstep_timeouts"]}, workers=1).topic(T.SITL_STATS)
         timeouts = stats.get("lockstep_timeouts", np.zeros(0))
         lockstep_timeouts = int(timeouts[-1]) if len(timeouts) else 0
         ctrl = load_topics(
             companion_log,
-            {"/controller": ["angle_error_rad", "torque_cmd_nm", "saturated", "latency_us"]},
+            {T.CONTROLLER: ["angle_error_rad", "torque_cmd_nm", "saturated", "latency_us"]},
             workers=1,
-        ).topic("/controller")
+        ).topic(T.CONTROLLER)
     nan = float("nan")
     problem = None
     if not (math.isfinite(t0) and math.isfinite(t1) and t1 - t0 > 0.5):

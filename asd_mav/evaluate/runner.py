@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 from asd_mav.evaluate.conditions import LinkProxy
 from asd_mav.evaluate.grid import Job
 from asd_mav.evaluate.metrics import Envelope, RunMetrics, measure
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.reader import load_topics
 
 if TYPE_CHECKING:
@@ -34,7 +35,7 @@ LOCKSTEP_TIMEOUT_MS = 20000.0
 
 def logged_phases(companion_log: Path) -> tuple[str, tuple[tuple[str, float], ...]]:
     """The outcome and the (phase, simulated s entered) list from a companion log's ``/events``."""
-    ev = load_topics(companion_log, {"/events": ["kind", "text"]}, workers=1).topic("/events")
+    ev = load_topics(companion_log, {T.EVENTS: ["kind", "text"]}, workers=1).topic(T.EVENTS)
     phases: list[tuple[str, float]] = []
     outcome = ""
     for kind, text, t_ns in zip(ev.get("kind", ()), ev.get("text", ()), ev.get("t_pub_ns", ()), strict=False):

@@ -23,6 +23,7 @@ from asd_mav.analysis.spectrum import db
 from asd_mav.evaluate.grid import QBALL_CONFIG, VIBRATION_CONFIG, Case, Job
 from asd_mav.evaluate.metrics import RunMetrics
 from asd_mav.evaluate.runner import run_jobs
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.reader import load_topics
 from asd_mav.reproduce.result import Result
 
@@ -32,7 +33,7 @@ VIB_MAX_S = 20.0
 
 def _truth(r: RunMetrics, log_dir: Path, fields: list[str]) -> dict[str, np.ndarray]:
     sitl = next((log_dir / r.scenario / r.controller).glob("*-sitl.mcap"))
-    t = load_topics(sitl, {"/sitl/truth": fields}, workers=1).topic("/sitl/truth")
+    t = load_topics(sitl, {T.SITL_TRUTH: fields}, workers=1).topic(T.SITL_TRUTH)
     return {k: np.asarray(v) for k, v in t.items()}
 
 

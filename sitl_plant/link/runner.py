@@ -33,6 +33,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 
 from asd_mav.mav import mavlink
+from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.mavlink import log_mavlink
 from asd_mav.mcaplog.topics import SITL_APPLIED
 from asd_mav.mcaplog.writer import SessionLog
@@ -274,7 +275,7 @@ class Runner:
         c = self.link.counters
         api = self.links[API_LINK].counters if len(self.links) > 1 else None
         self.log.write(
-            "/sitl/stats",
+            T.SITL_STATS,
             {
                 "t_ns": self.sim.plant.t_ns,
                 "rejected": {r.value: n for r, n in ap.rejects.items()},
@@ -383,7 +384,7 @@ class Runner:
             return
         ap = self.sim.autopilot
         self._last_truth = (self.sim.plant.t_ns, ap.armed, ap.mode)
-        self.log.write("/sitl/truth", self.sim.truth(), publish_time_ns=self.sim.plant.t_ns)
+        self.log.write(T.SITL_TRUTH, self.sim.truth(), publish_time_ns=self.sim.plant.t_ns)
 
     def _frozen(self) -> None:
         """Lockstep start: t = 0 until the first valid setpoint."""
