@@ -117,3 +117,29 @@ def test_no_cycle_between_modules() -> None:
         g[a].discard(b)
     cycle = _cycle(g)
     assert not cycle, "module import cycle: " + " → ".join(cycle)
+
+
+#: the README's layers, top first: a package imports only from its own layer or those above it
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("asd_mav", "errors", "paths", "timebase", "mav", "configio", "signing"),
+    ("mcaplog",),
+    ("design",),
+    ("control",),
+    ("link",),
+    ("companion",),
+    ("analysis",),
+    ("testing",),
+    ("evaluate", "reproduce", "sweep"),
+    ("cli", "commands"),
+)
+
+
+def test_each_layer_imports_only_those_above_it() -> None:
+    def pkg(n: str) -> str:
+        return "asd_mav" if n == "asd_mav" else f"asd_mav.{n}"
+
+    rank = {pkg(n): i for i, names in enumerate(LAYERS) for n in names}
+    g = _graph(2)
+    assert set(g) == set(rank), set(g) ^ set(rank)  # every package has a layer
+    wrong = [(a, b) for a, deps in g.items() for b in deps if rank[b] > rank[a]]
+    assert not wrong, wrong
