@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asd_mav.analysis.synthetic import SyntheticFlight, write_synthetic_session
 from asd_mav.cli import main
+from asd_mav.testing.synthetic import SyntheticFlight, write_synthetic_session
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

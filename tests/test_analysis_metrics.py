@@ -10,8 +10,8 @@ import pytest
 
 from asd_mav.analysis import analyze_session
 from asd_mav.analysis.metrics import Stats, control_effort, rms, settled_mask, step_responses
-from asd_mav.analysis.synthetic import SyntheticFlight, write_synthetic_session
 from asd_mav.mcaplog import SessionLog
+from asd_mav.testing.synthetic import SyntheticFlight, write_synthetic_session
 from asd_mav.timebase import ManualClock
 
 

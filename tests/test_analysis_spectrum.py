@@ -10,7 +10,7 @@ import pytest
 
 from asd_mav.analysis import analyze, analyze_session, load_session
 from asd_mav.analysis.spectrum import attenuation_db, harmonic_amplitudes, sine_amplitude, uniform, welch_psd
-from asd_mav.analysis.synthetic import SyntheticFlight, write_synthetic_session
+from asd_mav.testing.synthetic import SyntheticFlight, write_synthetic_session
 
 
 @pytest.mark.parametrize(

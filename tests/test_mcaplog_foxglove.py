@@ -9,8 +9,8 @@ from typing import Any
 
 import pytest
 
-from asd_mav.analysis.synthetic import SyntheticFlight, write_synthetic_session
 from asd_mav.mcaplog.reader import load_topics
+from asd_mav.testing.synthetic import SyntheticFlight, write_synthetic_session
 
 LAYOUT = Path(__file__).resolve().parents[1] / "configs" / "foxglove_layout.json"
 PATH_RE = re.compile(
