@@ -369,6 +369,7 @@ class Companion:
                 return
 
     def _conflate(self, msg: mavlink.MAVLink_message, t_us: int) -> None:
+        self._clock_imu.skip(t_us)
         self.conflated += 1
         self._skipped += 1
         set_verdict(msg, CONFLATED)

@@ -53,10 +53,18 @@ class VehicleClock:
         self.outliers: list[Outlier] = []  # found by the last :meth:`judge` (the caller logs and clears)
         self._late_memo: tuple[int, int] | None = None  # (previous stamp, late stamp) of the last late sample
         self._back: tuple[int, int] | None = None  # (latest stamp, count) of samples in a row gone back
+        self._skip_us: int | None = None  # the newest sample conflated since the last step (not stepped on)
 
     def set_period(self, late_us: float) -> None:
         """A new loop period (the negotiated rate): samples later than ``late_us`` µs are late from now on."""
         self._late_us = late_us
+
+    def skip(self, t_us: int) -> None:
+        """A sample conflated into a newer one: the stream reached ``t_us`` although nothing steps on it, so
+        the next step over the gap is not a late sample (whose next-but-one would otherwise be judged
+        against it)."""
+        if self.last_us is not None and t_us > max(self.last_us, self._skip_us or 0):
+            self._skip_us = t_us
 
     def advance(self, t_us: int) -> None:
         """Move :attr:`latest_us` on to ``t_us`` unless it is behind or an unconfirmed forward jump."""
@@ -109,7 +117,8 @@ class VehicleClock:
             return Stamp.UNCONFIRMED_JUMP
         if d > 0:
             self._back = None
-            if d > self._late_us:
+            skip, self._skip_us = self._skip_us, None
+            if t_us - max(last, skip or last) > self._late_us:
                 self._late_memo = (last, t_us)
             return Stamp.STEP
         if d < -self._late_us:
