@@ -212,12 +212,13 @@ def test_companion_flies_through_fuzz_rejects_bad_samples_and_sends_only_sane_se
     assert res.companion.outcome is Outcome.STOPPED and res.companion.exit_code == 0, res.companion.text
     assert res.companion.text == "landed and disarmed on request"
     assert res.sitl_returncode == 0
-    # the bad samples from the target's ids were each rejected and counted (never fed to the controller)
+    # the datagrams claim the autopilot's ids from another socket: a second source, reported once and never
+    # acted on — not even judged value by value (the value checks on the link: test_mcaplog_flights.py)
     rej = res.companion.rejected
-    drops = th.kernel_drops or 0  # a full receive buffer drops datagrams before the companion sees them
-    for reason in ("non_finite", "out_of_range"):
-        got = sum(v for k, v in rej.items() if k.endswith(":" + reason))
-        assert th.sent[reason] - 5 * drops <= got <= th.sent[reason], (reason, rej, th.sent, drops)
+    assert th.sent["non_finite"] > 100 and th.sent["out_of_range"] > 100
+    assert not any(k.endswith((":non_finite", ":out_of_range")) for k in rej), rej
+    events = read_mcap(res.companion_log, ["/events"])["/events"]
+    assert [m["kind"] for _, m in events].count("autopilot_conflict") == 1
     # what the companion sent: finite and in range, every one
     out = read_mcap(res.companion_log, ["/mavlink/out/SET_ACTUATOR_CONTROL_TARGET"])
     sps = [m for _, m in out["/mavlink/out/SET_ACTUATOR_CONTROL_TARGET"]]

@@ -353,10 +353,11 @@ class Companion:
         """Datagrams that queued up, handled in order as if read one per iteration (tick, sequence and logs
         after each), except that a HIGHRES_IMU of the target with a newer one queued behind it is conflated
         into it (counted, logged with the verdict "conflated") instead of answered."""
-        target = self.link.target
+        target, address = self.link.target, self.link.address
         last = -1
         for i, rx in enumerate(rxs):
-            if any(is_imu_from(m, target) for m in rx.messages):
+            # (only the bound autopilot's samples count: a forged one from elsewhere must not skip a real one)
+            if rx.address == address and any(is_imu_from(m, target) for m in rx.messages):
                 last = i
         for i, rx in enumerate(rxs):
             self._handle(rx, False, conflate=i < last)
