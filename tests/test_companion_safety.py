@@ -125,7 +125,9 @@ def test_sighup_lands_and_disarms_with_a_complete_log(tmp_path: Path) -> None:
 
 
 def test_a_second_companion_on_the_port_fails_at_once_and_the_first_flight_completes(tmp_path: Path) -> None:
-    with pair(tmp_path, duration_s=6.0) as f:
+    # (a scenario long enough that the first flight is still on when the second process has started: the
+    # lockstep flight runs faster than the wall clock)
+    with pair(tmp_path, duration_s=30.0) as f:
         f.wait_line(r"phase: scenario", 90)
         b_log = tmp_path / "b.mcap"
         b = f.start_companion(b_log, duration_s=6.0)
