@@ -20,7 +20,7 @@ from asd_mav.companion.sim import SimOptions, run_sim
 pytestmark = pytest.mark.slow
 
 
-def short_plan(output: str = "actuator", duration_s: float = 1.0):  # type: ignore[no-untyped-def]
+def short_plan(output: str | None = "actuator", duration_s: float = 1.0):  # type: ignore[no-untyped-def]
     plan = make_plan(scenario="hover", output=output, duration_s=duration_s)
     fl = dataclasses.replace(plan.config.flight, takeoff_altitude_m=0.5, settle_s=0.3)
     return dataclasses.replace(plan, config=dataclasses.replace(plan.config, flight=fl))
@@ -31,15 +31,20 @@ def events(path: Path) -> list[dict[str, object]]:
 
 
 def test_the_companion_negotiates_waits_to_arm_flies_lands_and_disarms_an_ardupilot(tmp_path: Path) -> None:
+    """As a user starts it: no --output, the SITL as ArduPilot with its 20 s of failing pre-arm checks."""
     said: list[tuple[str, str]] = []
-    plan = short_plan("rates")
+    plan = short_plan(None)
+    assert plan.output_auto
     opts = SimOptions(
         tmp_path, seed=4, max_wall_s=240.0, sitl_args=("--autopilot", "ardupilot")
     )
     res = run_sim(plan, opts, notify=lambda kind, text: said.append((kind, text)))
     assert res.companion.outcome is Outcome.COMPLETED, res.companion.text
     assert res.sitl_returncode == 0, res.sitl_stderr[-2000:]
+    assert res.companion.exit_code == 0
     lines = [text for _, text in said]
+    # the output chosen from the HEARTBEAT, said and logged, before any setpoint
+    assert "output rates: ArduPilot does not take SET_ACTUATOR_CONTROL_TARGET" in lines
     # negotiated: 500, 400, 250 denied; 200 granted; the 110 Hz link → a 100 Hz loop on its own design
     assert any("HIGHRES_IMU at 500 Hz: MAV_RESULT_DENIED; asking 400 Hz" in t for t in lines)
     rate = next(t for t in lines if t.startswith("loop rate "))
@@ -53,7 +58,10 @@ def test_the_companion_negotiates_waits_to_arm_flies_lands_and_disarms_an_ardupi
     comp = events(res.companion_log)
     loop = next(e for e in comp if e["kind"] == "loop_rate")
     assert loop["fields"]["rate_hz"] == 100.0  # type: ignore[index]
+    choice = next(e for e in comp if e["kind"] == "output_choice")
+    assert choice["fields"] == {"output": "rates", "autopilot": "ArduPilot"}
     sitl = events(res.sitl_log)
+    assert not [e for e in sitl if e["kind"] == "unhandled"]  # no SET_ACTUATOR_CONTROL_TARGET reached it
     arming = [e["text"] for e in sitl if e["kind"] == "arming"]
     assert arming == ["armed by command", "disarmed by command"]
     refused = [e for e in sitl if e["kind"] == "arm_rejected"]

@@ -24,7 +24,15 @@ from asd_mav.link import (
     decode_setpoint,
     neutral_setpoint,
 )
-from asd_mav.link.dialect import PX4_MAIN_MODE_OFFBOARD
+from asd_mav.link.dialect import (
+    PX4_MAIN_MODE_OFFBOARD,
+    SET_ACTUATOR_TARGET_CAPABILITY,
+    ArduPilotCopterDialect,
+    AutopilotVersion,
+    OutputChoice,
+    Px4Dialect,
+    choose_output,
+)
 from asd_mav.mav import mavlink
 from asd_mav.timebase import ManualClock
 
@@ -51,6 +59,8 @@ class FakeAutopilot:
     custom_mode: int = 0
     armed: bool = False
     received: list[mavlink.MAVLink_message] = field(default_factory=list)
+    #: AUTOPILOT_VERSION (flight_sw_version, capabilities) sent after the ACK of its request (None: not sent)
+    version: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -108,6 +118,13 @@ class FakeAutopilot:
                     if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
                         self.armed = m.param1 == 1.0
                 self._send(self.mav.command_ack_encode(m.command, result))
+                if m.command == mavlink.MAV_CMD_REQUEST_MESSAGE and self.version is not None:
+                    sw, caps = self.version
+                    self._send(
+                        self.mav.autopilot_version_encode(
+                            caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0
+                        )
+                    )
             elif t in ("PARAM_REQUEST_READ", "PARAM_SET"):
                 name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
                 if t == "PARAM_SET":
@@ -126,6 +143,7 @@ def make_session(
     clock: ManualClock,
     kind: SetpointKind = SetpointKind.ACTUATOR,
     target_system: int | None = None,
+    on_output: Callable[[OutputChoice], None] | None = None,
     **cfg: float,
 ) -> LinkSession:
     transport = UdpTransport(listen=("127.0.0.1", 0), clock=clock)
@@ -137,6 +155,7 @@ def make_session(
         rate_max_rad_s=RATE_MAX,
         target_system=target_system,
         clock=clock,
+        on_output=on_output,
     )
 
 
@@ -430,6 +449,104 @@ def test_px4_ignoring_actuator_setpoints_fails_with_what_to_do(clock: ManualCloc
         assert s.fault_text.startswith("switch to OFFBOARD failed: MAV_RESULT_TEMPORARILY_REJECTED 2 times")
         assert s.fault_text.endswith(
             "PX4 from 1.14 on ignores SET_ACTUATOR_CONTROL_TARGET: try --output rates"
+        )
+    finally:
+        fake.close()
+        s.transport.close()
+
+
+# ---------------------------------------------------------------- the output chosen when none was given
+
+PX4_1_13, PX4_1_15 = 0x010D0000, 0x010F0000
+CAPS = mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+
+
+@pytest.mark.parametrize(
+    ("dialect", "version", "kind", "reason"),
+    [
+        (
+            ArduPilotCopterDialect(),
+            None,
+            SetpointKind.RATES,
+            "ArduPilot does not take SET_ACTUATOR_CONTROL_TARGET",
+        ),
+        (Px4Dialect(), (PX4_1_13, CAPS), SetpointKind.ACTUATOR, "PX4 1.13 takes SET_ACTUATOR_CONTROL_TARGET"),
+        (
+            Px4Dialect(),
+            (PX4_1_15, CAPS),
+            SetpointKind.RATES,
+            "PX4 1.15 does not take SET_ACTUATOR_CONTROL_TARGET",
+        ),
+        (
+            Px4Dialect(),
+            (PX4_1_15, CAPS | SET_ACTUATOR_TARGET_CAPABILITY),
+            SetpointKind.ACTUATOR,
+            "PX4 1.15 takes SET_ACTUATOR_CONTROL_TARGET (its capabilities say so)",
+        ),
+        (Px4Dialect(), None, SetpointKind.RATES, "PX4 did not answer AUTOPILOT_VERSION"),
+    ],
+)
+def test_the_output_is_actuator_only_where_the_autopilot_takes_it(
+    dialect: ArduPilotCopterDialect | Px4Dialect,
+    version: tuple[int, int] | None,
+    kind: SetpointKind,
+    reason: str,
+) -> None:
+    ver = None
+    if version is not None:
+        sw, caps = version
+        ver = AutopilotVersion((sw >> 24) & 0xFF, (sw >> 16) & 0xFF, (sw >> 8) & 0xFF, caps)
+    choice = choose_output(dialect, ver)
+    assert choice.kind is kind
+    assert choice.reason.startswith(reason)
+    assert choice.text.startswith(f"output {'actuator' if kind is SetpointKind.ACTUATOR else 'rates'}: ")
+
+
+def test_no_output_given_against_ardupilot_flies_rates_from_the_first_setpoint(clock: ManualClock) -> None:
+    chosen: list[OutputChoice] = []
+    s = make_session(clock, on_output=chosen.append)
+    fake = FakeAutopilot(
+        s.transport.local_address[1],  # type: ignore[attr-defined]
+        autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        params={"GUID_OPTIONS": 0.0},
+    )
+    try:
+        run_until(s, [fake], clock, lambda: s.state is LinkState.ACTIVE)
+        assert [c.text for c in chosen] == [
+            "output rates: ArduPilot does not take SET_ACTUATOR_CONTROL_TARGET"
+        ]
+        assert s.kind is SetpointKind.RATES and fake.custom_mode == 20
+        types = {m.get_type() for m in fake.received}
+        assert "SET_ATTITUDE_TARGET" in types and "SET_ACTUATOR_CONTROL_TARGET" not in types
+    finally:
+        fake.close()
+        s.transport.close()
+
+
+@pytest.mark.parametrize(
+    ("version", "kind"), [(PX4_1_15, SetpointKind.RATES), (PX4_1_13, SetpointKind.ACTUATOR)]
+)
+def test_no_output_given_against_px4_chooses_from_autopilot_version_before_arming(
+    clock: ManualClock, version: int, kind: SetpointKind
+) -> None:
+    chosen: list[OutputChoice] = []
+    s = make_session(clock, on_output=chosen.append)
+    fake = FakeAutopilot(s.transport.local_address[1], version=(version, CAPS))  # type: ignore[attr-defined]
+    try:
+        run_until(s, [fake], clock, lambda: s.state is LinkState.ACTIVE)
+        assert [c.kind for c in chosen] == [kind]
+        # asked first, so the answer is there when the setup ends
+        assert fake.commands()[0] == mavlink.MAV_CMD_REQUEST_MESSAGE
+        mode_cmd = next(m for m in fake.received if m.get_type() == "COMMAND_LONG" and m.command == 176)
+        before = fake.received[: fake.received.index(mode_cmd)]
+        wanted = "SET_ATTITUDE_TARGET" if kind is SetpointKind.RATES else "SET_ACTUATOR_CONTROL_TARGET"
+        streamed = [m for m in before if m.get_type() == wanted]
+        # the proof of life streamed the chosen kind for ≥ 0.5 s (2 ms steps) before the mode switch
+        assert len(streamed) >= 250
+        assert all(
+            m.get_type() == wanted
+            for m in fake.received[fake.received.index(mode_cmd) :]
+            if m.get_type().startswith("SET_")
         )
     finally:
         fake.close()

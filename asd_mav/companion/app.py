@@ -48,6 +48,7 @@ from asd_mav.link import (
     neutral_setpoint,
 )
 from asd_mav.link.clock import Stamp, VehicleClock
+from asd_mav.link.dialect import OutputChoice
 from asd_mav.link.fastpath import peek_highres_imu
 from asd_mav.link.sensors import Sensed, SensorSource, check_imu, is_imu_from, sense
 from asd_mav.link.timesync import TimesyncEstimator, timesync_answer
@@ -70,6 +71,8 @@ __all__ = [
 ]
 
 ControllerFactory = Callable[[float], AttitudeController]  # loop period (s) → a controller designed for it
+#: (output, loop period s) → a controller designed for them (the output chosen from the autopilot)
+OutputFactory = Callable[[OutputMode, float], AttitudeController]
 RATE_SAMPLES = 10  # IMU intervals in a row that decide "the stream is slow" / "the stream is back"
 DRAIN_MAX = 256  # datagrams taken from the socket in one iteration (bounded work per iteration)
 CONFLATED = "conflated"  #: the verdict of a HIGHRES_IMU skipped for a newer one that queued behind it
@@ -117,17 +120,21 @@ class Companion:
         notify: Notify | None = None,
         target_system: int | None = None,
         controller_factory: ControllerFactory | None = None,
+        output_factory: OutputFactory | None = None,
         realtime: bool = False,
     ) -> None:
         """``realtime``: the vehicle may run in real time (an autopilot, a real-time SITL): ask TIMESYNC and
         give the controller ``delay_s`` once the vehicle clock is seen to run at our rate. False (a lockstep
-        SITL, which applies each setpoint at its sample's time; the in-process runner): neither."""
+        SITL, which applies each setpoint at its sample's time; the in-process runner): neither.
+        ``output_factory``: the user gave no output; the link chooses it before arming and the controller is
+        rebuilt for it (``output`` is the first guess)."""
         self.cfg = cfg
         self.scenario = scenario
         self.output = output
         self._ctrl = controller
         self._ctrl_design = controller  # the controller for the configured rate
         self._factory = controller_factory
+        self._output_factory = output_factory
         self._clock: Clock = clock or SystemClock()
         self._log = log
         self.kind = SetpointKind.ACTUATOR if output is OutputMode.ACTUATOR else SetpointKind.RATES
@@ -149,6 +156,7 @@ class Companion:
             log=log,
             notify=notify,
             on_rate=self._use_loop_rate,
+            on_output=self._use_output if output_factory is not None else None,
         )
         self._transport = transport
         #: the fast path (answer from the datagram's bytes) when the transport offers them
@@ -219,6 +227,17 @@ class Companion:
         self._stale_att_us = 10 * cfg.loop_period_s * 1e6 + 20_000
         self._lat = LatencyHistogram(self._period_ns)
         self._events.say("link", f"flying the controller designed for {rate_hz:g} Hz ({1e3 / rate_hz:g} ms)")
+
+    def _use_output(self, choice: OutputChoice) -> None:
+        """The link chose the output (before the proof of life): fly the design for it at this period."""
+        output = OutputMode.ACTUATOR if choice.kind is SetpointKind.ACTUATOR else OutputMode.RATES
+        make = self._output_factory
+        if output is self.output or make is None:
+            return
+        self.output, self.kind = output, choice.kind
+        self._factory = lambda period_s: make(output, period_s)
+        self._ctrl = self._ctrl_design = make(output, self._period_s)
+        self._last_sp = None
 
     # ------------------------------------------------------------------ public
 

@@ -148,6 +148,10 @@ class FlightConfig:
             )
 
 
+#: ``output`` values: ``auto`` lets the companion choose from the autopilot's HEARTBEAT and AUTOPILOT_VERSION
+OUTPUTS = ("auto", "actuator", "rates")
+
+
 @dataclass(frozen=True, slots=True)
 class CompanionConfig:
     """Everything the companion needs besides the controller design file."""
@@ -158,7 +162,7 @@ class CompanionConfig:
     rotor_stale_s: float = 0.25  # vehicle time: an older ESC rotor speed is not given to the controller
     controller_config: str = "qball_x4.toml"  # relative to this file's folder
     controller: str = "pi"
-    output: str = "actuator"
+    output: str = "auto"  # auto: chosen from the autopilot (actuator where it takes it, else rates)
     scenario: str = "scenarios/hover.toml"  # relative to this file's folder
     late_sample_periods: float = 3.0
     clock_back_samples: int = 5  # IMU samples in a row this far back in time: the autopilot restarted
@@ -178,8 +182,8 @@ class CompanionConfig:
         _pos("position_rate_hz", self.position_rate_hz)
         _pos("rotor_rate_hz", self.rotor_rate_hz)
         _pos("rotor_stale_s", self.rotor_stale_s)
-        if self.output not in ("actuator", "rates"):
-            raise ConfigError("output", f"must be 'actuator' or 'rates', got {self.output!r}")
+        if self.output not in OUTPUTS:
+            raise ConfigError("output", f"must be one of {list(OUTPUTS)}, got {self.output!r}")
         if not self.late_sample_periods >= 1.5:
             raise ConfigError("late_sample_periods", f"must be ≥ 1.5, got {self.late_sample_periods}")
         if self.clock_back_samples < 2:

@@ -55,18 +55,25 @@ class CompanionPlan:
     scenario_path: Path
     controller_path: Path
     config_path: Path | None = None  # the companion config file (None: built in code)
+    #: the user gave no output: ``output`` is a first guess, the companion chooses it from the autopilot
+    output_auto: bool = False
 
     def build_controller(self) -> AttitudeController:
         return self.controller_for_period(self.config.loop_period_s)
 
     def controller_for_period(self, loop_period_s: float) -> AttitudeController:
         """The same design discretised for another loop period (a stream slower than configured)."""
+        return self.controller_for(self.output, loop_period_s)
+
+    def controller_for(self, output: OutputMode, loop_period_s: float) -> AttitudeController:
+        """The design for ``output`` (rates: the primary system is the autopilot's closed rate loop,
+        ``[rates_design]``) discretised at ``loop_period_s``."""
         cfg = load_controller_config(self.controller_path)
         lim = self.config.limits
         return build_controller(
             cfg,
             kind=self.controller_kind,
-            output=self.output,
+            output=output,
             loop_period_s=loop_period_s,
             limits=ControlLimits(torque_max_nm=lim.torque_max_nm, rate_max_rad_s=lim.rate_max_rad_s),
         )
@@ -85,7 +92,7 @@ class CompanionPlan:
                 source=self.controller_path,
             ),
             "controller": self.controller_kind,
-            "output": self.output.value,
+            "output": "auto" if self.output_auto else self.output.value,
             "scenario": dataclasses.asdict(self.scenario),
             "scenario_path": str(self.scenario_path),
             "controller_config_path": str(self.controller_path),
@@ -113,10 +120,11 @@ def make_plan(
             raise ConfigError("--rate-hz", exc.problem) from None
     kind = controller or cfg.controller
     out_s = output or cfg.output
+    auto = out_s == "auto"
     try:
-        out = OutputMode(out_s)
+        out = OutputMode.ACTUATOR if auto else OutputMode(out_s)
     except ValueError:
-        raise ConfigError("--output", f"must be 'actuator' or 'rates', got {out_s!r}") from None
+        raise ConfigError("--output", f"must be 'auto', 'actuator' or 'rates', got {out_s!r}") from None
     sc_path = resolve_scenario(Path(scenario) if scenario is not None else loaded.scenario_path)
     sc = load_scenario(sc_path)
     design = (sc_path.parent / sc.design).resolve() if sc.design else loaded.controller_path
@@ -129,7 +137,7 @@ def make_plan(
             raise ConfigError("--duration-s", exc.problem) from None
     if kind not in KINDS:
         raise ConfigError("--controller", f"must be one of {list(KINDS)}, got {kind!r}")
-    return CompanionPlan(cfg, kind, out, sc, sc_path, design, loaded.source)
+    return CompanionPlan(cfg, kind, out, sc, sc_path, design, loaded.source, output_auto=auto)
 
 
 def set_realtime_priority(priority: int) -> None:
@@ -324,6 +332,7 @@ def open_flight(
         notify=notify,
         target_system=target_system,
         controller_factory=plan.controller_for_period if adapt_to_rate else None,
+        output_factory=plan.controller_for if plan.output_auto else None,
         realtime=realtime,
     )
     # setup's objects (configs, designs, pymavlink's tables) move to the permanent generation: the collector's

@@ -115,6 +115,63 @@ class ArduPilotCopterDialect:
         return names.get(custom_mode, f"mode {custom_mode}")
 
 
+#: AUTOPILOT_VERSION.capabilities bit 10: SET_ACTUATOR_CONTROL_TARGET (retired from the MAVLink definitions;
+#: neither PX4 nor ArduPilot ever set it, so only an autopilot that says so explicitly, like the bundled SITL)
+SET_ACTUATOR_TARGET_CAPABILITY = 1024
+PX4_WITHOUT_ACTUATOR_TARGET = (1, 14)  # PX4 removed SET_ACTUATOR_CONTROL_TARGET in v1.14
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotVersion:
+    """What AUTOPILOT_VERSION says: flight software (major, minor, patch) and the capability bits."""
+
+    major: int
+    minor: int
+    patch: int
+    capabilities: int
+
+    @classmethod
+    def from_message(cls, msg: mavlink.MAVLink_message) -> AutopilotVersion:
+        v = int(msg.flight_sw_version)
+        return cls((v >> 24) & 0xFF, (v >> 16) & 0xFF, (v >> 8) & 0xFF, int(msg.capabilities))
+
+    @property
+    def takes_actuator_target(self) -> bool:
+        return bool(self.capabilities & SET_ACTUATOR_TARGET_CAPABILITY)
+
+
+@dataclass(frozen=True, slots=True)
+class OutputChoice:
+    """The setpoint kind chosen for an autopilot when the user gave none, and why (one line)."""
+
+    kind: SetpointKind
+    reason: str
+
+    @property
+    def text(self) -> str:
+        return f"output {'actuator' if self.kind is SetpointKind.ACTUATOR else 'rates'}: {self.reason}"
+
+
+def choose_output(dialect: AutopilotDialect, version: AutopilotVersion | None) -> OutputChoice:
+    """Actuator setpoints where the autopilot takes them (PX4 before 1.14, or one whose capabilities say
+    so), else body rates (SET_ATTITUDE_TARGET), which every supported autopilot takes."""
+    rates, actuator = SetpointKind.RATES, SetpointKind.ACTUATOR
+    try:
+        dialect.check_output(actuator)
+    except AsdMavError:
+        return OutputChoice(rates, f"{dialect.name} does not take SET_ACTUATOR_CONTROL_TARGET")
+    if version is None:
+        return OutputChoice(
+            rates, f"{dialect.name} did not answer AUTOPILOT_VERSION (body rates work on every version)"
+        )
+    number = f"{dialect.name} {version.major}.{version.minor}"
+    if version.takes_actuator_target:
+        return OutputChoice(actuator, f"{number} takes SET_ACTUATOR_CONTROL_TARGET (its capabilities say so)")
+    if (version.major, version.minor) >= PX4_WITHOUT_ACTUATOR_TARGET:
+        return OutputChoice(rates, f"{number} does not take SET_ACTUATOR_CONTROL_TARGET (removed in 1.14)")
+    return OutputChoice(actuator, f"{number} takes SET_ACTUATOR_CONTROL_TARGET (before 1.14)")
+
+
 def dialect_for(autopilot: int) -> AutopilotDialect:
     """The dialect for HEARTBEAT.autopilot; unknown autopilots are refused with a clear message."""
     if autopilot == mavlink.MAV_AUTOPILOT_PX4:

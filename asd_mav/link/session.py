@@ -43,7 +43,14 @@ from dataclasses import dataclass
 
 from asd_mav.errors import AsdMavError, ConfigError
 from asd_mav.link.clock import VehicleClock
-from asd_mav.link.dialect import AutopilotDialect, dialect_for
+from asd_mav.link.dialect import (
+    PX4_WITHOUT_ACTUATOR_TARGET,
+    AutopilotDialect,
+    AutopilotVersion,
+    OutputChoice,
+    choose_output,
+    dialect_for,
+)
 from asd_mav.link.requests import (
     CommandRequest,
     LinkRequest,
@@ -84,9 +91,6 @@ _SETPOINT_TYPES = frozenset(
 _TIME_SOURCES = frozenset({"HIGHRES_IMU", "ATTITUDE", "LOCAL_POSITION_NED"})
 #: Loop rates asked for in turn when an autopilot refuses a faster stream (Hz).
 RATE_LADDER_HZ = (500.0, 400.0, 250.0, 200.0, 100.0, 50.0)
-#: AUTOPILOT_VERSION.capabilities bit 10: SET_ACTUATOR_CONTROL_TARGET (retired from the MAVLink definitions)
-SET_ACTUATOR_TARGET_CAPABILITY = 1024
-PX4_WITHOUT_ACTUATOR_TARGET = (1, 14)  # PX4 removed SET_ACTUATOR_CONTROL_TARGET in v1.14
 PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 BACKOFF_MAX_S = 5.0
 
@@ -199,7 +203,10 @@ class LinkSession:
         log: SessionLog | None = None,
         notify: Notify | None = None,
         on_rate: Callable[[float], None] | None = None,
+        on_output: Callable[[OutputChoice], None] | None = None,
     ) -> None:
+        """``on_output`` given: the user chose no output, so ``kind`` is a first guess and the session
+        chooses (``dialect.choose_output``) before the proof of life, telling ``on_output``."""
         self.transport = transport
         self.cfg = cfg
         self.kind = kind
@@ -210,6 +217,8 @@ class LinkSession:
         self._log = log
         self._notify = notify
         self._on_rate = on_rate
+        self._on_output = on_output
+        self.output_choice: OutputChoice | None = None  # the choice made (None: the user's, or not yet)
         self._mav = mavlink.MAVLink(None, 1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
         self.state = LinkState.WAIT_HEARTBEAT
         self.fault: LinkFault | None = None
@@ -246,7 +255,7 @@ class LinkSession:
         self.landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state, once the autopilot sends it
         self.prearm_failing = False  # SYS_STATUS: pre-arm check present and unhealthy
         self.last_statustext = ""
-        self._caps = 0  # AUTOPILOT_VERSION.capabilities, once it answered
+        self.version: AutopilotVersion | None = None  # AUTOPILOT_VERSION, once it answered
         self._said_waiting_landed = False
         self._disarm_via_land = False
         if log is not None:
@@ -335,28 +344,49 @@ class LinkSession:
             )
 
     def _on_version(self, msg: mavlink.MAVLink_message) -> None:
-        """PX4 from 1.14 on ignores SET_ACTUATOR_CONTROL_TARGET: refuse ``--output actuator`` up front."""
-        v = int(msg.flight_sw_version)
-        major, minor = (v >> 24) & 0xFF, (v >> 16) & 0xFF
-        caps = self._caps = int(msg.capabilities)
+        """PX4 from 1.14 on ignores SET_ACTUATOR_CONTROL_TARGET: refuse ``--output actuator`` up front (when
+        the user gave it; else the output is chosen at the end of the setup)."""
+        ver = self.version = AutopilotVersion.from_message(msg)
+        major, minor = ver.major, ver.minor
         if self._log is not None:
             self._log.event(
                 "autopilot_version",
-                f"flight software {major}.{minor}.{(v >> 8) & 0xFF}, capabilities {caps:#x}",
+                f"flight software {major}.{minor}.{ver.patch}, capabilities {ver.capabilities:#x}",
                 publish_time_ns=self._last_time_us * 1000,
             )
         if (
-            self.kind is SetpointKind.ACTUATOR
+            self._on_output is None
+            and self.kind is SetpointKind.ACTUATOR
             and self.dialect is not None
             and self.dialect.name == "PX4"
             and (major, minor) >= PX4_WITHOUT_ACTUATOR_TARGET
-            and not caps & SET_ACTUATOR_TARGET_CAPABILITY
+            and not ver.takes_actuator_target
         ):
             self._fail(
                 LinkFault.UNSUPPORTED,
                 f"PX4 {major}.{minor} does not take SET_ACTUATOR_CONTROL_TARGET (removed in 1.14): fly it "
                 "with --output rates (SET_ATTITUDE_TARGET body rates)",
             )
+
+    def _choose_output(self) -> None:
+        """No output given: choose it from the dialect and AUTOPILOT_VERSION, say it, log it, tell the owner
+        (which rebuilds its controller); the proof of life then streams the chosen kind."""
+        if self._on_output is None or self.output_choice is not None or self.dialect is None:
+            return
+        choice = self.output_choice = choose_output(self.dialect, self.version)
+        self._say("link", choice.text)
+        if self._log is not None:
+            self._log.event(
+                "output_choice",
+                choice.text,
+                publish_time_ns=self._last_time_us * 1000,
+                output="actuator" if choice.kind is SetpointKind.ACTUATOR else "rates",
+                autopilot=self.dialect.name,
+            )
+        if choice.kind is not self.kind:
+            self.kind = choice.kind
+            self._first_sp_time_us = None  # the proof of life streams the chosen kind
+        self._on_output(choice)
 
     def _foreign_setpoint(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> None:
         """Say (once per sender and message type) that another controller commands our vehicle."""
@@ -392,7 +422,8 @@ class LinkSession:
             return
         try:
             dialect = dialect_for(hb.autopilot)
-            dialect.check_output(self.kind)
+            if self._on_output is None:
+                dialect.check_output(self.kind)
         except AsdMavError as exc:
             self.target = src
             self._fail(LinkFault.UNSUPPORTED, str(exc))
@@ -413,9 +444,19 @@ class LinkSession:
             for s in self._streams
         ]
         self._queue += [_Pending(r) for r in dialect.setup_requests()]
-        if self.kind is SetpointKind.ACTUATOR:  # does this autopilot still take actuator targets?
-            self._queue.append(_Pending(request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)))
+        version = _Pending(request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
+        if self._on_output is not None:
+            # the output is chosen from it at the end of the setup: asked first, so it has arrived by then
+            # (the message follows its ACK); where the HEARTBEAT's autopilot decides, it is chosen below
+            self._queue.insert(0, version)
+        elif self.kind is SetpointKind.ACTUATOR:  # does this autopilot still take actuator targets?
+            self._queue.append(version)
         self._enter(LinkState.SETUP)
+        if self._on_output is not None:
+            try:
+                dialect.check_output(self.kind)
+            except AsdMavError:  # the first guess is refused: the HEARTBEAT decides, before any setpoint
+                self._choose_output()
         self._on_heartbeat(hb, rx.recv_mono_ns)
 
     def _on_heartbeat(self, hb: mavlink.MAVLink_message, mono_ns: int) -> None:
@@ -539,6 +580,7 @@ class LinkSession:
         if self.state is LinkState.SETUP:
             if self._log is not None:
                 self._log.add_record("streams", streams_record(self._streams, self._refused))
+            self._choose_output()
             self._enter(LinkState.PROOF_OF_LIFE)
         elif self.state is LinkState.ENGAGE:
             self._enter(LinkState.CONFIRM)
@@ -816,7 +858,7 @@ class LinkSession:
             and self.kind is SetpointKind.ACTUATOR
             and self.dialect is not None
             and self.dialect.name == "PX4"
-            and not self._caps & SET_ACTUATOR_TARGET_CAPABILITY
+            and not (self.version is not None and self.version.takes_actuator_target)
         ):
             text += "; PX4 from 1.14 on ignores SET_ACTUATOR_CONTROL_TARGET: try --output rates"
         self.fault = fault

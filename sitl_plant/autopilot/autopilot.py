@@ -112,6 +112,7 @@ class Autopilot:
         self._warn_us = round(cfg.warning_interval_s * 1e6)
         self.rejects: dict[RejectReason, int] = {r: 0 for r in RejectReason}
         self.unhandled = 0
+        self._unhandled_said: set[str] = set()  # message types already reported as having no handler
         self.events: list[Event] = []
         self._pending: list[Message] = []
         self._last_warn_us: int | None = None
@@ -232,6 +233,8 @@ class Autopilot:
 
     def _setpoint(self, msg: Message, mid: int) -> HandleResult:
         what = "actuator" if mid == _SETPOINT_IDS[0] else "attitude"
+        if what == "actuator" and not self.profile.takes_actuator_target:
+            return self._no_handler(msg)
         if not self._for_us(msg.target_system, msg.target_component):
             return self.reject(RejectReason.WRONG_TARGET, f"{what} target {msg.target_system}")
         active = self.sup.active
@@ -244,6 +247,16 @@ class Autopilot:
             return self.reject(out.reason, out.detail)
         self.sup.accept_setpoint()
         return HandleResult((), out)
+
+    def _no_handler(self, msg: Message) -> HandleResult:
+        """A message this autopilot has no handler for (ArduPilot: SET_ACTUATOR_CONTROL_TARGET): ignored
+        without an answer, as the real one does; counted, and one event per message type."""
+        self.unhandled += 1
+        name = msg.get_type()
+        if name not in self._unhandled_said:
+            self._unhandled_said.add(name)
+            self._event("unhandled", f"ignored {name}: {self.profile.name.value} has no handler for it")
+        return NOTHING
 
     def _timesync(self, msg: Message) -> HandleResult:
         """TIMESYNC as PX4 answers it: a request (tc1 = 0) gets tc1 = our clock (ns since boot), ts1

@@ -12,7 +12,8 @@ The modes behave the same under every profile (``supervisor.py``); only their na
   ``stream_rate_limit_hz`` DENIED (ArduCopter SITL denies 400 and 500 Hz and grants 200 Hz), what it grants
   delivered at most at ``link_rate_max_hz`` per message (≈ 110 Hz on a 921600-baud serial link), arming FAILED
   with ``PreArm:`` STATUSTEXT for ``prearm_delay_s`` after boot (its EKF settling), disarm FAILED until its
-  land detector has seen the vehicle on the ground.
+  land detector has seen the vehicle on the ground. ArduPilot has no handler for SET_ACTUATOR_CONTROL_TARGET:
+  it is ignored (counted, one event), and AUTOPILOT_VERSION says ArduPilot 4.7.0 without that capability.
 """
 
 from __future__ import annotations
@@ -54,6 +55,10 @@ ARDUPILOT_COPTER_NAMES: dict[int, str] = {
 }
 
 
+PX4_VERSION = 0x010F0000  # 1.15.0: the PX4 release whose offboard interface this emulates
+ARDUPILOT_VERSION = 0x04070000  # 4.7.0 (dev): the ArduCopter release this profile was measured against
+
+
 @dataclass(frozen=True, slots=True)
 class AutopilotProfile:
     """How the emulated autopilot presents itself (see the module docstring)."""
@@ -80,6 +85,19 @@ class AutopilotProfile:
     @property
     def boot_mode(self) -> FlightMode:
         return FlightMode.STABILIZED if self.name is ProfileName.ARDUPILOT else FlightMode.MANUAL
+
+    @property
+    def takes_actuator_target(self) -> bool:
+        """Whether SET_ACTUATOR_CONTROL_TARGET is obeyed (PX4 up to 1.13, and this SITL; ArduPilot never)."""
+        return self.name is not ProfileName.ARDUPILOT
+
+    @property
+    def flight_sw_version(self) -> int:
+        """AUTOPILOT_VERSION.flight_sw_version: bytes (major, minor, patch, FIRMWARE_VERSION_TYPE), MSB
+        first."""
+        if self.name is ProfileName.ARDUPILOT:
+            return ARDUPILOT_VERSION
+        return PX4_VERSION
 
     @property
     def disarm_needs_landed(self) -> bool:

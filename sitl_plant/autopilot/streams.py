@@ -66,7 +66,6 @@ PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 #: health bits of what the vehicle lacks but that has not failed either: health 0 means "error", and a
 #: ground station (MAVProxy) reads a geofence health bit of 0 as a breach; ArduPilot sets it unless breached
 NOT_FAILED = mavlink.MAV_SYS_STATUS_GEOFENCE
-FLIGHT_SW_VERSION = 0x010F0000  # 1.15.0, the PX4 release whose offboard interface this emulates
 NEVER = 1 << 62
 
 
@@ -221,7 +220,13 @@ class Telemetry:
         )
 
     def autopilot_version(self, system_id: int) -> Message:
+        """AUTOPILOT_VERSION of the profile: its version, and the actuator-target bit only where it is
+        obeyed."""
         uid = 0x5349_544C_0000_0000 | system_id  # "SITL" + system id: stable, unique per vehicle id
+        profile = self.profile
+        caps = CAPABILITIES
+        if not profile.takes_actuator_target:
+            caps &= ~SET_ACTUATOR_TARGET_CAPABILITY
         return mavlink.MAVLink_autopilot_version_message(
-            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
+            caps, profile.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
         )
