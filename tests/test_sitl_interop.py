@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 from typing import Any, TypeAlias
 
 import pytest
@@ -13,6 +14,7 @@ import pytest
 from asd_mav.mav import mavlink
 from sitl_plant.autopilot import AutopilotConfig, FlightMode, ProfileName
 from sitl_plant.autopilot.commands import REQUIRED, SUPPORTED
+from sitl_plant.autopilot.streams import SET_ACTUATOR_TARGET_CAPABILITY
 from sitl_plant.config import SitlConfig
 from sitl_plant.session import Simulation, hover_initial
 
@@ -310,3 +312,91 @@ def test_an_injected_motor_fault_scales_that_rotor_only() -> None:
     param_set(sim, "SIH_FAULT_EFF", 0.5)
     send(sim, mavlink.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0, 0, 0, HOVER, 0, 0, 0, 0]))
     assert sim.plant.w_cmd == [healthy[0], 0.5 * healthy[1], healthy[2], healthy[3]]
+
+
+# ---------------------------------------------------------------- MAVLink FTP: no file system
+
+FTP_HEADER = "<HBBBBBBI"
+
+
+def ftp(opcode: int, seq: int = 7, session: int = 0, data: bytes = b"") -> Msg:
+    head = struct.pack(FTP_HEADER, seq, session, opcode, len(data), 0, 0, 0, 0)
+    return mavlink.MAVLink_file_transfer_protocol_message(0, 1, 1, list((head + data).ljust(251, b"\0")))
+
+
+def ftp_answer(replies: list[Msg]) -> tuple[int, int, int, int, int, bytes]:
+    """(seq, session, opcode, size, req_opcode, data) of the one FTP reply."""
+    (m,) = [r for r in replies if r.get_type() == "FILE_TRANSFER_PROTOCOL"]
+    assert (m.target_system, m.target_component) == (255, 230)  # back to the sender (MAVProxy's ids)
+    raw = bytes(m.payload)
+    seq, session, op, size, req, _, _, _ = struct.unpack_from(FTP_HEADER, raw)
+    return seq, session, op, size, req, raw[12 : 12 + size]
+
+
+ACK_FTP, NAK_FTP = 128, 129
+ERR_INVALID_SESSION, ERR_UNKNOWN_COMMAND, ERR_FILE_PROTECTED, ERR_FILE_NOT_FOUND = 4, 7, 9, 10
+
+
+@pytest.mark.parametrize(
+    ("opcode", "answer", "error"),
+    [
+        (0, ACK_FTP, None),  # None: always ACKed
+        (1, NAK_FTP, ERR_INVALID_SESSION),  # TerminateSession: none is open
+        (2, ACK_FTP, None),  # ResetSessions: nothing to reset
+        (3, NAK_FTP, ERR_FILE_NOT_FOUND),  # ListDirectory
+        (4, NAK_FTP, ERR_FILE_NOT_FOUND),  # OpenFileRO: MAVProxy's @PARAM/param.pck
+        (5, NAK_FTP, ERR_INVALID_SESSION),  # ReadFile
+        (6, NAK_FTP, ERR_FILE_PROTECTED),  # CreateFile
+        (15, NAK_FTP, ERR_INVALID_SESSION),  # BurstReadFile
+        (16, NAK_FTP, ERR_FILE_NOT_FOUND),  # ListDirectoryWithTime (ArduPilot's)
+        (99, NAK_FTP, ERR_UNKNOWN_COMMAND),
+    ],
+)
+def test_ftp_is_answered_at_once_like_an_autopilot_without_a_file_system(
+    opcode: int, answer: int, error: int | None
+) -> None:
+    sim = Simulation(SitlConfig(), 1)
+    path = b"@PARAM/param.pck?withdefaults=1"
+    request = ftp(opcode, seq=7, session=3, data=path if opcode in (3, 4, 6, 16) else b"")
+    first = ftp_answer(send(sim, request, sysid=255, compid=230))
+    seq, session, op, size, req, data = first
+    assert (seq, session, op, req) == (8, 3, answer, opcode)  # seq + 1, the session and opcode echoed
+    assert (size, data) == ((0, b"") if error is None else (1, bytes((error,))))
+    assert ftp_answer(send(sim, request, sysid=255, compid=230)) == first  # a resend: the same answer
+    # no file server is claimed, so a ground station knows before it asks
+    version = next(
+        m
+        for m in send(sim, command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, {1: 148.0}))
+        if m.get_type() == "AUTOPILOT_VERSION"
+    )
+    assert not version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
+
+
+def test_ftp_for_another_component_and_ftp_replies_are_not_answered() -> None:
+    sim = Simulation(SitlConfig(), 1)
+    other = ftp(4)
+    other.target_component = 100  # a companion's own file server
+    assert send(sim, other, sysid=255, compid=230) == []
+    assert send(sim, ftp(NAK_FTP), sysid=255, compid=230) == []  # a reply is never answered
+
+
+def test_ardupilot_ignores_actuator_targets_and_says_so_in_autopilot_version() -> None:
+    """ArduPilot has no handler for SET_ACTUATOR_CONTROL_TARGET: no answer, no effect (one event)."""
+    sim = ardupilot(prearm_delay_s=0.0)
+    reply = send(sim, command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, {1: 148.0}))
+    version = next(m for m in reply if m.get_type() == "AUTOPILOT_VERSION")
+    assert version.flight_sw_version >> 16 == 0x0407  # ArduPilot 4.7
+    assert not version.capabilities & SET_ACTUATOR_TARGET_CAPABILITY
+    px4 = send(Simulation(SitlConfig(), 1), command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, {1: 148.0}))
+    assert (
+        next(m for m in px4 if m.get_type() == "AUTOPILOT_VERSION").capabilities
+        & SET_ACTUATOR_TARGET_CAPABILITY
+    )
+    target = mavlink.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.5, 0, 0, 0.6, 0, 0, 0, 0])
+    for _ in range(3):
+        res = sim.autopilot.handle(wire(target))
+        assert res.replies == () and res.setpoint is None and not res.rejected
+    assert sim.autopilot.unhandled == 3
+    said = [e.text for e in sim.autopilot.events if e.kind == "unhandled"]
+    assert said == ["ignored SET_ACTUATOR_CONTROL_TARGET: ardupilot has no handler for it"]
+    assert sim.autopilot.last_setpoint_us is None

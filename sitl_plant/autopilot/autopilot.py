@@ -30,6 +30,7 @@ from sitl_plant.autopilot.commands import (
     decode_command,
 )
 from sitl_plant.autopilot.config import ActuatorScaling, AutopilotConfig
+from sitl_plant.autopilot.ftp import ftp_reply
 from sitl_plant.autopilot.modes import FlightMode, RejectReason
 from sitl_plant.autopilot.params import ParamTable
 from sitl_plant.autopilot.profile import ProfileName
@@ -222,6 +223,8 @@ class Autopilot:
             return self._ping(msg)
         if mid == mavlink.MAVLINK_MSG_ID_SET_MODE:
             return self._set_mode_message(msg)
+        if mid == mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
+            return self._ftp(msg)
         params = self.params.handle(msg)
         if params is not None:
             return HandleResult(tuple(params))
@@ -257,6 +260,13 @@ class Autopilot:
             self._unhandled_said.add(name)
             self._event("unhandled", f"ignored {name}: {self.profile.name.value} has no handler for it")
         return NOTHING
+
+    def _ftp(self, msg: Message) -> HandleResult:
+        """MAVLink FTP addressed to us: NAKed at once, as without a file system (``ftp.py``)."""
+        if msg.target_system not in (0, self._sysid) or msg.target_component not in (0, self._compid):
+            return NOTHING  # another component's file server
+        reply = ftp_reply(msg)
+        return HandleResult((reply,)) if reply is not None else NOTHING
 
     def _timesync(self, msg: Message) -> HandleResult:
         """TIMESYNC as PX4 answers it: a request (tc1 = 0) gets tc1 = our clock (ns since boot), ts1
