@@ -556,3 +556,25 @@ def test_actuator_delay_applies_each_setpoint_at_its_stamp_plus_the_delay() -> N
     assert tuple(sim.plant.w_cmd) == hover
     actuator(sim, [0.5, 0, 0, HOVER], stamp=sim.plant.t_us - 3000)  # older than the delay: at once
     assert tuple(sim.plant.w_cmd) == rolled
+
+
+def test_imu_noise_sigma_setter_scales_the_same_noise_sequence() -> None:
+    """``set_noise_sigma`` scales the white noise; the draws (and the bias) stay those of the seed."""
+    cfg = SensorsConfig()
+
+    def errors(scale: float) -> np.ndarray:
+        sim = Simulation(SitlConfig(), 5, initial=hover_initial(SitlConfig()))
+        imu = sim.sensors.imu
+        assert imu.noise_sigma == (cfg.gyro_noise_rad_s, cfg.accel_noise_m_s2)
+        imu.set_noise_sigma(scale * cfg.gyro_noise_rad_s, scale * cfg.accel_noise_m_s2)
+        assert imu.noise_sigma == (scale * cfg.gyro_noise_rad_s, scale * cfg.accel_noise_m_s2)
+        out = []
+        for _ in range(200):
+            sim.plant.step()
+            s = imu.sample(sim.plant)
+            out.append(s.gyro_rad_s[0] - sim.plant.p)
+        return np.array(out)
+
+    e0, e1, e3 = errors(0.0), errors(1.0), errors(3.0)
+    assert np.ptp(e0) == 0.0  # no noise: the bias alone
+    assert_allclose(e3 - e0, 3.0 * (e1 - e0), rtol=1e-9, atol=1e-15)

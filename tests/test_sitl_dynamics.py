@@ -306,3 +306,32 @@ def test_bad_config_values_name_the_field(tmp_path: pytest.TempPathFactory) -> N
         load_sitl_config(path)
     with pytest.raises(ValueError, match="physics_hz"):
         Quadrotor(AF, physics_hz=3000)
+
+
+def _trajectory(plant: Quadrotor, steps: int) -> list[tuple[float, ...]]:
+    out = []
+    for k in range(steps):
+        w = W_HOVER * (1.02 + 0.01 * math.sin(k / 50))
+        plant.set_rotor_commands(w, 0.99 * w, w, 1.01 * w)
+        plant.step()
+        s = plant.state()
+        out.append((*s.quat_wxyz, *s.rate_rad_s, *s.pos_ned_m, *s.vel_ned_m_s, *s.rotor_speed_rad_s))
+    return out
+
+
+def test_reconfigure_takes_the_new_constants_and_keeps_the_state() -> None:
+    """A plant reconfigured flies exactly as one built with that configuration (bit for bit), and one
+    reconfigured mid-flight to its own configuration flies on as if nothing happened."""
+    heavy = PayloadConfig(mass_kg=0.3, offset_m=(0.02, -0.01, 0.0))
+    harm = tuple(RotorHarmonic(i, 1, 0.4, i * 0.5) for i in (1, 2, 3, 4))
+    af2 = AirframeConfig(inertia_kg_m2=(0.02, 0.025, 0.04))
+    changed = Quadrotor(AF)
+    changed.reconfigure(af2, heavy, harm)
+    built = Quadrotor(af2, payload=heavy, harmonics=harm)
+    assert _trajectory(changed, 400) == _trajectory(built, 400)
+    assert changed.mass == built.mass
+    a, b = airborne(W_HOVER), airborne(W_HOVER)
+    _trajectory(a, 300), _trajectory(b, 300)
+    a.reconfigure(a.airframe, a.payload, a.harmonics)
+    assert a.t_us == b.t_us == 300 * a.dt_us
+    assert _trajectory(a, 300) == _trajectory(b, 300)

@@ -29,7 +29,6 @@ from asd_mav.mav import mavlink
 from sitl_plant.autopilot.profile import ProfileName
 from sitl_plant.autopilot.supervisor import statustext
 from sitl_plant.dynamics.config import AirframeConfig, PayloadConfig, RotorHarmonic
-from sitl_plant.dynamics.model import Quadrotor
 
 if TYPE_CHECKING:
     from sitl_plant.autopilot.autopilot import Autopilot
@@ -38,20 +37,6 @@ Message: TypeAlias = Any  # a pymavlink message: fields are dynamic attributes
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
-#: the constants ``Quadrotor.__init__`` derives from airframe, payload and harmonics (state is not among them)
-_PLANT_CONSTANTS = (
-    "airframe",
-    "payload",
-    "mass",
-    "_m",
-    "_J",
-    "_Ji",
-    "_tx",
-    "_ty",
-    "_harm",
-    "_harm_by_rotor",
-    "harmonics",
-)
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,22 +49,6 @@ class ParamSpec:
     high: float
     get: Callable[[], float]
     set: Callable[[float], None]
-
-
-def reconfigure_plant(
-    plant: Quadrotor, airframe: AirframeConfig, payload: PayloadConfig, harmonics: tuple[RotorHarmonic, ...]
-) -> None:
-    """Give ``plant`` the mass properties and harmonics of a new configuration, keeping its state (attitude,
-    rates, position, rotor speeds and angles, time): the constants come from a plant built with it."""
-    fresh = Quadrotor(
-        airframe,
-        physics_hz=plant.physics_hz,
-        harmonics=harmonics,
-        payload=payload,
-        disturbance_torque_nm=plant.disturbance_torque_nm,
-    )
-    for name in _PLANT_CONSTANTS:
-        setattr(plant, name, getattr(fresh, name))
 
 
 def first_harmonics(amplitude_n: float) -> tuple[RotorHarmonic, ...]:
@@ -99,8 +68,7 @@ class ParamTable:
         self._noise_scale = 1.0
         self._harm_amp = max((h.amplitude_n for h in ap.plant.harmonics if h.order == 1), default=0.0)
         self._guid_options = 0
-        imu = ap.sensors.imu
-        self._imu_sigma = (imu._gs, imu._as)
+        self._imu_sigma = ap.sensors.imu.noise_sigma
         act = ap.act
         specs = [
             ParamSpec(
@@ -129,7 +97,7 @@ class ParamTable:
             k = self._inertia_scale
             jx, jy, jz = af.inertia_kg_m2
             af = dataclasses.replace(af, inertia_kg_m2=(k * jx, k * jy, k * jz))
-        reconfigure_plant(plant, af, payload or plant.payload, first_harmonics(self._harm_amp))
+        plant.reconfigure(af, payload or plant.payload, first_harmonics(self._harm_amp))
 
     def _set_payload(self, v: float) -> None:
         self._rebuild(dataclasses.replace(self._ap.plant.payload, mass_kg=v))
@@ -147,8 +115,8 @@ class ParamTable:
 
     def _set_noise(self, v: float) -> None:
         self._noise_scale = v
-        imu = self._ap.sensors.imu
-        imu._gs, imu._as = (v * s for s in self._imu_sigma)
+        gyro, accel = self._imu_sigma
+        self._ap.sensors.imu.set_noise_sigma(v * gyro, v * accel)
 
     def _set_fault_rotor(self, v: float) -> None:
         self._ap.act.fault_rotor = round(v)

@@ -106,6 +106,31 @@ class InitialState:
     rotor_speed_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
 
+#: the plant's state: the attributes :meth:`Quadrotor.reset` sets (``reconfigure`` keeps them)
+_STATE = (
+    "steps",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "p",
+    "q",
+    "r",
+    "px",
+    "py",
+    "pz",
+    "vx",
+    "vy",
+    "vz",
+    "w",
+    "w_cmd",
+    "theta",
+    "harm_torque",
+    "grounded",
+    "specific_force",
+)
+
+
 class Quadrotor:
     """The plant. ``set_rotor_commands`` then ``step`` once per physics period; ``state()`` for a snapshot.
 
@@ -171,6 +196,23 @@ class Quadrotor:
         if self.grounded:
             self._settle()
         self.specific_force = (0.0, 0.0, -self._g) if self.grounded else (0.0, 0.0, 0.0)
+
+    def reconfigure(
+        self, airframe: AirframeConfig, payload: PayloadConfig, harmonics: Sequence[RotorHarmonic]
+    ) -> None:
+        """Take the mass properties, rotor geometry and harmonics of a new configuration, keeping the state
+        (what :meth:`reset` sets: attitude, rates, position, velocity, rotor speeds and angles, time): every
+        other attribute comes from a plant built with the new configuration."""
+        fresh = Quadrotor(
+            airframe,
+            physics_hz=self.physics_hz,
+            harmonics=harmonics,
+            payload=payload,
+            disturbance_torque_nm=self.disturbance_torque_nm,
+        )
+        state = {k: getattr(self, k) for k in _STATE}
+        vars(self).update(vars(fresh))
+        vars(self).update(state)
 
     @property
     def t_ns(self) -> int:

@@ -50,6 +50,15 @@ class Imu:
         self._gs = cfg.gyro_noise_rad_s
         self._as = cfg.accel_noise_m_s2
 
+    @property
+    def noise_sigma(self) -> tuple[float, float]:
+        """White-noise σ: (gyro rad/s, accelerometer m/s²)."""
+        return self._gs, self._as
+
+    def set_noise_sigma(self, gyro_rad_s: float, accel_m_s2: float) -> None:
+        """Change the white-noise σ (gyro rad/s, accelerometer m/s²); the noise sequence itself is kept."""
+        self._gs, self._as = gyro_rad_s, accel_m_s2
+
     def sample(self, plant: Quadrotor) -> ImuSample:
         n = self._n.at(plant.steps)
         gs, as_, gb, ab = self._gs, self._as, self._gb, self._ab
