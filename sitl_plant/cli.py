@@ -60,6 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="arming refused (PreArm: STATUSTEXT) for this long after boot, simulated s (profile default)",
     )
     p.add_argument(
+        "--link-baud",
+        type=int,
+        metavar="BAUD",
+        help="a serial link at this baud (8N1) carries the streams: each slowed when they need more than it "
+        "carries (ardupilot default 921600, px4 default 0 = none, a UDP link)",
+    )
+    p.add_argument(
         "--peers",
         metavar="SYS:COMP,...",
         help="obey only these senders, e.g. 1:191,255:190 (default: anyone, as PX4; signing is the boundary)",
@@ -123,6 +130,11 @@ def apply_overrides(cfg: SitlConfig, args: argparse.Namespace) -> SitlConfig:
         if not (math.isfinite(d) and d >= 0.0):
             raise ConfigError("--prearm-delay-s", f"must be finite and >= 0 s, got {d}")
         ap = dataclasses.replace(ap, prearm_delay_s=d)
+    if args.link_baud is not None:
+        try:
+            ap = dataclasses.replace(ap, link_baud=args.link_baud)
+        except ConfigError as exc:
+            raise ConfigError("--link-baud", exc.problem) from None
     if args.peers is not None:
         ap = dataclasses.replace(ap, peers=parse_peers(args.peers))
     cfg = dataclasses.replace(cfg, autopilot=ap)

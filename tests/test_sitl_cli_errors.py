@@ -18,6 +18,7 @@ import pytest
         (["--bind-port", "-3"], "--bind-port"),
         (["--payload-kg", "50"], "--payload-kg: 50 kg on a 1.4 kg airframe weighs 504.1 N"),
         (["--remote-host", "999.1.1.1"], "--remote-host: not an IPv4 address"),
+        (["--link-baud", "300"], "--link-baud: must be 0 (none) or 1200..20000000, got 300"),
     ],
 )
 def test_bad_options_are_one_line_errors(args: list[str], words: str) -> None:

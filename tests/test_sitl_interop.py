@@ -14,7 +14,8 @@ import pytest
 from asd_mav.mav import mavlink
 from sitl_plant.autopilot import AutopilotConfig, FlightMode, ProfileName
 from sitl_plant.autopilot.commands import REQUIRED, SUPPORTED
-from sitl_plant.autopilot.streams import SET_ACTUATOR_TARGET_CAPABILITY
+from sitl_plant.autopilot.profile import LINK_EFFICIENCY
+from sitl_plant.autopilot.streams import SET_ACTUATOR_TARGET_CAPABILITY, frame_bytes
 from sitl_plant.config import SitlConfig
 from sitl_plant.session import Simulation, hover_initial
 
@@ -400,3 +401,42 @@ def test_ardupilot_ignores_actuator_targets_and_says_so_in_autopilot_version() -
     said = [e.text for e in sim.autopilot.events if e.kind == "unhandled"]
     assert said == ["ignored SET_ACTUATOR_CONTROL_TARGET: ardupilot has no handler for it"]
     assert sim.autopilot.last_setpoint_us is None
+
+
+def imu_rate_on_a_serial_link(baud: int, streams: dict[int, float]) -> tuple[float, float]:
+    """(HIGHRES_IMU Hz delivered, streamed bytes per second) over 2 s, the companion's streams asked."""
+    sim = ardupilot(prearm_delay_s=0.0, link_baud=baud)  # type: ignore[arg-type]
+    for mid, hz in streams.items():
+        p = {1: float(mid), 2: 1e6 / hz}
+        assert acks(send(sim, command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, p))) == [OK]
+    stamps, sent = [], 0
+    for _ in range(2 * 2000):
+        for m in sim.step():
+            sent += frame_bytes(m.get_msgId())
+            if m.get_type() == "HIGHRES_IMU":
+                stamps.append(m.time_usec)
+    return (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e6), sent / 2.0
+
+
+COMPANION_STREAMS = {
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 200.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 200.0,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+    mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4: 50.0,
+}
+
+
+def test_the_serial_link_carries_what_its_baud_rate_allows() -> None:
+    """ArduCopter's measured figures: ≈ 34 Hz at 115200 baud (the link full), ≈ 110 Hz at 921600 (its
+    scheduler, the link not full); below saturation the delivered rate follows the baud rate."""
+    slow, slow_bytes = imu_rate_on_a_serial_link(115200, COMPANION_STREAMS)
+    assert slow == pytest.approx(34.0, rel=0.03)
+    assert slow_bytes <= 115200 / 10 * LINK_EFFICIENCY * 1.02  # never more than the link carries
+    half, _ = imu_rate_on_a_serial_link(57600, COMPANION_STREAMS)
+    assert half == pytest.approx(slow / 2, rel=0.03)
+    fast, fast_bytes = imu_rate_on_a_serial_link(921600, COMPANION_STREAMS)
+    assert fast == pytest.approx(110.0, rel=0.01) and fast_bytes < 921600 / 10 * LINK_EFFICIENCY
+    # fewer bytes beside it (no position and rotor streams): the same link carries the IMU faster
+    imu_only = {k: v for k, v in COMPANION_STREAMS.items() if v == 200.0}
+    alone, _ = imu_rate_on_a_serial_link(115200, imu_only)
+    assert alone > 1.15 * slow

@@ -129,7 +129,9 @@ class Autopilot:
         cap_hz = self.profile.link_rate_max_hz
         cap_us = round(1e6 / cap_hz) if cap_hz > 0 else 0
         self._cap_us = cap_us
-        self.gcs_streams = StreamSchedule(cfg.streams, plant.dt_us, cap_us)  # at most once per physics step
+        link = self.profile.link_bytes_s
+        self._link_bytes_s = link
+        self.gcs_streams = StreamSchedule(cfg.streams, plant.dt_us, cap_us, link)  # ≤ once per physics step
         self.api_streams: StreamSchedule | None = None  # opened by a runner that has the API link
         self.params = ParamTable(self, airframe)
         #: which links each message of the last ``due()`` goes to (bit 0: GCS, bit 1: API), in order
@@ -138,7 +140,9 @@ class Autopilot:
     def open_api_link(self) -> None:
         """Give the API link its own streams (its defaults: ``[autopilot.api_streams]``)."""
         if self.api_streams is None:
-            self.api_streams = StreamSchedule(self.cfg.api_streams, self.plant.dt_us, self._cap_us)
+            self.api_streams = StreamSchedule(
+                self.cfg.api_streams, self.plant.dt_us, self._cap_us, self._link_bytes_s
+            )
 
     # ------------------------------------------------------------------ state
 

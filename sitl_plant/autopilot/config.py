@@ -80,7 +80,8 @@ class AutopilotConfig:
     # the profile's own values unless set (None): see ``profile.default_profile``
     prearm_delay_s: float | None = None  # arming refused with PreArm: this long after boot (simulated)
     stream_rate_limit_hz: float | None = None  # SET_MESSAGE_INTERVAL faster than this → DENIED
-    link_rate_max_hz: float | None = None  # each stream delivered at most this often (the link's bandwidth)
+    link_rate_max_hz: float | None = None  # each stream delivered at most this often (its stream scheduler)
+    link_baud: int | None = None  # serial link baud (8N1): the streams share what it carries; 0 = none (UDP)
     land_detect_s: float | None = None  # on the ground this long before it counts as landed
     system_id: int = 1
     component_id: int = 1
@@ -139,7 +140,13 @@ class AutopilotConfig:
         base = default_profile(self.profile)
         overrides = {
             name: getattr(self, name)
-            for name in ("prearm_delay_s", "stream_rate_limit_hz", "link_rate_max_hz", "land_detect_s")
+            for name in (
+                "prearm_delay_s",
+                "stream_rate_limit_hz",
+                "link_rate_max_hz",
+                "land_detect_s",
+                "link_baud",
+            )
             if getattr(self, name) is not None
         }
         return dataclasses.replace(base, **overrides)

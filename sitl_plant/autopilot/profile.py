@@ -10,10 +10,12 @@ The modes behave the same under every profile (``supervisor.py``); only their na
 - ``ardupilot``: HEARTBEAT autopilot 3 (MAV_AUTOPILOT_ARDUPILOTMEGA), Copter mode numbers (STABILIZE 0, ACRO
   1, ALT_HOLD 2, LOITER 5, LAND 9, POSHOLD 16, GUIDED_NOGPS 20), SET_MESSAGE_INTERVAL faster than
   ``stream_rate_limit_hz`` DENIED (ArduCopter SITL denies 400 and 500 Hz and grants 200 Hz), what it grants
-  delivered at most at ``link_rate_max_hz`` per message (≈ 110 Hz on a 921600-baud serial link), arming FAILED
-  with ``PreArm:`` STATUSTEXT for ``prearm_delay_s`` after boot (its EKF settling), disarm FAILED until its
-  land detector has seen the vehicle on the ground. ArduPilot has no handler for SET_ACTUATOR_CONTROL_TARGET:
-  it is ignored (counted, one event), and AUTOPILOT_VERSION says ArduPilot 4.7.0 without that capability.
+  delivered at most at ``link_rate_max_hz`` per message (its stream scheduler: ≈ 110 Hz measured at 921600
+  baud, where the link is not full) and within what its serial link at ``link_baud`` carries (below), arming
+  FAILED with ``PreArm:`` STATUSTEXT for ``prearm_delay_s`` after boot (its EKF settling), disarm FAILED until
+  its land detector has seen the vehicle on the ground. ArduPilot has no handler for
+  SET_ACTUATOR_CONTROL_TARGET: it is ignored (counted, one event), and AUTOPILOT_VERSION says ArduPilot 4.7.0
+  without that capability.
 """
 
 from __future__ import annotations
@@ -55,6 +57,12 @@ ARDUPILOT_COPTER_NAMES: dict[int, str] = {
 }
 
 
+#: the share of a serial link's raw byte rate (baud / 10, 8N1) that carries the streamed messages: ArduPilot
+#: sends a message only when its UART buffer has room and spends the rest on its own telemetry, parameters
+#: and back-off; fitted to ArduCopter at 115200 baud, whose HIGHRES_IMU asked at 200 Hz (ATTITUDE 200 Hz,
+#: LOCAL_POSITION_NED and ESC telemetry 50 Hz beside it) arrived at ≈ 34 Hz
+LINK_EFFICIENCY = 0.41
+DEFAULT_ARDUPILOT_BAUD = 921600
 PX4_VERSION = 0x010F0000  # 1.15.0: the PX4 release whose offboard interface this emulates
 ARDUPILOT_VERSION = 0x04070000  # 4.7.0 (dev): the ArduCopter release this profile was measured against
 
@@ -66,7 +74,8 @@ class AutopilotProfile:
     name: ProfileName = ProfileName.PX4
     prearm_delay_s: float = 0.0  # arming fails for this long after boot (simulated), with a PreArm: text
     stream_rate_limit_hz: float = 0.0  # SET_MESSAGE_INTERVAL faster than this → DENIED; 0 = physics rate
-    link_rate_max_hz: float = 0.0  # each stream delivered at most this often (link bandwidth); 0 = no cap
+    link_rate_max_hz: float = 0.0  # each stream delivered at most this often (its scheduler); 0 = no cap
+    link_baud: int = 0  # the serial link's baud rate (8N1): streams share what it carries; 0 = no serial link
     land_detect_s: float = 0.0  # on the ground this long before it counts as landed (ArduPilot: disarm gate)
 
     def __post_init__(self) -> None:
@@ -74,6 +83,14 @@ class AutopilotProfile:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ConfigError(name, f"must be finite and >= 0, got {v!r}")
+        if self.link_baud != 0 and not 1200 <= self.link_baud <= 20_000_000:
+            raise ConfigError("link_baud", f"must be 0 (none) or 1200..20000000, got {self.link_baud}")
+
+    @property
+    def link_bytes_s(self) -> float:
+        """Streamed bytes per second the serial link carries (0: unlimited): ``link_baud`` / 10 (8N1) times
+        ``LINK_EFFICIENCY``."""
+        return self.link_baud / 10.0 * LINK_EFFICIENCY
 
     @property
     def mav_autopilot(self) -> int:
@@ -150,6 +167,11 @@ def default_profile(name: ProfileName) -> AutopilotProfile:
     ``ardupilot``."""
     if name is ProfileName.ARDUPILOT:
         return AutopilotProfile(
-            name, prearm_delay_s=20.0, stream_rate_limit_hz=200.0, link_rate_max_hz=110.0, land_detect_s=1.0
+            name,
+            prearm_delay_s=20.0,
+            stream_rate_limit_hz=200.0,
+            link_rate_max_hz=110.0,
+            land_detect_s=1.0,
+            link_baud=DEFAULT_ARDUPILOT_BAUD,
         )
     return AutopilotProfile(name)

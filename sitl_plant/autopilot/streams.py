@@ -69,6 +69,11 @@ NOT_FAILED = mavlink.MAV_SYS_STATUS_GEOFENCE
 NEVER = 1 << 62
 
 
+def frame_bytes(msg_id: int) -> int:
+    """Bytes of one unsigned MAVLink 2 frame of ``msg_id`` with its whole payload (10 header + 2 CRC)."""
+    return 12 + mavlink.mavlink_map[msg_id].unpacker.size
+
+
 def interval_us(hz: float, min_interval_us: int) -> int:
     """A rate (Hz; ≤ 0 = off) as an interval of at least one physics step (µs; 0 = off)."""
     return 0 if hz <= 0 else max(min_interval_us, round(1e6 / hz))
@@ -77,9 +82,15 @@ def interval_us(hz: float, min_interval_us: int) -> int:
 class StreamSchedule:
     """One link's streams: message id → interval (µs) and next due time (µs, simulated)."""
 
-    def __init__(self, defaults: StreamRates, min_interval_us: int, link_cap_us: int = 0) -> None:
+    def __init__(
+        self, defaults: StreamRates, min_interval_us: int, link_cap_us: int = 0, link_bytes_s: float = 0.0
+    ) -> None:
+        """``link_cap_us``: no stream more often than this (the autopilot's scheduler; 0: none);
+        ``link_bytes_s``: the streamed bytes per second the link carries (0: unlimited): when the streams as
+        asked need more, every one is slowed by the same factor, as messages that find no room wait."""
         self._min_interval_us = min_interval_us
         self._cap_us = link_cap_us
+        self._link_bytes_s = link_bytes_s
         self.intervals: dict[int, int] = {}  # as delivered (the link's cap applied)
         self.asked: dict[int, int] = {}  # as granted to the requester
         self.next_due: dict[int, int] = {}
@@ -95,15 +106,30 @@ class StreamSchedule:
         }
         for mid, iv in self.defaults.items():
             if iv > 0:
-                self.intervals[mid] = max(iv, link_cap_us)
                 self.asked[mid] = iv
                 self.next_due[mid] = 0
+        self._deliver()
         self.next_any = 0  # earliest next_due (0: look now)
+
+    def link_share(self) -> float:
+        """The factor (≤ 1) by which the link slows every stream: its byte rate over what the streams as
+        asked need (1: it carries them all)."""
+        if self._link_bytes_s <= 0.0:
+            return 1.0
+        need = sum(frame_bytes(mid) * 1e6 / iv for mid, iv in self.asked.items())
+        return min(1.0, self._link_bytes_s / need) if need > 0 else 1.0
+
+    def _deliver(self) -> None:
+        """``intervals`` as delivered: as asked, at most as often as the scheduler cap, slowed by the link
+        share."""
+        share = self.link_share()
+        self.intervals = {mid: max(self._cap_us, round(iv / share)) for mid, iv in self.asked.items()}
 
     def stop(self, mid: int) -> None:
         self.intervals.pop(mid, None)
         self.asked.pop(mid, None)
         self.next_due.pop(mid, None)
+        self._deliver()
         self.next_any = 0
 
     def set(self, mid: int, interval: float, t_us: int) -> None:
@@ -116,9 +142,9 @@ class StreamSchedule:
         # sample times do not depend on when the request arrived: a new stream starts at the next grid time
         # (now, if on it), a running one at the next grid time after now.
         running = mid in self.next_due
-        delivered = max(iv, self._cap_us)
-        self.intervals[mid] = delivered
         self.asked[mid] = iv
+        self._deliver()
+        delivered = self.intervals[mid]
         self.next_due[mid] = (
             (t_us // delivered + 1) * delivered if running else -(-t_us // delivered) * delivered
         )
