@@ -217,7 +217,9 @@ class Companion:
             self.abort(f"the autopilot streams at {rate_hz:g} Hz and no design for it was given (--rate-hz)")
             return
         self._ctrl = self._ctrl_design = self._factory(1.0 / rate_hz)
-        self.cfg = dataclasses.replace(self.cfg, loop_rate_hz=rate_hz)
+        # the slowest stepping tolerated is a share of the design's rate: it follows the rate flown
+        slowest = self.cfg.effective_rate_min_hz * rate_hz / self.cfg.loop_rate_hz
+        self.cfg = dataclasses.replace(self.cfg, loop_rate_hz=rate_hz, effective_rate_min_hz=slowest)
         cfg = self.cfg
         self._period_s = cfg.loop_period_s
         self._period_ns = round(cfg.loop_period_s * 1e9)

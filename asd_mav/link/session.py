@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import contextlib
 import enum
-import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -51,6 +50,7 @@ from asd_mav.link.dialect import (
     choose_output,
     dialect_for,
 )
+from asd_mav.link.negotiation import RateNegotiation
 from asd_mav.link.requests import (
     CommandRequest,
     LinkRequest,
@@ -89,15 +89,8 @@ _SETPOINT_TYPES = frozenset(
 )
 #: Messages whose (checked) time field is the vehicle's clock; other time fields are not trusted.
 _TIME_SOURCES = frozenset({"HIGHRES_IMU", "ATTITUDE", "LOCAL_POSITION_NED"})
-#: Loop rates asked for in turn when an autopilot refuses a faster stream (Hz).
-RATE_LADDER_HZ = (500.0, 400.0, 250.0, 200.0, 100.0, 50.0)
 PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 BACKOFF_MAX_S = 5.0
-
-
-def next_rate_down(rate_hz: float) -> float | None:
-    """The next lower rate of ``RATE_LADDER_HZ`` (None below its slowest)."""
-    return next((r for r in RATE_LADDER_HZ if r < rate_hz - 1e-9), None)
 
 
 class LinkState(enum.Enum):
@@ -247,11 +240,7 @@ class LinkSession:
         self._refused: list[str] = []  # optional requests the autopilot refused
         self.address: tuple[str, int] | None = None  # where the chosen autopilot speaks from
         self.conflicts: set[tuple[str, int]] = set()  # other addresses claiming the target's id
-        self.loop_rate_hz: float | None = None  # the negotiated loop rate (None: no negotiable stream)
-        self._granted: dict[int, float] = {}  # negotiable stream → granted rate (Hz)
-        self._asked: dict[int, list[str]] = {}  # negotiable stream → "rate: answer" in order
-        self._rate_samples: list[int] = []  # HIGHRES_IMU stamps while measuring (µs, increasing)
-        self._rate_decided = False
+        self._rates = RateNegotiation()
         self.landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state, once the autopilot sends it
         self.prearm_failing = False  # SYS_STATUS: pre-arm check present and unhealthy
         self.last_statustext = ""
@@ -307,10 +296,8 @@ class LinkSession:
                 text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
                 self.last_statustext = text.rstrip("\x00")
                 self._say("autopilot", self.last_statustext)
-            elif mtype == "HIGHRES_IMU" and self._granted and not self._rate_decided:
-                t = int(msg.time_usec)
-                if not self._rate_samples or t > self._rate_samples[-1]:
-                    self._rate_samples.append(t)
+            elif mtype == "HIGHRES_IMU" and self._rates.measuring:
+                self._rates.note_imu(int(msg.time_usec))
             elif mtype == "EXTENDED_SYS_STATE":
                 self.landed_state = int(msg.landed_state)
             elif mtype == "SYS_STATUS":
@@ -505,10 +492,7 @@ class LinkSession:
         if reply is Reply.DONE:
             req = head.request
             if isinstance(req, CommandRequest) and req.negotiable and req.stream is not None:
-                mid, rate = req.stream
-                self._granted[mid] = rate
-                self._asked.setdefault(mid, []).append(f"{rate:g} Hz granted")
-                self._rate_samples = []  # the delivered rate is measured from here on
+                self._rates.on_granted(*req.stream)
             self._queue.pop(0)
             self._after_request()
         elif reply is Reply.RETRY:
@@ -543,17 +527,7 @@ class LinkSession:
         req = head.request
         if isinstance(req, CommandRequest) and req.negotiable and req.stream is not None:
             mid, rate = req.stream
-            lower = (
-                next_rate_down(rate)
-                if req.last_result
-                in (
-                    mavlink.MAV_RESULT_DENIED,
-                    mavlink.MAV_RESULT_FAILED,
-                    mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
-                )
-                else None
-            )
-            self._asked.setdefault(mid, []).append(f"{rate:g} Hz {why}")
+            lower = self._rates.on_refused(mid, rate, why, req.last_result)
             if lower is not None:
                 self._say("link", f"{req.description}: {why}; asking {lower:g} Hz")
                 self._queue[0] = _Pending(set_message_interval(mid, lower, negotiable=True))
@@ -712,64 +686,40 @@ class LinkSession:
         self._service_queue(now)
 
     def _decide_rate(self, now: int) -> list[_Pending] | None:
-        """The loop rate from the HIGHRES_IMU rate delivered since the negotiable streams were granted:
-        requests to send before engaging (re-asks at the rate used), or None to keep measuring."""
-        mid = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
-        if self._rate_decided or mid not in self._granted:
-            return []
-        samples = self._rate_samples
-        granted = self._granted[mid]
-        history = "; ".join(self._asked.get(mid, []))
-        refused = len(self._asked.get(mid, [])) > 1
-        if len(samples) < 3 or samples[-1] - samples[0] < self.cfg.rate_measure_s * 1e6:
-            if not refused:
-                self._rate_decided = True  # granted as asked: the in-flight rate watch covers the rest
-                self.loop_rate_hz = granted
-                return []
+        """The loop rate from the HIGHRES_IMU rate delivered since the negotiable streams were granted
+        (``negotiation.py``): requests to send before engaging (re-asks at the rate used), or None to keep
+        measuring."""
+        neg = self._rates
+        decision = neg.decide(self.cfg.rate_measure_s)
+        if decision is None:
             if now - self._state_since_ns > self.cfg.heartbeat_wait_s * 1e9:
                 self._fail(
                     LinkFault.REQUEST_FAILED,
-                    f"HIGHRES_IMU ({history}): {len(samples)} samples in {self.cfg.heartbeat_wait_s:g} s",
+                    f"HIGHRES_IMU ({neg.history}): {len(neg.samples)} samples in "
+                    f"{self.cfg.heartbeat_wait_s:g} s",
                 )
             return None
-        # the stream's own rate: the median gap between consecutive stamps (lost samples do not lower it)
-        gaps = sorted(b - a for a, b in itertools.pairwise(samples))
-        delivered = 1e6 / gaps[len(gaps) // 2]
-        chosen = (
-            granted
-            if delivered >= 0.9 * granted
-            else next((r for r in RATE_LADDER_HZ if r <= delivered * 1.02), None)
-        )
-        if chosen is None:
-            self._fail(
-                LinkFault.REQUEST_FAILED,
-                f"HIGHRES_IMU arrives at {delivered:.0f} Hz ({history}): below the slowest loop rate "
-                f"{RATE_LADDER_HZ[-1]:g} Hz",
-            )
+        if isinstance(decision, str):
+            self._fail(LinkFault.REQUEST_FAILED, decision)
             return None
-        self._rate_decided = True
-        self.loop_rate_hz = chosen
-        text = (
-            f"loop rate {chosen:g} Hz (period {1e3 / chosen:g} ms): HIGHRES_IMU {history}, delivered "
-            f"{delivered:.0f} Hz"
-        )
+        if decision.delivered_hz is None:  # granted as asked (or nothing negotiable): nothing to say
+            return []
+        text = decision.text
         self._say("link", text)
         if self._log is not None:
             self._log.event(
                 "loop_rate",
                 text,
                 publish_time_ns=self._last_time_us * 1000,
-                rate_hz=chosen,
-                granted_hz=granted,
-                delivered_hz=delivered,
-                asked=self._asked.get(mid, []),
+                rate_hz=decision.rate_hz,
+                granted_hz=decision.granted_hz,
+                delivered_hz=decision.delivered_hz,
+                asked=list(decision.asked),
             )
         if self._on_rate is not None:
-            self._on_rate(chosen)
-        if chosen >= granted:
-            return []
+            self._on_rate(decision.rate_hz)
         # ask for what is used, so that samples arrive on the design's period
-        return [_Pending(set_message_interval(m, chosen, optional=True)) for m in sorted(self._granted)]
+        return [_Pending(set_message_interval(m, decision.rate_hz, optional=True)) for m in decision.reask]
 
     def _service_queue(self, now: int) -> None:
         if not self._queue or self.target is None:
@@ -818,6 +768,11 @@ class LinkSession:
         self._send(msg)
 
     # ------------------------------------------------------------------ misc
+
+    @property
+    def loop_rate_hz(self) -> float | None:
+        """The negotiated loop rate (None: no negotiable stream, or not decided yet)."""
+        return self._rates.loop_rate_hz
 
     @property
     def sim_time_us(self) -> int:
