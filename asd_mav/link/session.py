@@ -10,21 +10,21 @@ time, each checked against its COMMAND_ACK / PARAM_VALUE, retried on the wall cl
 dialect's mode switch and arming) → CONFIRM (a HEARTBEAT shows armed and offboard) → ACTIVE.
 ``begin_disarm()`` → DISARMING → DONE. Any failure → FAILED with a ``LinkFault`` and a one-line reason.
 
-Against real autopilots:
+Against real autopilots (the bookkeeping of each in its own module; the session sends, says and logs):
 
-- Rate negotiation: a ``negotiable`` stream refused (DENIED/FAILED) is asked again at the next lower rate of
-  ``RATE_LADDER_HZ``; the HIGHRES_IMU rate actually delivered is measured from the grant to the end of the
-  proof of life (after a refusal: at least ``rate_measure_s`` of the vehicle's time): the loop rate is the
-  granted one or, when the link delivers less, the fastest ladder rate it holds (streams re-requested at
-  it); ``loop_rate_hz`` and the ``on_rate`` callback tell the owner before arming.
-- Arming and disarming are patient: FAILED / TEMPORARILY_REJECTED (pre-arm checks, not landed) are retried
-  with a back-off until ``arm_deadline_s`` / ``disarm_deadline_s``, saying why it waits (the autopilot's
+- Rate negotiation (``negotiation.py``): refused streams asked lower along ``RATE_LADDER_HZ``, the delivered
+  HIGHRES_IMU rate measured to the end of the proof of life, the loop rate the link holds chosen;
+  ``loop_rate_hz`` and the ``on_rate`` callback tell the owner before arming.
+- Arming and disarming (``arming.py``): FAILED / TEMPORARILY_REJECTED (pre-arm checks, not landed) retried with
+  a back-off until ``arm_deadline_s`` / ``disarm_deadline_s``, saying why it waits (the autopilot's
   ``PreArm:`` STATUSTEXT). Disarming first waits (≤ ``landed_wait_s``) for EXTENDED_SYS_STATE to say ON_GROUND
   when the autopilot sends it; past the disarm deadline the vehicle is handed to the autopilot's LAND mode.
-- Binding: the chosen autopilot is a (system, component, address); another address claiming that id is
-  reported once ("two autopilots claim system 1: at A and B") and never acted on.
-- PX4 ≥ 1.14 without SET_ACTUATOR_CONTROL_TARGET (AUTOPILOT_VERSION) and ``--output actuator``: refused up
-  front with what to use instead.
+- Binding (``binding.py``): the chosen autopilot is a (system, component, address); another address claiming
+  that id is reported once ("two autopilots claim system 1: at A and B") and never acted on.
+- The output (``dialect.choose_output``): with ``on_output`` (no output given) chosen before the proof of life
+  from the HEARTBEAT's autopilot and AUTOPILOT_VERSION; an explicit ``--output actuator`` against PX4 ≥ 1.14
+  without SET_ACTUATOR_CONTROL_TARGET (AUTOPILOT_VERSION), or against ArduPilot, refused up front with what to
+  use instead.
 
 Watchdogs use the injected wall clock: no autopilot HEARTBEAT within ``heartbeat_wait_s`` → NO_AUTOPILOT;
 once connected, no HEARTBEAT for ``heartbeat_loss_s`` → HEARTBEAT_LOST, where "no heartbeat" also needs
@@ -41,6 +41,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from asd_mav.errors import AsdMavError, ConfigError
+from asd_mav.link.arming import Pending, is_arm, is_disarm, landed_name, patience_s
+from asd_mav.link.binding import SETPOINT_TYPES, AutopilotBinding
 from asd_mav.link.clock import VehicleClock
 from asd_mav.link.dialect import (
     PX4_WITHOUT_ACTUATOR_TARGET,
@@ -70,27 +72,9 @@ from asd_mav.mcaplog.topics import ACCEPTED
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
 
-_NOT_VEHICLES = {
-    mavlink.MAV_TYPE_GCS,
-    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-    mavlink.MAV_TYPE_GIMBAL,
-    mavlink.MAV_TYPE_CAMERA,
-    mavlink.MAV_TYPE_ADSB,
-}
-#: Another controller's commands to a vehicle (what a second companion or a GCS joystick would send).
-_SETPOINT_TYPES = frozenset(
-    {
-        "SET_ATTITUDE_TARGET",
-        "SET_ACTUATOR_CONTROL_TARGET",
-        "SET_POSITION_TARGET_LOCAL_NED",
-        "SET_POSITION_TARGET_GLOBAL_INT",
-        "MANUAL_CONTROL",
-    }
-)
 #: Messages whose (checked) time field is the vehicle's clock; other time fields are not trusted.
 _TIME_SOURCES = frozenset({"HIGHRES_IMU", "ATTITUDE", "LOCAL_POSITION_NED"})
 PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-BACKOFF_MAX_S = 5.0
 
 
 class LinkState(enum.Enum):
@@ -166,17 +150,6 @@ class LinkConfig:
             raise ConfigError(bad, "must be ≥ 0" if bad == "proof_of_life_s" else "must be > 0")
 
 
-@dataclass(slots=True)
-class _Pending:
-    request: LinkRequest
-    attempts: int = 0
-    sent_ns: int | None = None
-    not_before_ns: int = 0  # a patient request's back-off: not sent again before this (wall)
-    deadline_ns: int | None = None  # a patient request gives up after this (wall)
-    waits: int = 0  # times it was refused for now
-    backoff_s: float = 0.0  # the last back-off, s
-
-
 Notify = Callable[[str, str], None]  # (kind, text)
 
 
@@ -205,7 +178,6 @@ class LinkSession:
         self.kind = kind
         self._streams = tuple(streams)
         self._rate_max = rate_max_rad_s
-        self._want_system = target_system
         self._clock: Clock = clock or SystemClock()
         self._log = log
         self._notify = notify
@@ -216,14 +188,13 @@ class LinkSession:
         self.state = LinkState.WAIT_HEARTBEAT
         self.fault: LinkFault | None = None
         self.fault_text = ""
-        self.target: tuple[int, int] | None = None
+        self._binding = AutopilotBinding(target_system)
         self.dialect: AutopilotDialect | None = None
         self.armed = False
         self.custom_mode = 0
         self.ignored_messages = 0
-        self.foreign_controllers: set[tuple[tuple[int, int], str]] = set()  # (sender, message type) seen
         self.bad_bytes = 0
-        self._queue: list[_Pending] = []
+        self._queue: list[Pending] = []
         now = self._clock.monotonic_ns()
         self._start_ns = now
         self._state_since_ns = now
@@ -238,8 +209,6 @@ class LinkSession:
         self._out_log: list[tuple[mavlink.MAVLink_message, int]] = []
         self._in_log: list[Received] = []
         self._refused: list[str] = []  # optional requests the autopilot refused
-        self.address: tuple[str, int] | None = None  # where the chosen autopilot speaks from
-        self.conflicts: set[tuple[str, int]] = set()  # other addresses claiming the target's id
         self._rates = RateNegotiation()
         self.landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state, once the autopilot sends it
         self.prearm_failing = False  # SYS_STATUS: pre-arm check present and unhealthy
@@ -271,8 +240,8 @@ class LinkSession:
             if src != self.target:
                 set_verdict(msg, "not_target")
                 self.ignored_messages += 1
-                if mtype in _SETPOINT_TYPES:
-                    self._foreign_setpoint(msg, src)
+                if mtype in SETPOINT_TYPES and (warning := self._binding.foreign_setpoint(msg, src)):
+                    self._say("warning", warning)
                 continue
             if rx.address is not None and self.address is not None and rx.address != self.address:
                 set_verdict(msg, "other_address")
@@ -310,16 +279,12 @@ class LinkSession:
 
     def _conflict(self, other: tuple[str, int]) -> None:
         """Another source claims the target's system id: say so once per address, act on none of it."""
-        if other in self.conflicts:
+        warning = self._binding.conflict(other)
+        if warning is None:
             return
-        self.conflicts.add(other)
         assert self.target is not None and self.address is not None
         a, b = self.address, other
-        self._say(
-            "warning",
-            f"two autopilots claim system {self.target[0]}: at {a[0]}:{a[1]} and {b[0]}:{b[1]} — bound to "
-            "the first (its messages only); give the other vehicle its own MAV_SYS_ID, or sign the link",
-        )
+        self._say("warning", warning)
         if self._log is not None:
             self._log.event(
                 "autopilot_conflict",
@@ -375,20 +340,6 @@ class LinkSession:
             self._first_sp_time_us = None  # the proof of life streams the chosen kind
         self._on_output(choice)
 
-    def _foreign_setpoint(self, msg: mavlink.MAVLink_message, src: tuple[int, int]) -> None:
-        """Say (once per sender and message type) that another controller commands our vehicle."""
-        assert self.target is not None
-        target = getattr(msg, "target_system", getattr(msg, "target", None))
-        key = (src, msg.get_type())
-        if target != self.target[0] or key in self.foreign_controllers:
-            return
-        self.foreign_controllers.add(key)
-        self._say(
-            "warning",
-            f"another controller (system {src[0]} component {src[1]}) is sending {msg.get_type()} to "
-            f"system {target}: two controllers for one vehicle — stop the other one",
-        )
-
     def _note_time(self, t_us: int) -> None:
         """Advance the vehicle time from an accepted sensor sample of the target (``VehicleClock.advance``:
         never back, a forward jump beyond ``time_jump_max_s`` only once a second sample confirms it)."""
@@ -403,9 +354,7 @@ class LinkSession:
         return self.vehicle_clock.jumps_ignored
 
     def _consider_target(self, hb: mavlink.MAVLink_message, src: tuple[int, int], rx: Received) -> None:
-        if hb.autopilot == mavlink.MAV_AUTOPILOT_INVALID or hb.type in _NOT_VEHICLES:
-            return
-        if self._want_system is not None and src[0] != self._want_system:
+        if not self._binding.is_candidate(hb, src):
             return
         try:
             dialect = dialect_for(hb.autopilot)
@@ -427,11 +376,11 @@ class LinkSession:
         where = f" at {rx.address[0]}:{rx.address[1]}" if rx.address else ""
         self._say("link", f"autopilot {dialect.name} system {src[0]} component {src[1]}{where}")
         self._queue = [
-            _Pending(set_message_interval(s.msg_id, s.rate_hz, optional=s.optional, negotiable=s.negotiable))
+            Pending(set_message_interval(s.msg_id, s.rate_hz, optional=s.optional, negotiable=s.negotiable))
             for s in self._streams
         ]
-        self._queue += [_Pending(r) for r in dialect.setup_requests()]
-        version = _Pending(request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
+        self._queue += [Pending(r) for r in dialect.setup_requests()]
+        version = Pending(request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
         if self._on_output is not None:
             # the output is chosen from it at the end of the setup: asked first, so it has arrived by then
             # (the message follows its ACK); where the HEARTBEAT's autopilot decides, it is chosen below
@@ -504,7 +453,7 @@ class LinkSession:
         else:
             self._request_failed(head, head.request.failure)
 
-    def _wait_and_retry(self, head: _Pending) -> None:
+    def _wait_and_retry(self, head: Pending) -> None:
         """A patient request refused for now: ask again after a back-off (say why), until its deadline."""
         now = self._clock.monotonic_ns()
         req = head.request
@@ -513,31 +462,26 @@ class LinkSession:
             waited_s = self._patience_ns(req) / 1e9
             self._request_failed(head, f"{req.failure} for {waited_s:.0f} s{said}")
             return
-        head.waits += 1
-        backoff_s = min(BACKOFF_MAX_S, self.cfg.retry_interval_s * 2 ** min(head.waits - 1, 8))
-        head.not_before_ns = now + round(backoff_s * 1e9)
-        head.backoff_s = backoff_s
-        head.sent_ns = None
-        head.attempts = 0
+        head.back_off(now, self.cfg.retry_interval_s)
 
     def _patience_ns(self, req: LinkRequest) -> int:
-        return round((self.cfg.disarm_deadline_s if _is_disarm(req) else self.cfg.arm_deadline_s) * 1e9)
+        return round(patience_s(req, self.cfg.arm_deadline_s, self.cfg.disarm_deadline_s) * 1e9)
 
-    def _request_failed(self, head: _Pending, why: str) -> None:
+    def _request_failed(self, head: Pending, why: str) -> None:
         req = head.request
         if isinstance(req, CommandRequest) and req.negotiable and req.stream is not None:
             mid, rate = req.stream
             lower = self._rates.on_refused(mid, rate, why, req.last_result)
             if lower is not None:
                 self._say("link", f"{req.description}: {why}; asking {lower:g} Hz")
-                self._queue[0] = _Pending(set_message_interval(mid, lower, negotiable=True))
+                self._queue[0] = Pending(set_message_interval(mid, lower, negotiable=True))
                 return
-        if self.state is LinkState.DISARMING and _is_disarm(req) and self.dialect is not None:
+        if self.state is LinkState.DISARMING and is_disarm(req) and self.dialect is not None:
             self._say(
                 "warning", f"disarm refused ({why}): handing over to the autopilot's LAND mode, which disarms"
             )
             self._disarm_via_land = True
-            self._queue = [_Pending(self.dialect.land_request())]
+            self._queue = [Pending(self.dialect.land_request())]
             self._enter(LinkState.HANDING_OVER)
             return
         if head.request.optional:
@@ -603,7 +547,7 @@ class LinkSession:
         """Ask the autopilot to disarm (after landing, or to stop); DONE when it acknowledges."""
         if self.state in (LinkState.FAILED, LinkState.DONE, LinkState.DISARMING) or self.target is None:
             return
-        self._queue = [_Pending(arm_disarm(False))]
+        self._queue = [Pending(arm_disarm(False))]
         self._said_waiting_landed = False
         self._enter(LinkState.DISARMING)
 
@@ -611,14 +555,14 @@ class LinkSession:
         """Ask again for a stream at ``rate_hz`` (while flying; a refusal is a warning, not a fault)."""
         if self.state is not LinkState.ACTIVE or self.target is None:
             return
-        self._queue.append(_Pending(set_message_interval(msg_id, rate_hz, optional=True)))
+        self._queue.append(Pending(set_message_interval(msg_id, rate_hz, optional=True)))
 
     def hand_over_land(self) -> None:
         """Ask the autopilot to land by itself (its LAND mode); DONE when it acknowledges. Setpoints may go
         on meanwhile (an autopilot in LAND ignores them)."""
         if self.state in (LinkState.FAILED, LinkState.DONE) or self.target is None or self.dialect is None:
             return
-        self._queue = [_Pending(self.dialect.land_request())]
+        self._queue = [Pending(self.dialect.land_request())]
         self._enter(LinkState.HANDING_OVER)
 
     def stop(self) -> None:
@@ -648,7 +592,8 @@ class LinkSession:
             return
         if self.state is LinkState.WAIT_HEARTBEAT:
             if now - self._start_ns > self.cfg.heartbeat_wait_s * 1e9:
-                which = f"system {self._want_system}" if self._want_system is not None else "an autopilot"
+                want = self._binding.want_system
+                which = f"system {want}" if want is not None else "an autopilot"
                 self._fail(
                     LinkFault.NO_AUTOPILOT,
                     f"no HEARTBEAT from {which} within {self.cfg.heartbeat_wait_s:g} s "
@@ -672,7 +617,7 @@ class LinkSession:
                 assert self.dialect is not None
                 first_requests = self._decide_rate(now)
                 if first_requests is not None and self.state is LinkState.PROOF_OF_LIFE:
-                    engage = [_Pending(r) for r in self.dialect.engage_requests()]
+                    engage = [Pending(r) for r in self.dialect.engage_requests()]
                     self._queue = first_requests + engage
                     self._enter(LinkState.ENGAGE)
         if self.state is LinkState.CONFIRM and now - self._state_since_ns > self.cfg.confirm_timeout_s * 1e9:
@@ -685,7 +630,7 @@ class LinkSession:
             return
         self._service_queue(now)
 
-    def _decide_rate(self, now: int) -> list[_Pending] | None:
+    def _decide_rate(self, now: int) -> list[Pending] | None:
         """The loop rate from the HIGHRES_IMU rate delivered since the negotiable streams were granted
         (``negotiation.py``): requests to send before engaging (re-asks at the rate used), or None to keep
         measuring."""
@@ -719,7 +664,7 @@ class LinkSession:
         if self._on_rate is not None:
             self._on_rate(decision.rate_hz)
         # ask for what is used, so that samples arrive on the design's period
-        return [_Pending(set_message_interval(m, decision.rate_hz, optional=True)) for m in decision.reask]
+        return [Pending(set_message_interval(m, decision.rate_hz, optional=True)) for m in decision.reask]
 
     def _service_queue(self, now: int) -> None:
         if not self._queue or self.target is None:
@@ -736,8 +681,7 @@ class LinkSession:
         ):
             if not self._said_waiting_landed:
                 self._said_waiting_landed = True
-                entry = mavlink.enums["MAV_LANDED_STATE"].get(self.landed_state)
-                name = entry.name.removeprefix("MAV_LANDED_STATE_") if entry is not None else "?"
+                name = landed_name(self.landed_state)
                 self._say("link", f"waiting for the autopilot to see the vehicle landed (it says {name})")
             return
         if isinstance(req, CommandRequest) and req.patient and head.deadline_ns is None:
@@ -757,7 +701,7 @@ class LinkSession:
             return
         if head.waits and head.attempts == 0:  # a patient request asked again: say why it was refused
             said = f": {self.last_statustext}" if self.last_statustext else ""
-            if not said and self.prearm_failing and _is_arm(req):
+            if not said and self.prearm_failing and is_arm(req):
                 said = ": its pre-arm checks fail (SYS_STATUS)"
             wait = f"asking again after {head.backoff_s:.1f} s"
             self._say("link", f"waiting to {req.description} ({req.failure}{said}); {wait}")
@@ -768,6 +712,34 @@ class LinkSession:
         self._send(msg)
 
     # ------------------------------------------------------------------ misc
+
+    @property
+    def target(self) -> tuple[int, int] | None:
+        """The autopilot's (system, component), once chosen (``binding.py``)."""
+        return self._binding.target
+
+    @target.setter
+    def target(self, value: tuple[int, int] | None) -> None:
+        self._binding.target = value
+
+    @property
+    def address(self) -> tuple[str, int] | None:
+        """Where the chosen autopilot speaks from."""
+        return self._binding.address
+
+    @address.setter
+    def address(self, value: tuple[str, int] | None) -> None:
+        self._binding.address = value
+
+    @property
+    def conflicts(self) -> set[tuple[str, int]]:
+        """Other addresses seen claiming the autopilot's system id."""
+        return self._binding.conflicts
+
+    @property
+    def foreign_controllers(self) -> set[tuple[tuple[int, int], str]]:
+        """(sender, message type) of other controllers seen commanding the vehicle."""
+        return self._binding.foreign_controllers
 
     @property
     def loop_rate_hz(self) -> float | None:
@@ -834,18 +806,3 @@ class LinkSession:
         if self._notify is not None:
             self._notify(kind, text)
 
-
-def _is_arm(req: LinkRequest) -> bool:
-    return (
-        isinstance(req, CommandRequest)
-        and req.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-        and req.params[0] == 1.0
-    )
-
-
-def _is_disarm(req: LinkRequest) -> bool:
-    return (
-        isinstance(req, CommandRequest)
-        and req.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-        and req.params[0] == 0.0
-    )
