@@ -440,3 +440,17 @@ def test_the_serial_link_carries_what_its_baud_rate_allows() -> None:
     imu_only = {k: v for k, v in COMPANION_STREAMS.items() if v == 200.0}
     alone, _ = imu_rate_on_a_serial_link(115200, imu_only)
     assert alone > 1.15 * slow
+
+
+def test_ardupilot_profile_says_its_prearm_checks_run_and_keeps_them() -> None:
+    """ARMING_CHECK = 1 (all checks), as ArduPilot's default: a ground station reading it (MAVProxy) does not
+    warn of disabled checks; turning them off is refused, as the checks are the simulated vehicle's own."""
+    sim = ardupilot(prearm_delay_s=5.0)
+    got = send(sim, mavlink.MAVLink_param_request_read_message(1, 1, b"ARMING_CHECK", -1))
+    assert [(m.param_id, m.param_value) for m in got] == [("ARMING_CHECK", 1.0)]
+    refused = param_set(sim, "ARMING_CHECK", 0.0)
+    assert [m.param_value for m in refused if m.get_type() == "PARAM_VALUE"] == [1.0]
+    assert any(m.get_type() == "STATUSTEXT" for m in refused)
+    assert acks(send(sim, command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, {1: 1.0}))) == [
+        mavlink.MAV_RESULT_FAILED
+    ]

@@ -11,6 +11,7 @@ simulation's knobs, named like PX4's SIH_* parameters, so a ground station can c
 | SIH_FAULT_MOT | – | rotor 1-4 whose speed command is scaled by SIH_FAULT_EFF; 0 = no fault |
 | SIH_FAULT_EFF | – | that rotor's command scale, 0 (stopped) … 1 (healthy) |
 | GUID_OPTIONS | bits | ArduPilot profile only: bit 3 = SET_ATTITUDE_TARGET thrust is thrust (read, stored) |
+| ARMING_CHECK | bits | ArduPilot profile only: 1 = all pre-arm checks run (read only; MAVProxy reads it) |
 
 Values are sent C-cast as floats (MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT). A set outside a parameter's range or
 non-finite is refused: the PARAM_VALUE answer carries the unchanged value and a STATUSTEXT says why. Every
@@ -85,6 +86,7 @@ class ParamTable:
             specs.append(
                 ParamSpec("GUID_OPTIONS", INT32, 0, 65535, lambda: float(self._guid_options), self._set_guid)
             )
+            specs.append(ParamSpec("ARMING_CHECK", INT32, 1, 1, lambda: 1.0, lambda v: None))
         self.specs = specs
         self._by_name = {s.name: i for i, s in enumerate(specs)}
 
