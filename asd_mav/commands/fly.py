@@ -38,7 +38,11 @@ def add_companion_options(p: argparse.ArgumentParser) -> None:
     """Options shared with ``asd-mav sim``."""
     p.add_argument("--config", metavar="FILE", help="companion TOML (default configs/companion.toml)")
     p.add_argument("--controller", choices=KINDS, help="attitude controller (config: pi)")
-    p.add_argument("--output", choices=("actuator", "rates"), help="setpoint kind (config: actuator)")
+    p.add_argument(
+        "--output",
+        choices=("auto", "actuator", "rates"),
+        help="setpoint kind (config: auto = actuator where the autopilot takes it, else rates)",
+    )
     p.add_argument("--scenario", metavar="FILE|NAME", help="scenario TOML or a name in configs/scenarios")
     p.add_argument("--duration-s", type=float, help="scenario duration, simulated s (overrides the scenario)")
     p.add_argument("--rate-hz", type=float, help="loop rate, Hz (config: 500)")

@@ -15,8 +15,8 @@ Against real autopilots (the bookkeeping of each in its own module; the session 
 - Rate negotiation (``negotiation.py``): refused streams asked lower along ``RATE_LADDER_HZ``, the delivered
   HIGHRES_IMU rate measured to the end of the proof of life, the loop rate the link holds chosen;
   ``loop_rate_hz`` and the ``on_rate`` callback tell the owner before arming.
-- Arming and disarming (``arming.py``): FAILED / TEMPORARILY_REJECTED (pre-arm checks, not landed) retried with
-  a back-off until ``arm_deadline_s`` / ``disarm_deadline_s``, saying why it waits (the autopilot's
+- Arming and disarming (``arming.py``): FAILED / TEMPORARILY_REJECTED (pre-arm checks, not landed) retried
+  with a back-off until ``arm_deadline_s`` / ``disarm_deadline_s``, saying why it waits (the autopilot's
   ``PreArm:`` STATUSTEXT). Disarming first waits (≤ ``landed_wait_s``) for EXTENDED_SYS_STATE to say ON_GROUND
   when the autopilot sends it; past the disarm deadline the vehicle is handed to the autopilot's LAND mode.
 - Binding (``binding.py``): the chosen autopilot is a (system, component, address); another address claiming
