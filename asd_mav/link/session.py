@@ -229,21 +229,23 @@ class LinkSession:
         self._in_log.append(rx)
         self.bad_bytes += rx.bad_bytes
         out: list[mavlink.MAVLink_message] = []
+        binding = self._binding
         for msg in rx.messages:
             src = (msg.get_srcSystem(), msg.get_srcComponent())
             mtype = msg.get_type()
-            if self.target is None:
+            target = binding.target
+            if target is None:
                 set_verdict(msg, "no_target")
                 if mtype == "HEARTBEAT":
                     self._consider_target(msg, src, rx)
                 continue
-            if src != self.target:
+            if src != target:
                 set_verdict(msg, "not_target")
                 self.ignored_messages += 1
                 if mtype in SETPOINT_TYPES and (warning := self._binding.foreign_setpoint(msg, src)):
                     self._say("warning", warning)
                 continue
-            if rx.address is not None and self.address is not None and rx.address != self.address:
+            if rx.address is not None and binding.address is not None and rx.address != binding.address:
                 set_verdict(msg, "other_address")
                 self.ignored_messages += 1
                 self._conflict(rx.address)
