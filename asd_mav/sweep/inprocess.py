@@ -23,7 +23,7 @@ from __future__ import annotations
 import contextlib
 import io
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -200,6 +200,22 @@ class FlightLog(SessionLog):
         # orjson writes NaN/Inf as null, as SessionLog does, about ten times faster than the json module
         data = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
         self.write_encoded(topic, data, sample=payload, publish_time_ns=publish_time_ns, wall_ns=wall_ns)
+
+    def write_built(
+        self,
+        topic: str,
+        build: Callable[[Any], Mapping[str, Any]],
+        source: Any,
+        *,
+        publish_time_ns: int | None = None,
+        wall_ns: int | None = None,
+    ) -> None:
+        """The MAVLink traffic: built and written only when the logs are kept (the metrics never read it);
+        otherwise only its publish time is noted, as a written message's would be."""
+        if self._keep:
+            super().write_built(topic, build, source, publish_time_ns=publish_time_ns, wall_ns=wall_ns)
+        else:
+            self._stamp(publish_time_ns, wall_ns)
 
     def columns(self) -> dict[str, np.ndarray]:
         """The ``/controller`` columns as ``load_topics`` gives them (a field no record had is left out)."""
