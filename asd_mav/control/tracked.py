@@ -27,13 +27,19 @@ Only ACTUATOR output: an 80 Hz cancellation cannot be passed through an autopilo
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 from asd_mav.control.supervisor import ADVANCE_MAX_S, SIDE_BAND, DelayEstimate, HarmonicSupervisor, LowBand
 from asd_mav.control.types import AttitudeCommand, AttitudeSample, ControlLimits, OutputMode, periods_to_step
 from asd_mav.design.config import AxisModel, ControllerConfig, TrackedConfig, axis_design
 from asd_mav.design.tracked import TrackedAxisDesign, TrackedAxisParams, design_tracked_axis
-from asd_mav.design.tracking import ResonatorState, RotorSpeedTracker
+from asd_mav.design.tracking import (
+    CoupledForm,
+    ResonatorState,
+    RotorSpeedTracker,
+    bandpass_coefficients,
+    coupled_form,
+)
 from asd_mav.errors import ConfigError
 
 __all__ = [
@@ -52,6 +58,18 @@ OMEGA_MIN_RAD_S = 150.0
 OMEGA_MAX_RAD_S = 1200.0
 
 _DEFAULT_RUNTIME = TrackedConfig()
+
+
+@dataclass(frozen=True, slots=True)
+class _Tuning:
+    """One axis design retuned to the centre ϖ: computed once, taken by every axis of that design."""
+
+    omega0_rad_s: float
+    freqs: tuple[float, ...]  # the cancel frequencies (rad/s)
+    forms: tuple[CoupledForm, ...]  # their band-passes
+    gains: tuple[tuple[float, float], ...]  # (α, β) at each, no lead
+    centre: CoupledForm | None  # the supervisor's monitors at ϖ and SIDE_BAND·ϖ (None: the axis has none)
+    side: CoupledForm | None
 
 
 class _Axis:
@@ -129,26 +147,43 @@ class _Axis:
             if m is not None:
                 m.reset()
 
-    def retune(self, omega0_rad_s: float, advance_s: float) -> None:
-        freqs = self.des.cancel_frequencies(omega0_rad_s)
-        if len(freqs) != len(self.res):  # a harmonic crossed the Nyquist guard: rebuild that set
-            self.res = [ResonatorState(w, self.des.dt_s, self.des.params.q) for w in freqs]
+    def tuning(self, omega0_rad_s: float) -> _Tuning:
+        """What retuning this axis's design to the centre ``omega0_rad_s`` (rad/s) gives (no state)."""
+        des = self.des
+        dt, q = des.dt_s, des.params.q
+        freqs = des.cancel_frequencies(omega0_rad_s)
+        forms = tuple(coupled_form(bandpass_coefficients(w, dt, q)) for w in freqs)
+        centre = side = None
+        if self.mon_d is not None:
+            centre = coupled_form(bandpass_coefficients(omega0_rad_s, dt, q))
+            side = coupled_form(bandpass_coefficients(SIDE_BAND * omega0_rad_s, dt, q))
+        return _Tuning(omega0_rad_s, freqs, forms, des.resonator_gains(omega0_rad_s), centre, side)
+
+    def retune(self, t: _Tuning) -> None:
+        """Take the band-passes, gains and monitors of ``t`` (:meth:`tuning` of an equal design); the lead
+        is the caller's (:meth:`lead`)."""
+        if len(t.freqs) != len(self.res):  # a harmonic crossed the Nyquist guard: rebuild that set
+            self.res = [ResonatorState(w, self.des.dt_s, self.des.params.q) for w in t.freqs]
             self.yq_prev = [0.0] * len(self.res)
         else:
-            for r, w in zip(self.res, freqs, strict=True):
-                r.retune(w)
-        self.gains = self.des.resonator_gains(omega0_rad_s)
-        self.advance(omega0_rad_s, advance_s)
-        for m in (self.mon_d, self.mon_r):
-            if m is not None:
-                m.retune(omega0_rad_s)
-        if self.mon_s is not None:
-            self.mon_s.retune(SIDE_BAND * omega0_rad_s)
+            for r, w, cf in zip(self.res, t.freqs, t.forms, strict=True):
+                r.set_form(w, cf)
+        self.gains = t.gains
+        if t.centre is not None and t.side is not None:
+            for m in (self.mon_d, self.mon_r):
+                if m is not None:
+                    m.set_form(t.omega0_rad_s, t.centre)
+            if self.mon_s is not None:
+                self.mon_s.set_form(SIDE_BAND * t.omega0_rad_s, t.side)
 
-    def advance(self, omega0_rad_s: float, advance_s: float) -> None:
-        """Lead the band-pass branch of the torque by ``advance_s`` (s) at each cancel frequency."""
-        des = self.des
-        self.gains_out = des.resonator_gains(omega0_rad_s, advance_s=advance_s) if advance_s else self.gains
+    def lead_gains(self, omega0_rad_s: float, advance_s: float) -> tuple[tuple[float, float], ...] | None:
+        """(α, β) leading the band-pass branch of the torque by ``advance_s`` (s) at each cancel frequency;
+        None for no lead."""
+        return self.des.resonator_gains(omega0_rad_s, advance_s=advance_s) if advance_s else None
+
+    def lead(self, gains_out: tuple[tuple[float, float], ...] | None) -> None:
+        """Send the band-pass branch with ``gains_out`` (:meth:`lead_gains`; None: the unled gains)."""
+        self.gains_out = self.gains if gains_out is None else gains_out
 
     def step(self, e: float, r: float, g: float) -> tuple[float, bool]:
         """One period: torque N·m and whether it saturated; ``g`` the band-pass branch's gain (0…1)."""
@@ -215,6 +250,15 @@ class TrackedAttitudeController:
             raise ConfigError("omega0_rad_s", f"must be > 0, got {omega0_rad_s}")
         self._period_s = designs[0].dt_s
         self._axes = [_Axis(d, limits.torque_max_nm[i], omega0_rad_s) for i, d in enumerate(designs)]
+        # axes of equal design (roll and pitch of a symmetric frame) share one retune computation
+        groups: list[list[_Axis]] = []
+        for a in self._axes:
+            g = next((g for g in groups if g[0].des == a.des), None)
+            if g is None:
+                groups.append([a])
+            else:
+                g.append(a)
+        self._groups = tuple(tuple(g) for g in groups)
         self._design_delay_s = designs[0].params.delay_samples * self._period_s
         self._delay = DelayEstimate()
         self._supervisor = HarmonicSupervisor()
@@ -262,15 +306,25 @@ class TrackedAttitudeController:
             lb.reset()
         if self._advance_s:
             self._advance_s = 0.0
-            for a in self._axes:
-                a.advance(self._tracker.centre_rad_s, 0.0)
+            self._lead()
         if self._tracker.reset():
             self._retune()
 
     def _retune(self) -> None:
         w = self._tracker.centre_rad_s
-        for a in self._axes:
-            a.retune(w, self._advance_s)
+        for group in self._groups:
+            t = group[0].tuning(w)
+            for a in group:
+                a.retune(t)
+        self._lead()
+
+    def _lead(self) -> None:
+        """Lead every axis's band-pass branch by ``_advance_s`` at the current centre."""
+        w = self._tracker.centre_rad_s
+        for group in self._groups:
+            out = group[0].lead_gains(w, self._advance_s)
+            for a in group:
+                a.lead(out)
 
     def _follow_delay(self, delay_s: float, dt_s: float) -> None:
         """Smooth the measured delay; re-solve the lead when it moved by more than 0.01 rad at ϖ."""
@@ -281,8 +335,7 @@ class TrackedAttitudeController:
         w = self._tracker.centre_rad_s
         if abs(lead - self._advance_s) * w > 0.01:
             self._advance_s = lead
-            for a in self._axes:
-                a.advance(w, lead)
+            self._lead()
 
     def step(self, sample: AttitudeSample) -> AttitudeCommand:
         """Advance round(dt/T) ∈ {1, 2, 3} periods holding ``sample``; non-finite input: ValueError, no

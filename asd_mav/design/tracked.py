@@ -210,19 +210,23 @@ class TrackedAxisDesign:
             return ((g.real - beta * math.cos(wt), beta),)
         n = len(ws)
         coefs = [bandpass_coefficients(w, t, self.params.q) for w in ws]
-        mat = np.zeros((2 * n, 2 * n))
-        rhs = np.zeros(2 * n)
+        # rows (Re, Im) of Σ_j (α_j + β_j z_i⁻¹) Q2_j(z_i) = target_i, built as lists (numpy item assignment
+        # costs more than the solve: this runs at every retune)
+        rows: list[list[float]] = []
+        rhs: list[float] = []
         for i, wi in enumerate(ws):
             zi = cmath.exp(-1j * wi * t)  # z⁻¹
-            for j, cf in enumerate(coefs):
+            re: list[float] = []
+            im: list[float] = []
+            for cf in coefs:
                 qv = (cf.b0 + cf.b1 * zi + cf.b2 * zi * zi) / (1.0 + cf.a1 * zi + cf.a2 * zi * zi)
-                for col, val in ((2 * j, qv), (2 * j + 1, qv * zi)):
-                    mat[2 * i, col] = val.real
-                    mat[2 * i + 1, col] = val.imag
-            rhs[2 * i] = targets[i].real
-            rhs[2 * i + 1] = targets[i].imag
-        sol = np.linalg.solve(mat, rhs)
-        return tuple((float(sol[2 * j]), float(sol[2 * j + 1])) for j in range(n))
+                qz = qv * zi
+                re += (qv.real, qz.real)
+                im += (qv.imag, qz.imag)
+            rows += (re, im)
+            rhs += (targets[i].real, targets[i].imag)
+        sol = np.linalg.solve(np.array(rows), np.array(rhs)).tolist()
+        return tuple((sol[2 * j], sol[2 * j + 1]) for j in range(n))
 
     def lti(
         self,

@@ -99,7 +99,14 @@ class ResonatorState:
 
     def retune(self, omega0_rad_s: float) -> None:
         """Move the centre to ``omega0_rad_s`` (rad/s); the state (s1, s2) is kept as it is."""
-        cf = coupled_form(bandpass_coefficients(omega0_rad_s, self._dt, self._q))
+        self.set_form(omega0_rad_s, self.form_at(omega0_rad_s))
+
+    def form_at(self, omega0_rad_s: float) -> CoupledForm:
+        """The coupled form this resonator (its period and q) has at centre ``omega0_rad_s`` (rad/s)."""
+        return coupled_form(bandpass_coefficients(omega0_rad_s, self._dt, self._q))
+
+    def set_form(self, omega0_rad_s: float, cf: CoupledForm) -> None:
+        """:meth:`retune` with the form already computed (``form_at``, shared by resonators alike)."""
         self._ar, self._ai, self._b1, self._b2, self._d = cf.ar, cf.ai, cf.b1, cf.b2, cf.d
         self.omega0_rad_s = omega0_rad_s
 
