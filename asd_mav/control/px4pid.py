@@ -218,29 +218,33 @@ class Px4PidAttitudeController:
         if self._cfg.notch_enabled and self._tracker.update(w, dt):
             self._retune()
         centre = self._tracker.centre_rad_s if self._cfg.notch_enabled else 0.0
-        internals: dict[str, float] = {"omega0_rad_s": centre}
-        names = ("roll", "pitch", "yaw")
+        ax, ay, az = self._axes
         if self._output is OutputMode.RATES:
-            outs = [a.angle(e[i]) for i, a in enumerate(self._axes)]
-            for i, nm in enumerate(names):
-                internals[f"rate_sp_{nm}"] = outs[i][0]
-            return AttitudeCommand(
-                None,
-                (outs[0][0], outs[1][0], outs[2][0]),
-                (outs[0][1], outs[1][1], outs[2][1]),
-                internals,
-            )
-        res = [(0.0, False)] * 3
+            (p0, s0), (p1, s1), (p2, s2) = ax.angle(e[0]), ay.angle(e[1]), az.angle(e[2])
+            rates = {"omega0_rad_s": centre, "rate_sp_roll": p0, "rate_sp_pitch": p1, "rate_sp_yaw": p2}
+            return AttitudeCommand(None, (p0, p1, p2), (s0, s1, s2), rates)
+        e0, e1, e2 = e
+        r0, r1, r2 = r
         for _ in range(n):
-            res = [a.rate(e[i], r[i]) for i, a in enumerate(self._axes)]
-        for i, (nm, a) in enumerate(zip(names, self._axes, strict=True)):
-            internals[f"rate_sp_{nm}"] = a.rate_sp
-            internals[f"i_{nm}"] = a.i
-            internals[f"u_{nm}"] = a.torque_unsat
-            internals[f"u_sat_{nm}"] = res[i][0]
-        return AttitudeCommand(
-            (res[0][0], res[1][0], res[2][0]), None, (res[0][1], res[1][1], res[2][1]), internals
-        )
+            t0, s0 = ax.rate(e0, r0)
+            t1, s1 = ay.rate(e1, r1)
+            t2, s2 = az.rate(e2, r2)
+        internals = {
+            "omega0_rad_s": centre,
+            "rate_sp_roll": ax.rate_sp,
+            "i_roll": ax.i,
+            "u_roll": ax.torque_unsat,
+            "u_sat_roll": t0,
+            "rate_sp_pitch": ay.rate_sp,
+            "i_pitch": ay.i,
+            "u_pitch": ay.torque_unsat,
+            "u_sat_pitch": t1,
+            "rate_sp_yaw": az.rate_sp,
+            "i_yaw": az.i,
+            "u_yaw": az.torque_unsat,
+            "u_sat_yaw": t2,
+        }
+        return AttitudeCommand((t0, t1, t2), None, (s0, s1, s2), internals)
 
 
 def build_px4pid(

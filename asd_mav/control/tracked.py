@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from operator import mul
 
 from asd_mav.control.supervisor import ADVANCE_MAX_S, SIDE_BAND, DelayEstimate, HarmonicSupervisor, LowBand
 from asd_mav.control.types import AttitudeCommand, AttitudeSample, ControlLimits, OutputMode, periods_to_step
@@ -85,9 +86,9 @@ class _Axis:
         "des",
         "dl",
         "dp",
-        "f1_d1",
         "f1_n0",
-        "f1_n1",
+        "f1_neg_d1",
+        "f1_x",
         "gains",
         "gains_out",
         "h",
@@ -123,8 +124,9 @@ class _Axis:
         self.cm = des.model_c
         self.cr = des.model_c_rate
         self.nm = len(des.model_b)
-        self.f1_n0, self.f1_n1 = des.f1_num
-        self.f1_d1 = des.f1_d1
+        self.f1_n0, n1 = des.f1_num
+        self.f1_x = n1 - self.f1_n0 * des.f1_d1  # F1's state gain (n1 − n0 d1)
+        self.f1_neg_d1 = -des.f1_d1
         freqs = des.cancel_frequencies(omega0_rad_s)
         self.res = [ResonatorState(w, des.dt_s, p.q) for w in freqs]
         self.gains = des.resonator_gains(omega0_rad_s)
@@ -189,27 +191,23 @@ class _Axis:
         """One period: torque N·m and whether it saturated; ``g`` the band-pass branch's gain (0…1)."""
         y = self.c0 * e + self.c1 * r
         xm = self.xm
-        yp = 0.0
-        pp = 0.0
-        for i in range(self.nm):
-            yp += self.cm[i] * xm[i]
-            pp += self.cr[i] * xm[i]
-        dl = y - yp
-        dp = r - pp
-        f = self.f1_n0 * dl + (self.f1_n1 - self.f1_n0 * self.f1_d1) * self.xf
-        self.xf = -self.f1_d1 * self.xf + dl
+        dl = y - sum(map(mul, self.cm, xm))
+        dp = r - sum(map(mul, self.cr, xm))
+        xf = self.xf
+        f = self.f1_n0 * dl + self.f1_x * xf
+        self.xf = self.f1_neg_d1 * xf + dl
         prev = self.yq_prev
         gains, gains_out = self.gains, self.gains_out
         advanced = gains_out is not gains
         f_low = f
         fo = f
-        for i, res in enumerate(self.res):
+        for i, (res, (alpha, beta)) in enumerate(zip(self.res, gains, strict=True)):
             yq = res.step(dp)
-            alpha, beta = gains[i]
-            f += g * (alpha * yq + beta * prev[i])
+            yp = prev[i]
+            f += g * (alpha * yq + beta * yp)
             if advanced:
-                alpha, beta = gains_out[i]
-                fo += g * (alpha * yq + beta * prev[i])
+                a_out, b_out = gains_out[i]
+                fo += g * (a_out * yq + b_out * yp)
             prev[i] = yq
         if not advanced:
             fo = f
@@ -230,8 +228,7 @@ class _Axis:
         u_sat = tau / self.j + kx if sat else u
         # the model sees the command it was designed for: the sent one without the lead, cut as it was cut
         u_model = -f + (u_sat - u) if advanced else u_sat
-        am, bm = self.am, self.bm
-        self.xm = [sum(am[i][k] * xm[k] for k in range(self.nm)) + bm[i] * u_model for i in range(self.nm)]
+        self.xm = [sum(map(mul, row, xm)) + b * u_model for row, b in zip(self.am, self.bm, strict=True)]
         self.y, self.dl, self.dp, self.u, self.u_sat = y, dl, dp, u, u_sat
         return tau, sat
 
@@ -372,12 +369,19 @@ class TrackedAttitudeController:
             "advance_s": self._advance_s,
             "delay_est_s": est if est is not None else math.nan,
             "delay_spread_s": self._delay.spread_s,
+            "y_roll": ax.y,
+            "d_l_roll": ax.dl,
+            "u_roll": ax.u,
+            "u_sat_roll": ax.u_sat,
+            "y_pitch": ay.y,
+            "d_l_pitch": ay.dl,
+            "u_pitch": ay.u,
+            "u_sat_pitch": ay.u_sat,
+            "y_yaw": az.y,
+            "d_l_yaw": az.dl,
+            "u_yaw": az.u,
+            "u_sat_yaw": az.u_sat,
         }
-        for name, a in (("roll", ax), ("pitch", ay), ("yaw", az)):
-            internals[f"y_{name}"] = a.y
-            internals[f"d_l_{name}"] = a.dl
-            internals[f"u_{name}"] = a.u
-            internals[f"u_sat_{name}"] = a.u_sat
         return AttitudeCommand((o0, o1, o2), None, (s0, s1, s2), internals)
 
 

@@ -121,10 +121,12 @@ class ResonatorState:
         self.s2 = self._ai * s1 + self._ar * s2 + self._b2 * x
 
     def step(self, x: float) -> float:
-        """Output for ``x``, then advance: one sample of ``Q2d``."""
-        y = self.s1 + self._d * x
-        self.advance(x)
-        return y
+        """Output for ``x``, then advance: one sample of ``Q2d`` (:meth:`output` and :meth:`advance` in one
+        call: this runs per resonator and sample)."""
+        s1, s2 = self.s1, self.s2
+        self.s1 = self._ar * s1 - self._ai * s2 + self._b1 * x
+        self.s2 = self._ai * s1 + self._ar * s2 + self._b2 * x
+        return s1 + self._d * x
 
     def reset(self) -> None:
         self.s1 = 0.0
