@@ -25,6 +25,7 @@ from asd_mav.control.types import (
     AttitudeCommand,
     AttitudeSample,
     OutputMode,
+    axis_internals,
     periods_to_step,
 )
 from asd_mav.design.channel import DiscreteChannel
@@ -201,21 +202,8 @@ class AsdAttitudeController:
             o1, s1 = ay.step(e1, r1, torque)
             o2, s2 = az.step(e2, r2, torque)
         out = (o0, o1, o2)
-        internals = {
-            "y_roll": ax.y,
-            "d_l_roll": ax.dl,
-            "u_roll": ax.u,
-            "u_sat_roll": ax.u_sat,
-            "y_pitch": ay.y,
-            "d_l_pitch": ay.dl,
-            "u_pitch": ay.u,
-            "u_sat_pitch": ay.u_sat,
-            "y_yaw": az.y,
-            "d_l_yaw": az.dl,
-            "u_yaw": az.u,
-            "u_sat_yaw": az.u_sat,
-            "omega0_rad_s": self._omega0,
-        }
+        internals = axis_internals(ax, ay, az)
+        internals["omega0_rad_s"] = self._omega0
         if torque:
             return AttitudeCommand(out, None, (s0, s1, s2), internals)
         return AttitudeCommand(None, out, (s0, s1, s2), internals)

@@ -31,7 +31,14 @@ from dataclasses import dataclass, replace
 from operator import mul
 
 from asd_mav.control.supervisor import ADVANCE_MAX_S, SIDE_BAND, DelayEstimate, HarmonicSupervisor, LowBand
-from asd_mav.control.types import AttitudeCommand, AttitudeSample, ControlLimits, OutputMode, periods_to_step
+from asd_mav.control.types import (
+    AttitudeCommand,
+    AttitudeSample,
+    ControlLimits,
+    OutputMode,
+    axis_internals,
+    periods_to_step,
+)
 from asd_mav.design.config import AxisModel, ControllerConfig, TrackedConfig, axis_design
 from asd_mav.design.tracked import TrackedAxisDesign, TrackedAxisParams, design_tracked_axis
 from asd_mav.design.tracking import (
@@ -369,18 +376,7 @@ class TrackedAttitudeController:
             "advance_s": self._advance_s,
             "delay_est_s": est if est is not None else math.nan,
             "delay_spread_s": self._delay.spread_s,
-            "y_roll": ax.y,
-            "d_l_roll": ax.dl,
-            "u_roll": ax.u,
-            "u_sat_roll": ax.u_sat,
-            "y_pitch": ay.y,
-            "d_l_pitch": ay.dl,
-            "u_pitch": ay.u,
-            "u_sat_pitch": ay.u_sat,
-            "y_yaw": az.y,
-            "d_l_yaw": az.dl,
-            "u_yaw": az.u,
-            "u_sat_yaw": az.u_sat,
+            **axis_internals(ax, ay, az),
         }
         return AttitudeCommand((o0, o1, o2), None, (s0, s1, s2), internals)
 

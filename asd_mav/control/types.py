@@ -77,6 +77,35 @@ class ControlLimits:
 
 AXES: tuple[str, str, str] = ("roll", "pitch", "yaw")
 
+
+class AxisSignals(Protocol):
+    """What an ASD axis exposes after a step: virtual output y, lumped disturbance d_l, u and applied u."""
+
+    y: float
+    dl: float
+    u: float
+    u_sat: float
+
+
+def axis_internals(roll: AxisSignals, pitch: AxisSignals, yaw: AxisSignals) -> dict[str, float]:
+    """The ``y_<axis>``, ``d_l_<axis>``, ``u_<axis>``, ``u_sat_<axis>`` internals of an ASD controller (one
+    dict literal: this runs every step)."""
+    return {
+        "y_roll": roll.y,
+        "d_l_roll": roll.dl,
+        "u_roll": roll.u,
+        "u_sat_roll": roll.u_sat,
+        "y_pitch": pitch.y,
+        "d_l_pitch": pitch.dl,
+        "u_pitch": pitch.u,
+        "u_sat_pitch": pitch.u_sat,
+        "y_yaw": yaw.y,
+        "d_l_yaw": yaw.dl,
+        "u_yaw": yaw.u,
+        "u_sat_yaw": yaw.u_sat,
+    }
+
+
 #: inputs beyond these magnitudes are not physical (and would let states grow without bound)
 MAX_ANGLE_ERROR_RAD = 100.0
 MAX_RATE_RAD_S = 1000.0
