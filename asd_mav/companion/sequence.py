@@ -347,8 +347,11 @@ class FlightSequence:
             climb = -rate
             self.alt_target_m = max(self.alt_target_m - rate * dt_s, -0.5)
         o = self._origin
+        scenario_refs = None
+        if self.phase is Phase.SCENARIO:
+            scenario_refs = self.scenario.references_deg((t_us - self._scenario_t0_us) / 1e6)
         if pos is not None:
-            self._free_axes(att.euler_rad[2], t_us, pos)
+            self._free_axes(att.euler_rad[2], scenario_refs, pos)
         target = (self._target_ne[0], self._target_ne[1], o[2] - self.alt_target_m)
         p, v = (pos.pos_ned_m, pos.vel_ned_m_s) if pos else (target, (0.0, 0.0, 0.0))
         h = self._hold.step(
@@ -362,24 +365,30 @@ class FlightSequence:
             pitch_rad=att.euler_rad[1],
         )
         roll_ref, pitch_ref, yaw_ref = h.roll_ref_rad, h.pitch_ref_rad, self._yaw0
-        if self.phase is Phase.SCENARIO:
-            r, pt, y = self.scenario.references_deg((t_us - self._scenario_t0_us) / 1e6)
+        if scenario_refs is not None:
+            r, pt, y = scenario_refs
             roll_ref = math.radians(r) if r is not None else roll_ref
             pitch_ref = math.radians(pt) if pt is not None else pitch_ref
             yaw_ref = wrap_pi(self._yaw0 + math.radians(y)) if y is not None else yaw_ref
         return References(roll_ref, pitch_ref, yaw_ref, h.thrust_norm)
 
-    def _free_axes(self, yaw_rad: float, t_us: int, pos: PositionMeasurement) -> None:
+    def _free_axes(
+        self,
+        yaw_rad: float,
+        scenario_refs: tuple[float | None, float | None, float | None] | None,
+        pos: PositionMeasurement,
+    ) -> None:
         """Move the position hold's horizontal target along the axes it must not pull back on: both while
-        braking (pure velocity damping: the vehicle stops where it is), and, during the scenario, the axis a
-        roll (right) or pitch (forward) reference drives — the other axis keeps its hold."""
+        braking (pure velocity damping: the vehicle stops where it is), and, during the scenario
+        (``scenario_refs``: its roll, pitch, yaw references now), the axis a roll (right) or pitch (forward)
+        reference drives — the other axis keeps its hold."""
         n, e = pos.pos_ned_m[0], pos.pos_ned_m[1]
         if self.phase is Phase.LAND and self._braking:
             self._target_ne = (n, e)
             return
-        if self.phase is not Phase.SCENARIO:
+        if scenario_refs is None:
             return
-        r, p, _ = self.scenario.references_deg((t_us - self._scenario_t0_us) / 1e6)
+        r, p, _ = scenario_refs
         tn, te = self._target_ne
         cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
         for free, (un, ue) in ((p is not None, (cy, sy)), (r is not None, (-sy, cy))):
