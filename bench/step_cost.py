@@ -68,7 +68,8 @@ def summary(times_ns: list[int]) -> str:
     us = sorted(t / 1000.0 for t in times_ns)
     n = len(us)
     p50, p99 = us[n // 2], us[min(n - 1, int(0.99 * n))]
-    return f"{n:6d} calls  p50 {p50:7.1f}  p99 {p99:7.1f}  max {us[-1]:8.1f}  mean {statistics.fmean(us):7.1f} µs"
+    mean = statistics.fmean(us)
+    return f"{n:6d} calls  p50 {p50:7.1f}  p99 {p99:7.1f}  max {us[-1]:8.1f}  mean {mean:7.1f} µs"
 
 
 def main() -> None:
