@@ -11,12 +11,15 @@ per simulated second (``RUSAGE_CHILDREN``). Two configurations, interleaved ``--
   ``/sitl/truth`` at 1 kHz), as ``asd-mav sim`` does;
 - **logs off**: neither writes a log.
 
-The on/off ratios are the cost of logging inside the loop. With logs on it also times, on the loop thread,
-each iteration's hand-over of its log messages (``Companion._flush_logs``: building the MAVLink messages'
-payloads and queueing them and the ``/controller`` record for the writer thread): p50/p99/max µs per
-iteration that stepped the controller (goal: p99 ≤ 20 µs). Related figures live elsewhere, not repeated
-here: per-message logging cost in ``bench/analyze_speed.py``; in-process and bare-responder lockstep speed in
-``bench/sim_speed.py``; real-time loop latency against a bare echo in ``bench/loop_latency.py``.
+The on/off ratios are the cost of logging. With logs on it also times, on the loop thread, each iteration's
+hand-over of its log messages (``Companion._flush_logs``: taking the MAVLink messages' field values, the
+``/controller`` record, one pickle and one non-blocking write to the log's writer process, as ``asd-mav``
+logs): p50/p99/max µs per iteration that stepped the controller (goal: p99 ≤ 20 µs), wall (``log_loop_*``,
+includes being preempted) and the thread's CPU time (``log_loop_cpu_*``, the cost itself). The companion's CPU
+figure is this process only; the writer process's CPU is ``writer_cpu_s_per_sim_s``. Related figures live
+elsewhere, not repeated here: per-message logging cost in ``bench/analyze_speed.py``; in-process and
+bare-responder lockstep speed in ``bench/sim_speed.py``; real-time loop latency against a bare echo in
+``bench/loop_latency.py``.
 On a shared machine the wall figures include waiting for a core; the CPU figures are the steadier ones.
 """
 
@@ -55,20 +58,22 @@ def fly(duration_s: float, logs: bool, out: Path, k: int) -> dict[str, Any]:
         i = cmd.index("--log")
         del cmd[i : i + 2]
     log = (
-        SessionLog(out / f"companion-{k}.mcap", metadata=plan.metadata(), background=True) if logs else None
+        SessionLog(out / f"companion-{k}.mcap", metadata=plan.metadata(), process=True) if logs else None
     )
     cpu_child0 = children_cpu_s()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     comp = Companion(transport, plan.config, plan.build_controller(), plan.output, plan.scenario, log=log)
     log_ns: list[int] = []
+    log_cpu_ns: list[int] = []
     flush = comp._flush_logs
 
     def timed_flush() -> None:  # the loop thread's share of logging, per iteration that stepped
         steps = comp.steps
-        t0 = time.perf_counter_ns()
+        c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
         flush()
         if comp.steps != getattr(timed_flush, "last", -1):
             log_ns.append(time.perf_counter_ns() - t0)
+            log_cpu_ns.append(time.thread_time_ns() - c0)
         timed_flush.last = steps  # type: ignore[attr-defined]
 
     comp._flush_logs = timed_flush  # type: ignore[method-assign]
@@ -80,9 +85,11 @@ def fly(duration_s: float, logs: bool, out: Path, k: int) -> dict[str, Any]:
         cpu = time.process_time() - cpu0
         transport.close()
         if log is not None:
-            log.close()
+            log.close()  # waits for the writer process: its CPU time is counted here
+        cpu_child1 = children_cpu_s()
         rc = stop_process(proc)
-    sitl_cpu = children_cpu_s() - cpu_child0
+    sitl_cpu = children_cpu_s() - cpu_child1
+    writer_cpu = cpu_child1 - cpu_child0
     return {
         "logs": logs,
         "outcome": res.outcome.value,
@@ -92,18 +99,20 @@ def fly(duration_s: float, logs: bool, out: Path, k: int) -> dict[str, Any]:
         "speed_sim_per_wall": res.sim_time_s / wall,
         "companion_cpu_us_per_step": cpu / max(1, res.steps) * 1e6,
         "sitl_cpu_s_per_sim_s": sitl_cpu / max(1e-9, res.sim_time_s),
+        "writer_cpu_s_per_sim_s": writer_cpu / max(1e-9, res.sim_time_s),
         "steps": res.steps,
-        **(log_cost_us(log_ns) if logs else {}),
+        **(log_cost_us(log_ns, "log_loop") if logs else {}),
+        **(log_cost_us(log_cpu_ns, "log_loop_cpu") if logs else {}),
     }
 
 
-def log_cost_us(ns: list[int]) -> dict[str, float]:
-    """p50/p99/max of the loop thread's logging per stepped iteration, µs."""
+def log_cost_us(ns: list[int], name: str) -> dict[str, float]:
+    """p50/p99/max of the loop thread's logging per stepped iteration, µs (``name``: wall or CPU)."""
     if not ns:
         return {}
     s = sorted(ns)
     q = lambda p: s[min(len(s) - 1, int(p * len(s)))] / 1000.0  # noqa: E731
-    return {"log_loop_p50_us": q(0.5), "log_loop_p99_us": q(0.99), "log_loop_max_us": s[-1] / 1000.0}
+    return {f"{name}_p50_us": q(0.5), f"{name}_p99_us": q(0.99), f"{name}_max_us": s[-1] / 1000.0}
 
 
 def main() -> int:
@@ -124,7 +133,14 @@ def main() -> int:
         return statistics.median(x[key] for x in runs if x["logs"] is logs)
 
     keys = ("speed_sim_per_wall", "companion_cpu_us_per_step", "sitl_cpu_s_per_sim_s")
-    log_keys = ("log_loop_p50_us", "log_loop_p99_us", "log_loop_max_us")
+    log_keys = (
+        "log_loop_p50_us",
+        "log_loop_p99_us",
+        "log_loop_max_us",
+        "log_loop_cpu_p50_us",
+        "log_loop_cpu_p99_us",
+        "writer_cpu_s_per_sim_s",
+    )
     summary: dict[str, Any] = {
         "on": {k: med(k, True) for k in keys + log_keys},
         "off": {k: med(k, False) for k in keys},

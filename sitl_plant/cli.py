@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import math
 import signal
 import socket
@@ -247,6 +248,10 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     ended = ("fault", "ended by an error", 1)
+    # setup's objects (configs, the model, pymavlink's tables, the log's writer) move to the permanent
+    # generation: the collector's passes during the run scan only what the run allocates
+    gc.collect()
+    gc.freeze()
     try:
         stats = runner.run()
         reached = args.duration_s is not None and sim.plant.t_us + 1 >= round(args.duration_s * 1e6)

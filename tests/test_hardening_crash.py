@@ -1,7 +1,8 @@
 """Crash-safe logs: the real ``asd-mav`` process flying the real SITL process, killed or interrupted.
 
 - SIGKILL: the companion's MCAP still opens and holds everything up to at most 1 s before the kill
-  (checked against the setpoints the SITL logged as received, by wall time).
+  (checked against the setpoints the SITL logged as received, by wall time); its writer process, whose pipe
+  closed with the companion, ends the file with a summary.
 - SIGINT: the companion lands, disarms, exits 0 and closes the file: the summary's message counts equal the
   messages in the file, ``/controller`` holds one record per controller step it reported, and every
   message it logged as sent was received by the SITL.
@@ -41,9 +42,12 @@ def test_sigkill_leaves_a_readable_log_missing_at_most_the_last_second(tmp_path:
         f.comp.send_signal(signal.SIGKILL)
         f.comp.wait(10)
         assert f.comp.returncode == -signal.SIGKILL
-        time.sleep(0.3)
-    data = load_topics(f.comp_log)  # opens; reads as far as the file goes
-    assert not data.complete
+        data = load_topics(f.comp_log)  # opens; reads as far as the file goes
+        deadline = time.monotonic() + 30.0
+        while not data.complete and time.monotonic() < deadline:  # the writer process finishing the file
+            time.sleep(0.1)
+            data = load_topics(f.comp_log)
+    assert data.complete, data.problem
     out = data.topic("/mavlink/out/SET_ACTUATOR_CONTROL_TARGET")
     ctrl = data.topic("/controller")
     last_ns = int(out["_wall_ns"].max())  # (log times are the vehicle clock; the wall clock is a field)

@@ -85,11 +85,14 @@ def _mav_messages(k: int) -> list[tuple[str, mavlink.MAVLink_message]]:
 N = 40
 
 
-def _write_all(target: str | Path | io.BytesIO, clock: ManualClock) -> dict[str, list[dict[str, Any]]]:
-    """Write N messages on every channel kind; returns what was written per topic (as JSON would hold it)."""
+def _write_all(
+    target: str | Path | io.BytesIO, clock: ManualClock, process: bool = False
+) -> dict[str, list[dict[str, Any]]]:
+    """Write N messages on every channel kind; returns what was written per topic (as JSON would hold it).
+    ``process``: by a writer process, handed over once per simulated loop iteration."""
     sent: dict[str, list[dict[str, Any]]] = {}
     meta = {"config": {"airframe": {"mass_kg": 1.4}}, "seed": 1234, "argv": ["asd-mav", "--udp", "14550"]}
-    with SessionLog(target, metadata=meta, clock=clock) as log:
+    with SessionLog(target, metadata=meta, clock=clock, process=process) as log:
         for k in range(N):
             clock.advance_ns(2_000_000)
             for direction, msg in _mav_messages(k):
@@ -111,15 +114,16 @@ def _write_all(target: str | Path | io.BytesIO, clock: ManualClock) -> dict[str,
                         "fields": {"reason": "nan", "axis": 1},
                     }
                 )
+            log.hand_over()
     return sent
 
 
-@pytest.fixture(params=["file", "bytesio"])
+@pytest.fixture(params=["file", "bytesio", "process"])
 def written(request: pytest.FixtureRequest, tmp_path: Path) -> tuple[bytes, dict[str, list[dict[str, Any]]]]:
     clock = ManualClock(wall_ns=WALL0)
-    if request.param == "file":
+    if request.param != "bytesio":
         path = tmp_path / "s.mcap"
-        sent = _write_all(path, clock)
+        sent = _write_all(path, clock, process=request.param == "process")
         return path.read_bytes(), sent
     buf = io.BytesIO()
     sent = _write_all(buf, clock)

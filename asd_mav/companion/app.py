@@ -752,6 +752,7 @@ class Companion:
         if self._log is not None:
             for t_ns, rec in self._records:
                 self._log.write(CONTROLLER, rec, publish_time_ns=t_ns)
+            self._log.hand_over()  # to the writer process, if the log has one
         self._records.clear()
 
 

@@ -301,10 +301,11 @@ def open_flight(
             notify("error", text)
 
     try:
-        # inline, not on the writer thread: measured with bench/loop_latency.py on a quiet 2-core machine, the
-        # thread's serialisation holds the GIL against the loop (p99 2.1-2.3x the echo at 500 Hz, 9.7-9.9x at
-        # 1000 Hz, against 1.11x / 2.38x inline)
-        log = SessionLog(log_path, metadata=meta, clock=clock, on_error=on_log_error, exclusive=exclusive)
+        # written by a writer process (not a thread, whose serialisation holds the GIL against the loop):
+        # the loop only hands each iteration's messages over, docs/hardening.md
+        log = SessionLog(
+            log_path, metadata=meta, clock=clock, on_error=on_log_error, exclusive=exclusive, process=True
+        )
     except FileExistsError:
         transport.close()
         raise AsdMavError(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import importlib
 import operator
 from collections.abc import Callable
 from typing import Any, Literal
@@ -52,8 +53,13 @@ def _plan(cls: type) -> tuple[tuple[str, ...], Callable[[Any], Any], tuple[str, 
 def message_fields(msg: mavlink.MAVLink_message) -> dict[str, object]:
     """Same result as :func:`asd_mav.mav.message_to_dict` (arrays as lists, char[] as str), about twice as
     fast: the per-type field plan is computed once. This runs for every message in and out."""
-    names, getter, special = _plan(type(msg))  # type: ignore[arg-type]  # (mypy: type[Any] vs Hashable)
-    vals = getter(msg)
+    cls = type(msg)
+    return _fields(cls, _plan(cls)[1](msg))  # type: ignore[arg-type]  # (mypy: type[Any] vs Hashable)
+
+
+def _fields(cls: type, vals: Any) -> dict[str, object]:
+    """The field dict of a message of class ``cls`` from its getter's ``vals``."""
+    names, _getter, special = _plan(cls)
     out: dict[str, object] = dict(zip(names, vals, strict=True)) if len(names) != 1 else {names[0]: vals}
     for n in special:
         v = out[n]
@@ -68,23 +74,60 @@ def log_mavlink(
     log: SessionLog, direction: Direction, msg: mavlink.MAVLink_message, wall_ns: int | None = None
 ) -> None:
     """Log ``msg`` on ``/mavlink/<direction>/<NAME>`` with its fields, source ids and (when one was noted)
-    its verdict as JSON; ``wall_ns``: when it was received or sent (default: now). The payload is built by
-    the log's writer thread when it has one."""
+    its verdict as JSON; ``wall_ns``: when it was received or sent (default: now). The caller's thread only
+    takes the field values (:func:`message_values`); the payload is built where the log writes (its writer
+    thread or process, if it has one)."""
     log.write_built(
         T.mavlink_topic(direction, msg.get_type()),
-        message_payload,
-        msg,
+        payload_of_values,
+        message_values(msg),
         publish_time_ns=message_time_ns(msg),
         wall_ns=wall_ns,
     )
 
 
+#: a message as plain data (cheap to pickle): its class's name (:func:`class_name`), field values, source
+#: system and component, verdict
+MessageValues = tuple[str, Any, int, int, str | None]
+
+
+@functools.cache
+def class_name(cls: type) -> str:
+    """``module:qualname`` of a message class (a pickled class costs ≈ 5 µs; its name, a string, far less)."""
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+@functools.cache
+def _class(name: str) -> type:
+    module, _, qualname = name.partition(":")
+    cls: type = getattr(importlib.import_module(module), qualname)
+    return cls
+
+
+def message_values(msg: mavlink.MAVLink_message) -> MessageValues:
+    """``msg``'s class name, field values (one C-level call), source ids and verdict: what its payload is
+    built from, taken now (the message object may be reused) and cheap to hand to another process."""
+    cls = type(msg)
+    return (
+        class_name(cls),  # type: ignore[arg-type]  # (mypy: type[Any] vs Hashable)
+        _plan(cls)[1](msg),  # type: ignore[arg-type]
+        msg.get_srcSystem(),
+        msg.get_srcComponent(),
+        getattr(msg, _VERDICT_ATTR, None),
+    )
+
+
+def payload_of_values(v: MessageValues) -> dict[str, object]:
+    """The logged payload of :func:`message_values`: as :func:`message_payload` of the message."""
+    name, vals, src, comp, verdict = v
+    out = _fields(_class(name), vals)
+    out[T.SRC_SYSTEM_FIELD] = src
+    out[T.SRC_COMPONENT_FIELD] = comp
+    if verdict is not None:
+        out[T.VERDICT_FIELD] = verdict
+    return out
+
+
 def message_payload(msg: mavlink.MAVLink_message) -> dict[str, object]:
     """A message's logged fields: its own, the source ids and (when one was noted) its verdict."""
-    payload = message_fields(msg)
-    payload[T.SRC_SYSTEM_FIELD] = msg.get_srcSystem()
-    payload[T.SRC_COMPONENT_FIELD] = msg.get_srcComponent()
-    verdict = getattr(msg, _VERDICT_ATTR, None)
-    if verdict is not None:
-        payload[T.VERDICT_FIELD] = verdict
-    return payload
+    return payload_of_values(message_values(msg))

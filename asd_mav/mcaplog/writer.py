@@ -20,11 +20,14 @@ Chunks are closed and the file flushed at least every ``flush_interval_ns`` (def
 SIGKILL loses at most the last second. Chunks are small (64 KiB): a 64 KiB zstd chunk costs ≈ 0.6 ms to
 close where a 256 KiB one costs ≈ 3 ms (measured here).
 
-With ``background=True`` (the companion's log) the caller's thread only stamps each message (log time from the
-vehicle clock, wall clock) and puts it on a bounded queue; a writer thread serialises, compresses and flushes.
-The queue never blocks the caller: when it is full the message is dropped, counted (``dropped``) and the drop
-logged as a ``log_dropped`` event once there is room. Without it (the SITL's log, tools) everything happens
-in the caller's thread, in order.
+With ``process=True`` (the companion's log) the caller's thread only stamps each message (log time from the
+vehicle clock, wall clock) and collects it as plain data; :meth:`SessionLog.hand_over` (once per loop
+iteration) passes the batch to a writer process through a pipe with one non-blocking write, and that process
+serialises, compresses and flushes (:mod:`asd_mav.mcaplog.process`). A full pipe never blocks the caller: the
+batch is dropped, counted (``dropped``) and the drop logged as a ``log_dropped`` event with the next batch
+that fits. With ``background=True`` the same happens on a writer thread behind a bounded queue (whose
+serialisation holds the GIL against the caller's loop). Without either (the SITL's log, tools) everything
+happens in the caller's thread, in order.
 
 Logging is best effort with respect to the vehicle: a write error (disk full, file-size limit, I/O error) is
 reported once through ``on_error``, logging stops, and ``close()`` cuts the file back to the last complete
@@ -55,6 +58,7 @@ from mcap.records import DataEnd, Footer
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from asd_mav import __version__
+from asd_mav.mcaplog import process as P
 from asd_mav.mcaplog import topics as T
 from asd_mav.timebase import Clock, SystemClock
 
@@ -190,6 +194,7 @@ class SessionLog:
         exclusive: bool = False,
         background: bool = False,
         queue_max_items: int = 50_000,
+        process: bool = False,
     ) -> None:
         self._clock: Clock = clock or SystemClock()
         self._on_error = on_error
@@ -199,6 +204,23 @@ class SessionLog:
         self._vehicle_clock: Callable[[], int] | None = None
         self._vehicle_unit_ns = 1
         self._latest_pub_ns = 0
+        #: messages dropped because the writer's queue (thread) or pipe (process) was full
+        self.dropped = 0
+        self._dropped_logged = 0
+        self._proc: P.WriterProcess | None = None
+        if process:
+            if not isinstance(path, str | Path):
+                raise TypeError("a log written by a writer process needs a path")
+            self.path = Path(path)
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            _UnbufferedFile(self.path, exclusive).close()  # FileExistsError here, as inline
+            self._closed = False
+            self._queue: deque[tuple[Any, ...]] | None = None
+            self._thread: threading.Thread | None = None
+            meta = {**self._session_meta(), **metadata}
+            header = (self.path, meta, flush_interval_ns, chunk_size_bytes, compression.name)
+            self._proc = P.WriterProcess(header, self._failed)
+            return
         if isinstance(path, str | Path):
             self.path = Path(path)
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -217,7 +239,25 @@ class SessionLog:
         self._flush_interval_ns = flush_interval_ns
         self._last_flush_ns = self._clock.monotonic_ns()
         self._closed = False
-        meta = {
+        meta = self._session_meta()
+        meta.update(metadata)
+        try:
+            self._writer.add_metadata("session", {k: _meta_str(v) for k, v in meta.items()})
+            self._file.flush()
+        except BaseException:
+            self._drop()
+            raise
+        self._good_offset = self._file.tell()
+        self._queue = None
+        self._queue_max = queue_max_items
+        self._thread = None
+        if background:
+            self._queue = deque()
+            self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+            self._thread.start()
+
+    def _session_meta(self) -> dict[str, Any]:
+        return {
             "asd_mav_version": __version__,
             "python": sys.version.split()[0],
             "platform": platform.platform(),
@@ -228,24 +268,6 @@ class SessionLog:
             "start_monotonic_ns": self._clock.monotonic_ns(),
             "time_convention": TIME_CONVENTION,
         }
-        meta.update(metadata)
-        try:
-            self._writer.add_metadata("session", {k: _meta_str(v) for k, v in meta.items()})
-            self._file.flush()
-        except BaseException:
-            self._drop()
-            raise
-        self._good_offset = self._file.tell()
-        #: messages dropped because the writer thread's queue was full (background mode)
-        self.dropped = 0
-        self._dropped_logged = 0
-        self._queue: deque[tuple[Any, ...]] | None = None
-        self._queue_max = queue_max_items
-        self._thread: threading.Thread | None = None
-        if background:
-            self._queue = deque()
-            self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
-            self._thread.start()
 
     def _drop(self) -> None:
         """The file could not even be started: close it and leave no empty or partial file behind."""
@@ -253,6 +275,11 @@ class SessionLog:
         if self._raw is not None:
             self._raw.close()
             self.path.unlink(missing_ok=True)
+
+    @property
+    def writer_pid(self) -> int | None:
+        """The writer process's id (``process=True``), else None."""
+        return self._proc.pid if self._proc is not None else None
 
     def use_vehicle_clock(self, now: Callable[[], int], *, unit_ns: int = 1) -> None:
         """Take every message's log time from ``now() * unit_ns``: the vehicle's clock since its boot (the
@@ -278,7 +305,7 @@ class SessionLog:
         if self._closed:
             return
         log_ns, wall = self._stamp(publish_time_ns, wall_ns)
-        if self._queue is not None:
+        if self._queue is not None or self._proc is not None:
             self._put((_WRITE, topic, payload, publish_time_ns, log_ns, wall))
         else:
             self._write_payload(topic, payload, publish_time_ns, log_ns, wall)
@@ -292,12 +319,15 @@ class SessionLog:
         publish_time_ns: int | None = None,
         wall_ns: int | None = None,
     ) -> None:
-        """:meth:`write` of ``build(source)``, built on the writer thread in background mode (``source``
-        must not change afterwards): the MAVLink messages in and out, whose field dicts cost the loop time."""
+        """:meth:`write` of ``build(source)``, built by the writer thread or process when there is one
+        (``source`` must not change afterwards; for a process, ``build`` and ``source`` must pickle): the
+        MAVLink messages in and out, whose field dicts cost the loop time."""
         if self._closed:
             return
         log_ns, wall = self._stamp(publish_time_ns, wall_ns)
-        if self._queue is not None:
+        if self._proc is not None:  # the builder by name: the writer process looks it up
+            self._put((_BUILD, topic, P.callable_name(build), source, publish_time_ns, log_ns, wall))
+        elif self._queue is not None:
             self._put((_BUILD, topic, build, source, publish_time_ns, log_ns, wall))
         else:
             self._write_payload(topic, build(source), publish_time_ns, log_ns, wall)
@@ -309,6 +339,12 @@ class SessionLog:
         return self.vehicle_time_ns(), self._clock.wall_ns() if wall_ns is None else wall_ns
 
     def _put(self, item: tuple[Any, ...]) -> None:
+        proc = self._proc
+        if proc is not None:
+            proc.batch.append(item)
+            if len(proc.batch) >= BATCH_MAX_ITEMS:
+                self.hand_over()
+            return
         q = self._queue
         assert q is not None
         if len(q) < self._queue_max:
@@ -340,7 +376,7 @@ class SessionLog:
         if self._closed:
             return
         log_ns, wall = self._stamp(publish_time_ns, wall_ns)
-        if self._queue is not None:
+        if self._queue is not None or self._proc is not None:
             self._put((_ENCODED, topic, data, sample, publish_time_ns, log_ns, wall))
         else:
             self._add(topic, data, sample, publish_time_ns, log_ns, wall)
@@ -376,7 +412,7 @@ class SessionLog:
         ``autopilot`` (identity, negotiated rates) and ``outcome``."""
         if self._closed:
             return
-        if self._queue is not None:
+        if self._queue is not None or self._proc is not None:
             self._put((_RECORD, name, record))
             return
         self._add_record(name, record)
@@ -400,16 +436,23 @@ class SessionLog:
         """Log an event (mode, arming, failsafe, warning, rejected input) on ``/events``."""
         if self._closed:
             return
-        if self._queue is None:
+        if self._queue is None and self._proc is None:
             self.write(T.EVENTS, _event(kind, text, fields), publish_time_ns=publish_time_ns)
             return
         log_ns, wall = self._stamp(publish_time_ns, None)
+        if self._proc is not None:  # JSON-safe (enums, paths as text): what the pipe carries
+            self._put((_WRITE, T.EVENTS, _event(kind, text, fields), publish_time_ns, log_ns, wall))
+            return
         self._put((_EVENT, kind, text, fields, publish_time_ns, log_ns, wall))
 
     def flush(self, mono_ns: int | None = None) -> None:
         """Close the open chunk and push everything written so far to the operating system (background: on
         the writer thread, soon)."""
         if self._closed:
+            return
+        if self._proc is not None:
+            self._put((_FLUSH,))
+            self.hand_over()
             return
         if self._queue is not None and threading.current_thread() is not self._thread:
             self._put((_FLUSH,))
@@ -424,14 +467,52 @@ class SessionLog:
             return
         self._good_offset = self._file.tell()
 
-    def _failed(self, exc: OSError) -> None:
-        """The first write error: stop logging, say so once (the caller's flight goes on)."""
+    def flush_if_due(self) -> None:
+        """:meth:`flush` if ``flush_interval_ns`` has passed since the last one (nothing new to write)."""
+        mono = self._clock.monotonic_ns()
+        if mono - self._last_flush_ns >= self._flush_interval_ns:
+            self.flush(mono)
+
+    def hand_over(self) -> None:
+        """Pass what was logged since the last call to the writer process, without blocking (the control loop
+        calls it once per iteration, after its setpoint is out); inline or with a thread: nothing to do."""
+        proc = self._proc
+        if proc is None or self._closed:
+            return
+        told = self._tell_drops() if proc.pending is None else 0
+        lost = proc.send()
+        if told and lost:  # the event went with the batch that did not fit: told with a later one
+            lost -= 1
+            self._dropped_logged -= told
+        self.dropped += lost
+
+    def _tell_drops(self) -> int:
+        """Append a ``log_dropped`` event for the drops not yet logged (process mode); how many it tells."""
+        proc = self._proc
+        n = self.dropped - self._dropped_logged
+        if proc is None or n == 0:
+            return 0
+        self._dropped_logged = self.dropped
+        ev = _event("log_dropped", f"{n} messages dropped: the log's pipe was full", {"dropped": n})
+        proc.batch.append((_WRITE, T.EVENTS, ev, None, self.vehicle_time_ns(), self._clock.wall_ns()))
+        return n
+
+    def do_batch(self, batch: list[tuple[Any, ...]]) -> None:
+        """Write a batch of work items handed over by a :meth:`hand_over` (the writer process's side)."""
+        for item in batch:
+            self._do(item)
+
+    def _failed(self, exc: OSError | str) -> None:
+        """The first write error: stop logging, say so once (the caller's flight goes on). A str: the writer
+        process's own report."""
         if self.error is not None:
             return
         self._closed = True
         self.error = (
-            f"log {self.path}: write failed ({_error_text(exc)}); logging stopped, the file keeps what was "
-            "written before"
+            exc
+            if isinstance(exc, str)
+            else f"log {self.path}: write failed ({_error_text(exc)}); logging stopped, the file keeps what "
+            "was written before"
         )
         if self._on_error is not None:
             self._on_error(self.error)
@@ -440,6 +521,12 @@ class SessionLog:
         """Write the summary and close the file; safe to call more than once.
 
         After a write error: cut the file back to the last complete flush and end it with a footer."""
+        if self._proc is not None:
+            if not self._closed:
+                self._tell_drops()  # close() writes the rest blocking (bounded): it fits
+            self._closed = True
+            self._proc.close()
+            return
         self._stop_thread()
         if self._raw is not None and self._raw.fd < 0:
             return
@@ -475,7 +562,7 @@ class SessionLog:
                     self.flush(mono)
                 continue
             item = q.popleft()
-            if item[0] is _STOP:
+            if item[0] == _STOP:
                 return
             try:
                 self._do(item)
@@ -493,19 +580,21 @@ class SessionLog:
 
     def _do(self, item: tuple[Any, ...]) -> None:
         kind = item[0]
-        if kind is _WRITE:
+        if kind == _WRITE:
             self._write_payload(*item[1:])
-        elif kind is _ENCODED:
+        elif kind == _ENCODED:
             self._add(*item[1:])
-        elif kind is _BUILD:
+        elif kind == _BUILD:
             _, topic, build, source, pub, log_ns, wall = item
+            if isinstance(build, str):
+                build = P.resolve(build)
             self._write_payload(topic, build(source), pub, log_ns, wall)
-        elif kind is _EVENT:
+        elif kind == _EVENT:
             _, ekind, text, fields, pub, log_ns, wall = item
             self._write_payload(T.EVENTS, _event(ekind, text, fields), pub, log_ns, wall)
-        elif kind is _RECORD:
+        elif kind == _RECORD:
             self._add_record(*item[1:])
-        if kind is _FLUSH:
+        if kind == _FLUSH:
             self.flush()
         else:
             mono = self._clock.monotonic_ns()
@@ -556,8 +645,10 @@ class SessionLog:
         return chan
 
 
-# the writer thread's work items (the first element of each queued tuple)
-_WRITE, _ENCODED, _BUILD, _EVENT, _RECORD, _FLUSH, _STOP = (object() for _ in range(7))
+# the writer thread's or process's work items (the first element of each queued tuple; picklable)
+_WRITE, _ENCODED, _BUILD, _EVENT, _RECORD, _FLUSH, _STOP = range(7)
+#: a batch this long is handed over at once, without waiting for hand_over()
+BATCH_MAX_ITEMS = 256
 #: how long close() waits for the writer thread to write what is queued (s)
 CLOSE_WAIT_S = 30.0
 #: the writer thread looks at its queue this often (s): batches, no wake-up per message for the loop to pay

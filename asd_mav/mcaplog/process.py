@@ -1,0 +1,331 @@
+"""The log's writer process: MCAP serialisation, compression and flushes off the caller's process.
+
+``SessionLog(path, process=True)`` (the companion's log) starts :func:`main` in a new Python process with a
+pipe on its stdin. The caller's thread stamps each message (log time, wall clock), collects it as plain data
+(a tuple; a MAVLink message as its field values) and hands a batch over once per loop iteration: one pickle
+and one non-blocking ``write``. The process builds the JSON, writes the MCAP file with an inline
+:class:`~asd_mav.mcaplog.writer.SessionLog` (so every behaviour of the inline writer holds: chunk flushes
+every ``flush_interval_ns``, cut back to the last good chunk and a footer after a write error) and reports a
+write error as one line on its stdout. It ends the file (summary and footer) when its pipe closes, whether the
+caller closed the log or died (SIGKILL): what is lost is what was not yet handed over, one iteration's worth.
+
+It ignores SIGINT/SIGTERM/SIGHUP and runs in its own session (a Ctrl-C or a kill of the caller's process group
+must not end the file before the caller lands). It never competes with the control loop for a core when the
+loop needs one: it runs under SCHED_BATCH (never the caller's SCHED_FIFO; a batch task does not preempt a
+task that is running when it wakes), niced, and it is not woken by the caller's writes: it looks at the pipe
+every ``POLL_S`` and takes everything there (measured: woken per write, it preempted the loop after every
+hand-over, +150 µs a step on a loaded 2-core machine).
+
+Frames on the pipe: a 4-byte little-endian length and a ``marshal`` of a list of work items (plain numbers,
+strings, bytes, lists, tuples, dicts, as logged; marshal takes them in about half pickle's time, and both ends
+run the same interpreter). A payload built in the writer names its builder (:func:`callable_name`). The first
+frame is the header: ``(path, metadata, flush_interval_ns, chunk_size_bytes, compression)``, as a pickle.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import functools
+import importlib
+import marshal
+import os
+import pickle
+import select
+import signal
+import struct
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+FRAME = struct.Struct("<I")
+READY = b"ready\n"
+ERROR = b"error "  # + one line of text
+NICE = 5  # the writer's niceness: below the control loop, which it must not preempt
+POLL_S = 0.01  # the writer looks at its pipe this often (s): ≈ 5 of the loop's hand-overs at 500 Hz
+PIPE_SIZE_BYTES = 1 << 20  # asked of the kernel for the pipe: ≈ 3 s of the companion's log at 500 Hz
+F_SETPIPE_SZ = 1031  # fcntl command (Linux)
+START_WAIT_S = 30.0  # how long the caller waits for the writer to start the file (imports, git, metadata)
+CLOSE_WAIT_S = 30.0  # how long close() waits for the writer to write what it was handed and end the file
+STATUS_EVERY = 16  # hand-overs between two looks at the writer's status line (one syscall each)
+
+
+def frame(obj: Any, *, header: bool = False) -> bytes:
+    """One pipe frame of ``obj`` (ValueError if it holds a type marshal cannot write)."""
+    data = pickle.dumps(obj, protocol=5) if header else marshal.dumps(obj)
+    return FRAME.pack(len(data)) + data
+
+
+@functools.cache
+def callable_name(fn: Callable[..., Any]) -> str:
+    """``module:qualname`` of a module-level function, to name it on the pipe."""
+    return f"{fn.__module__}:{fn.__qualname__}"
+
+
+@functools.cache
+def resolve(name: str) -> Any:
+    """The module-level object named by ``module:qualname``."""
+    module, _, qualname = name.partition(":")
+    return getattr(importlib.import_module(module), qualname)
+
+
+class WriterProcess:
+    """The caller's side: the process, its pipe, the batch being collected (``batch``) and the part of a frame
+    the pipe could not take yet (``pending``). ``on_error(text)`` is told of the writer's first error (its
+    write error, or its end)."""
+
+    def __init__(self, header: tuple[Any, ...], on_error: Callable[[str], None]) -> None:
+        self.path = header[0]
+        self._on_error = on_error
+        self.batch: list[tuple[Any, ...]] = []
+        self.pending: memoryview | None = None
+        self._sends = 0
+        self.dead = False
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", f"import sys; from {__name__} import main; sys.exit(main())"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            start_new_session=True,  # a signal to the caller's process group does not end the file early
+        )
+        assert self._proc.stdin is not None and self._proc.stdout is not None
+        self._in = self._proc.stdin.fileno()
+        self._out = self._proc.stdout.fileno()
+        try:
+            os.write(self._in, frame(header, header=True))
+            line = self._start_line()
+        except BaseException:
+            self._proc.kill()
+            self._proc.wait()
+            raise
+        if line != READY:
+            self._proc.kill()
+            self._proc.wait()
+            text = line[len(ERROR) :].decode(errors="replace").strip() if line.startswith(ERROR) else ""
+            raise OSError(errno.EIO, text or f"the log writer process did not start ({line!r})")
+        with contextlib.suppress(OSError):  # else the default (64 KiB): ≈ 0.2 s
+            fcntl.fcntl(self._in, F_SETPIPE_SZ, PIPE_SIZE_BYTES)
+        os.set_blocking(self._in, False)
+        os.set_blocking(self._out, False)
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    def _start_line(self) -> bytes:
+        deadline = time.monotonic() + START_WAIT_S
+        line = b""
+        while not line.endswith(b"\n"):
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([self._out], [], [], left)[0]:
+                return b"timeout"
+            chunk = os.read(self._out, 4096)
+            if not chunk:
+                return line or b"exited"
+            line += chunk
+        return line
+
+    def send(self) -> int:
+        """Write ``batch`` to the pipe as one frame, never blocking; returns the number of items dropped
+        (the pipe still held part of an earlier frame)."""
+        self._sends += 1
+        if self._sends % STATUS_EVERY == 0:
+            self._read_status()
+        batch = self.batch
+        if self.dead:
+            batch.clear()
+            return 0
+        if self.pending is not None and not self._write(self.pending):
+            n = len(batch)
+            batch.clear()
+            return n
+        if not batch:
+            return 0
+        try:
+            data = frame(batch)
+        except ValueError:  # an item marshal cannot write: the others go
+            good = [item for item in batch if _portable(item)]
+            dropped = len(batch) - len(good)
+            data = frame(good)
+        else:
+            dropped = 0
+        n = len(batch)
+        batch.clear()
+        if not self._write(memoryview(data)) and self.pending is None:
+            return n  # nothing of it went: dropped whole
+        return dropped
+
+    def _write(self, data: memoryview) -> bool:
+        """Write ``data`` without blocking; False if some is left (kept in ``pending`` if part went)."""
+        try:
+            n = os.write(self._in, data)
+        except BlockingIOError:
+            n = 0
+        except OSError as exc:  # EPIPE: the writer died
+            self._ended(f"the log writer process ended ({os.strerror(exc.errno or errno.EPIPE)})")
+            return False
+        if n == len(data):
+            self.pending = None
+            return True
+        if n or self.pending is not None:
+            self.pending = data[n:]
+        return False
+
+    def _read_status(self) -> None:
+        try:
+            text = os.read(self._out, 65536)
+        except BlockingIOError:
+            return
+        except OSError:
+            text = b""
+        if not text and not self.dead:
+            self._ended(f"the log writer process ended (exit status {self._proc.poll()})")
+        self._status(text)
+
+    def _status(self, text: bytes) -> None:
+        for line in text.splitlines():
+            if line.startswith(ERROR):
+                self._on_error(line[len(ERROR) :].decode(errors="replace"))
+
+    def _ended(self, why: str) -> None:
+        self.dead = True
+        self._on_error(f"log {self.path}: {why}; logging stopped, the file keeps what it had written")
+
+    def close(self) -> None:
+        """Hand over the rest (bounded wait), close the pipe, wait for the writer to end the file; safe
+        twice."""
+        proc = self._proc
+        if proc.stdin is None or proc.stdin.closed:
+            return
+        deadline = time.monotonic() + CLOSE_WAIT_S
+        rest = [self.pending] if self.pending is not None else []
+        if self.batch:
+            rest.append(memoryview(frame(self.batch)))
+            self.batch.clear()
+        for data in rest:
+            while data and not self.dead and time.monotonic() < deadline:
+                select.select([], [self._in], [], max(0.0, deadline - time.monotonic()))
+                try:
+                    data = data[os.write(self._in, data) :]
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    break
+        self.pending = None
+        proc.stdin.close()
+        try:
+            proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        os.set_blocking(self._out, True)
+        assert proc.stdout is not None
+        tail = proc.stdout.read()
+        proc.stdout.close()
+        if not self.dead:
+            self._status(tail)
+            if proc.returncode not in (0, 3):
+                self._ended(f"the log writer process exited with status {proc.returncode}")
+
+
+def _portable(item: Any) -> bool:
+    try:
+        marshal.dumps(item)
+    except ValueError:
+        return False
+    return True
+
+
+def _detach() -> None:
+    """Not ended by the caller's signals; normal scheduling, niced."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    with contextlib.suppress(OSError):
+        os.nice(NICE)
+
+
+def _read_frames(fd: int, buf: bytearray, *, header: bool = False) -> tuple[list[Any], bool]:
+    """The complete frames readable now (a blocking ``fd`` waits for the first bytes, a non-blocking one
+    takes what is there); whether the pipe has closed."""
+    closed = False
+    while True:
+        try:
+            chunk = os.read(fd, PIPE_SIZE_BYTES)
+        except BlockingIOError:
+            break
+        if not chunk:
+            closed = True
+            break
+        buf += chunk
+        if os.get_blocking(fd):
+            break
+    out: list[Any] = []
+    pos = 0
+    while len(buf) - pos >= FRAME.size:
+        (n,) = FRAME.unpack_from(buf, pos)
+        if len(buf) - pos - FRAME.size < n:
+            break
+        data = bytes(buf[pos + FRAME.size : pos + FRAME.size + n])
+        out.append(pickle.loads(data) if header and not out else marshal.loads(data))
+        pos += FRAME.size + n
+    del buf[:pos]
+    return out, closed
+
+
+def main() -> int:
+    """The writer process (stdin: frames; stdout: ``ready`` once the file is started, ``error TEXT``)."""
+    _detach()
+    from mcap.writer import CompressionType
+
+    from asd_mav.mcaplog.writer import SessionLog
+
+    fd = sys.stdin.fileno()
+    out = sys.stdout.buffer
+    buf = bytearray()
+    header: list[Any] = []
+    while not header:
+        frames, closed = _read_frames(fd, buf, header=True)
+        if closed and not frames:
+            return 1
+        header = frames[:1]
+        pending = frames[1:]
+    path, metadata, flush_ns, chunk_bytes, compression = header[0]
+
+    def on_error(text: str) -> None:
+        out.write(ERROR + text.replace("\n", " ").encode() + b"\n")
+        out.flush()
+
+    try:
+        log = SessionLog(
+            path,
+            metadata=metadata,
+            flush_interval_ns=flush_ns,
+            chunk_size_bytes=chunk_bytes,
+            compression=CompressionType[compression],
+            on_error=on_error,
+        )
+    except OSError as exc:
+        on_error(f"{path}: {exc.strerror or exc}")
+        return 1
+    out.write(READY)
+    out.flush()
+    os.set_blocking(fd, False)
+    with log:
+        for batch in pending:
+            log.do_batch(batch)
+        closed = False
+        while not closed:
+            time.sleep(POLL_S)  # (not select: a writer blocked on the pipe is woken by every hand-over)
+            frames, closed = _read_frames(fd, buf)
+            for batch in frames:
+                log.do_batch(batch)
+            log.flush_if_due()
+    return 0 if log.error is None else 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())
