@@ -4,16 +4,19 @@
 
 The companion (in this process) flies the hover scenario against the real ``python -m sitl_plant`` process in
 real time (``run_sim`` with ``lockstep=False``), both writing their MCAP logs. A sampler thread reads the
-resident set size (``/proc/PID/status`` VmRSS) of this process and of the SITL every 5 s.
+resident set size (``/proc/PID/status`` VmRSS) of this process, of the SITL and of the companion's log writer
+process every 5 s.
 
 Reported: RSS of both at 60 s (after warm-up) and at the end, and the growth between (goal < 20 MB), with
 the growth rate per minute; loop latency p50/p99/max and deadline misses (latency above one period), and how
 the misses cluster (misses in the worst second vs the rest: stalls of the machine show as bursts); the
 maximum true tilt (SITL truth, every 10th sample); late
 samples (gaps > 3 periods); the SITL's counters from its last ``/sitl/stats`` (real-time overruns, rejected
-inputs, traffic); message counts of both logs; the outcome. The true tilt is reported because the companion
-does not check it: on a starved machine the real-time SITL falls behind the wall clock and the hover can
-diverge while the companion still reports "completed" (see docs/hardening.md); ``--rt-priority`` helps.
+inputs, traffic); message counts of both logs; how every sample fared, from the SITL's log (answered,
+conflated into a newer one, stale: ``bench/loop_latency.py``); the outcome. The true tilt is reported because
+the companion does not check it: on a starved machine the real-time SITL falls behind the wall clock and the
+hover can diverge while the companion still reports "completed" (see docs/hardening.md); ``--rt-priority``
+helps.
 """
 
 from __future__ import annotations
@@ -37,6 +40,9 @@ from asd_mav.companion.sim import SimOptions, run_sim, with_duration
 from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.reader import list_topics, load_topics
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from loop_latency import answer_counts  # (a sibling bench script)
+
 
 def rss_mb(pid: int | str) -> float | None:
     try:
@@ -47,8 +53,9 @@ def rss_mb(pid: int | str) -> float | None:
     return int(m.group(1)) / 1024 if m else None
 
 
-def sitl_pid_of(comp: Companion) -> int | None:
-    """The SITL child of this process (run_sim starts exactly one)."""
+def sitl_pid_of(comp: Companion, what: str = "sitl_plant") -> int | None:
+    """The child of this process whose command line holds ``what`` (run_sim starts exactly one SITL, the
+    log one writer: ``asd_mav.mcaplog.process``)."""
     import os
 
     me = os.getpid()
@@ -58,7 +65,7 @@ def sitl_pid_of(comp: Companion) -> int | None:
                 stat = (p / "stat").read_text()
                 if (
                     int(stat.rsplit(")", 1)[1].split()[1]) == me
-                    and "sitl_plant" in (p / "cmdline").read_text()
+                    and what in (p / "cmdline").read_text()
                 ):
                     return int(p.name)
             except (OSError, ValueError, IndexError):
@@ -85,17 +92,24 @@ def main() -> int:
     duration = args.minutes * 60.0
     # the flight: take-off and settle (~3 s), then hover for the soak duration, then land
     plan = with_duration(make_plan(scenario="hover", loop_rate_hz=args.rate_hz), duration)
-    samples: list[tuple[float, float | None, float | None]] = []
+    samples: list[tuple[float, float | None, float | None, float | None]] = []
     stop = threading.Event()
     t_start = time.monotonic()
 
     def sampler(comp: Companion) -> None:
-        sitl_pid = None
+        sitl_pid = writer_pid = None
         while not stop.is_set():
             if sitl_pid is None:
                 sitl_pid = sitl_pid_of(comp)
+            if writer_pid is None:
+                writer_pid = sitl_pid_of(comp, "asd_mav.mcaplog.process")
             samples.append(
-                (time.monotonic() - t_start, rss_mb("self"), rss_mb(sitl_pid) if sitl_pid else None)
+                (
+                    time.monotonic() - t_start,
+                    rss_mb("self"),
+                    rss_mb(sitl_pid) if sitl_pid else None,
+                    rss_mb(writer_pid) if writer_pid else None,
+                )
             )
             stop.wait(5.0)
 
@@ -118,7 +132,7 @@ def main() -> int:
 
     t_end = samples[-1][0] if samples else 0.0
     growth: dict[str, Any] = {}
-    for name, col in (("companion", 1), ("sitl", 2)):
+    for name, col in (("companion", 1), ("sitl", 2), ("log_writer", 3)):
         a, b = at(60.0, col), last(col)
         growth[name] = {
             "rss_at_60s_mb": a,
@@ -168,13 +182,15 @@ def main() -> int:
         "first_tilt_over_5deg_sim_s": first_over_5,
         "fraction_of_time_tilt_over_5deg": float(len(over) / max(1, len(tilt))),
         "late_samples": c.late_samples,
+        "conflated": c.conflated,
+        "samples": answer_counts(res.sitl_log, args.rate_hz),
         "rejected": c.rejected,
         "sitl_stats": sitl_stats,
         "companion_log_counts": {
             k: v for k, v in sorted(counts.items()) if not k.startswith(f"{T.MAVLINK_PREFIX}in/")
         },
         "sitl_log_messages": sum(sitl_counts.values()),
-        "rss_samples": [(round(t, 1), r1, r2) for t, r1, r2 in samples[:: max(1, len(samples) // 30)]],
+        "rss_samples": [(round(t, 1), *r) for t, *r in samples[:: max(1, len(samples) // 30)]],
         "logs": [str(res.companion_log), str(res.sitl_log)],
     }
     if args.json:
