@@ -55,7 +55,7 @@ def rss_mb(pid: int | str) -> float | None:
 
 def sitl_pid_of(comp: Companion, what: str = "sitl_plant") -> int | None:
     """The child of this process whose command line holds ``what`` (run_sim starts exactly one SITL, the
-    log one writer: ``asd_mav.mcaplog.process``)."""
+    log one writer: ``writer_process_main``)."""
     import os
 
     me = os.getpid()
@@ -102,7 +102,7 @@ def main() -> int:
             if sitl_pid is None:
                 sitl_pid = sitl_pid_of(comp)
             if writer_pid is None:
-                writer_pid = sitl_pid_of(comp, "asd_mav.mcaplog.process")
+                writer_pid = sitl_pid_of(comp, "writer_process_main")
             samples.append(
                 (
                     time.monotonic() - t_start,

@@ -1,6 +1,6 @@
 """The log's writer process: MCAP serialisation, compression and flushes off the caller's process.
 
-``SessionLog(path, process=True)`` (the companion's log) starts :func:`main` in a new Python process with a
+``SessionLog(path, process=True)`` (the companion's log) starts :func:`serve` in a new Python process with a
 pipe on its stdin. The caller's thread stamps each message (log time, wall clock), collects it as plain data
 (a tuple; a MAVLink message as its field values) and hands a batch over once per loop iteration: one pickle
 and one non-blocking ``write``. The process builds the JSON, writes the MCAP file with an inline
@@ -48,6 +48,8 @@ NICE = 5  # the writer's niceness: below the control loop, which it must not pre
 POLL_S = 0.01  # the writer looks at its pipe this often (s): ≈ 5 of the loop's hand-overs at 500 Hz
 PIPE_SIZE_BYTES = 1 << 20  # asked of the kernel for the pipe: ≈ 3 s of the companion's log at 500 Hz
 F_SETPIPE_SZ = 1031  # fcntl command (Linux)
+#: the writer process's program: an inline SessionLog fed by :func:`serve`
+ENTRY = "import sys; from asd_mav.mcaplog.writer import writer_process_main; sys.exit(writer_process_main())"
 START_WAIT_S = 30.0  # how long the caller waits for the writer to start the file (imports, git, metadata)
 CLOSE_WAIT_S = 30.0  # how long close() waits for the writer to write what it was handed and end the file
 STATUS_EVERY = 16  # hand-overs between two looks at the writer's status line (one syscall each)
@@ -85,7 +87,7 @@ class WriterProcess:
         self._sends = 0
         self.dead = False
         self._proc = subprocess.Popen(
-            [sys.executable, "-c", f"import sys; from {__name__} import main; sys.exit(main())"],
+            [sys.executable, "-c", ENTRY],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             start_new_session=True,  # a signal to the caller's process group does not end the file early
@@ -276,12 +278,11 @@ def _read_frames(fd: int, buf: bytearray, *, header: bool = False) -> tuple[list
     return out, closed
 
 
-def main() -> int:
-    """The writer process (stdin: frames; stdout: ``ready`` once the file is started, ``error TEXT``)."""
+def serve(session_log: Callable[..., Any]) -> int:
+    """The writer process (stdin: frames; stdout: ``ready`` once the file is started, ``error TEXT``);
+    ``session_log``: the inline ``SessionLog`` class that writes the file."""
     _detach()
     from mcap.writer import CompressionType
-
-    from asd_mav.mcaplog.writer import SessionLog
 
     fd = sys.stdin.fileno()
     out = sys.stdout.buffer
@@ -300,7 +301,7 @@ def main() -> int:
         out.flush()
 
     try:
-        log = SessionLog(
+        log = session_log(
             path,
             metadata=metadata,
             flush_interval_ns=flush_ns,
@@ -326,6 +327,3 @@ def main() -> int:
             log.flush_if_due()
     return 0 if log.error is None else 3
 
-
-if __name__ == "__main__":
-    sys.exit(main())

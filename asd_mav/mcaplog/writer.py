@@ -645,6 +645,11 @@ class SessionLog:
         return chan
 
 
+def writer_process_main() -> int:
+    """The program of a log's writer process (:data:`asd_mav.mcaplog.process.ENTRY`)."""
+    return P.serve(SessionLog)
+
+
 # the writer thread's or process's work items (the first element of each queued tuple; picklable)
 _WRITE, _ENCODED, _BUILD, _EVENT, _RECORD, _FLUSH, _STOP = range(7)
 #: a batch this long is handed over at once, without waiting for hand_over()
