@@ -230,6 +230,38 @@ def test_samples_that_queue_are_conflated_into_the_newest_and_the_flight_goes_on
     assert len(dts) == 599 and all(abs(dt - 0.002) < 1e-9 for dt in dts)  # stepped over both 1 ms samples
 
 
+def test_a_queue_is_answered_on_its_newest_sample_with_the_attitude_queued_before_it(rig: Rig) -> None:
+    """Each poll takes ATTITUDE (roll 0.01), HIGHRES_IMU, ATTITUDE (roll 0.02), HIGHRES_IMU, LOCAL_POSITION_NED:
+    the newest sample is answered (its stamp on the one setpoint) with the attitude queued before it (roll
+    error 0.02 rad), the older one conflated on its bytes; every message is logged once, the older sample
+    with the verdict "conflated", the newest "accepted"."""
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    f = rig.fake
+    before, fed = len(rig.setpoints()), len(rig.ctrl.samples)
+    old, new = [], []
+    for _ in range(50):
+        for roll, stamps in ((0.01, old), (0.02, new)):
+            f.time_us += 1000
+            f._send(f.mav.attitude_encode(f.time_us // 1000, roll, 0.0, 0.0, 0.0, 0.0, 0.0))
+            f.imu()
+            stamps.append(f.time_us)
+        f._send(f.mav.local_position_ned_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        assert rig.comp.poll(0.0)
+        f.pump()
+        rig.clock.advance_ns(2_000_000)
+    assert [t for t, _, _ in rig.setpoints()[before:]] == new
+    fed_now = rig.ctrl.samples[fed:]
+    assert [round(s.t_s * 1e6) for s in fed_now] == new
+    assert all(abs(s.angle_error_rad[0] - 0.02) < 1e-6 for s in fed_now)
+    rig.log.close()
+    log = load_topics(rig.log.path, {"/mavlink/in/HIGHRES_IMU": ["time_usec", "_verdict"]})
+    imu = log.topic("/mavlink/in/HIGHRES_IMU")
+    verdict = dict(zip(imu["time_usec"].tolist(), imu["_verdict"].tolist(), strict=True))
+    assert len(imu["time_usec"]) == len(verdict)  # each sample logged once
+    assert [verdict[t] for t in old] == ["conflated"] * 50
+    assert [verdict[t] for t in new] == ["accepted"] * 50
+
+
 def test_a_companion_slower_than_the_stream_says_falling_behind(rig: Rig) -> None:
     """Ten samples arrive per poll and the companion polls every 20 ms: answering only the newest, it steps
     the controller 50 times a second, below ``effective_rate_min_hz`` (100): after ``effective_rate_window_s``

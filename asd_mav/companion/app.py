@@ -49,7 +49,7 @@ from asd_mav.link import (
 )
 from asd_mav.link.clock import Stamp, VehicleClock
 from asd_mav.link.dialect import OutputChoice
-from asd_mav.link.fastpath import peek_highres_imu
+from asd_mav.link.fastpath import FastImu, peek_highres_imu, single_frame_id
 from asd_mav.link.sensors import Sensed, SensorSource, check_imu, is_imu_from, sense
 from asd_mav.link.timesync import TimesyncEstimator, timesync_answer
 from asd_mav.link.transport import DatagramTransport, RawDatagram
@@ -74,6 +74,7 @@ ControllerFactory = Callable[[float], AttitudeController]  # loop period (s) →
 #: (output, loop period s) → a controller designed for them (the output chosen from the autopilot)
 OutputFactory = Callable[[OutputMode, float], AttitudeController]
 RATE_SAMPLES = 10  # IMU intervals in a row that decide "the stream is slow" / "the stream is back"
+_IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 DRAIN_MAX = 256  # datagrams taken from the socket in one iteration (bounded work per iteration)
 CONFLATED = "conflated"  #: the verdict of a HIGHRES_IMU skipped for a newer one that queued behind it
 
@@ -306,7 +307,7 @@ class Companion:
             else:
                 rx = self._transport.receive(timeout_s)
                 if rx is not None:
-                    self._handle(rx, False)
+                    self._handle(rx)
         except LinkClosedError as exc:
             self.link.fail(LinkFault.LINK_CLOSED, str(exc))
         self.link.tick()
@@ -351,8 +352,8 @@ class Companion:
         return (age_ns + hold_ns) / 1e9 + est.one_way_s, hold_ns
 
     def _receive_datagrams(self, transport: DatagramTransport, timeout_s: float) -> None:
-        """One datagram answered on its bytes (the fast path); when more wait behind it, all of them (up to
-        ``DRAIN_MAX``) parsed first and only the newest HIGHRES_IMU answered."""
+        """One datagram answered on its bytes (the fast path); when more wait behind it (up to ``DRAIN_MAX``),
+        only the newest HIGHRES_IMU is answered, the older ones conflated into it."""
         first = transport.receive_raw(timeout_s)
         if first is None:
             return
@@ -366,14 +367,71 @@ class Companion:
         finally:
             if len(batch) == 1:
                 answered = self._fast_imu(first, transport)  # the setpoint goes out before the full parse
-                self._handle(transport.parse(first), answered)
+                self._handle(transport.parse(first), self._imu_verdict if answered else None)
+            elif (newest := self._newest_fast_imu(batch, transport)) is not None:
+                self._handle_newest_first(batch, *newest, transport)
             else:
                 self._handle_queued([transport.parse(r) for r in batch])
 
+    def _newest_fast_imu(
+        self, batch: list[RawDatagram], transport: DatagramTransport
+    ) -> tuple[int, FastImu] | None:
+        """The index and fields of the newest datagram in ``batch`` that is one HIGHRES_IMU frame of the
+        target (what :meth:`_fast_imu` answers), if no datagram after it can hold a HIGHRES_IMU; else None."""
+        link = self.link
+        target = link.target
+        if target is None or link.dialect is None or link.state is LinkState.FAILED or transport.signed:
+            return None
+        for i in range(len(batch) - 1, -1, -1):
+            raw = batch[i]
+            if raw.address == link.address and (fast := peek_highres_imu(raw.data, target)) is not None:
+                return i, fast
+            if single_frame_id(raw.data) in (None, _IMU_ID):  # it may hold a newer sample: parse them all
+                return None
+        return None
+
+    def _handle_newest_first(
+        self, batch: list[RawDatagram], newest: int, fast: FastImu, transport: DatagramTransport
+    ) -> None:
+        """A queue whose newest HIGHRES_IMU (``batch[newest]``) the fast path answers: the datagrams before it
+        handled in order, the older HIGHRES_IMU frames among them conflated on their bytes (their full parse,
+        for the logs, waits until the setpoint is out), then the newest answered, then the rest. Tick and
+        sequence run after each datagram, as if read one per iteration; the logs are flushed once."""
+        link = self.link
+        target = link.target
+        deferred: list[RawDatagram] = []
+        answered = False
+        for raw in batch[:newest]:
+            old = peek_highres_imu(raw.data, target) if raw.address == link.address and target else None
+            if old is not None:
+                self._conflate_stamp(old.time_us)
+                deferred.append(raw)
+            else:
+                self._handle(transport.parse(raw), conflate=True)
+            link.tick()
+            self._advance()
+            if self._outcome is not None:
+                break
+        else:
+            imu = check_imu(fast.time_us, fast.rate_rad_s, fast.accel_m_s2)
+            self._answer_imu(fast.time_us, imu, batch[newest].recv_mono_ns)
+            answered = True
+        for raw in deferred:
+            self._handle(transport.parse(raw), CONFLATED)
+        if not answered:  # the flight ended on the way: what is left is not acted on, as after any end
+            return
+        self._handle(transport.parse(batch[newest]), self._imu_verdict)
+        for raw in batch[newest + 1 :]:
+            link.tick()
+            self._advance()
+            if self._outcome is not None:
+                return
+            self._handle(transport.parse(raw))
+
     def _handle_queued(self, rxs: list[Received]) -> None:
-        """Datagrams that queued up, handled in order as if read one per iteration (tick, sequence and logs
-        after each), except that a HIGHRES_IMU of the target with a newer one queued behind it is conflated
-        into it (counted, logged with the verdict "conflated") instead of answered."""
+        """Datagrams that queued up, handled in order as if read one per iteration (tick and sequence after
+        each), except that a HIGHRES_IMU of the target with a newer one queued behind it is conflated into it
+        (counted, logged with the verdict "conflated") instead of answered."""
         target, address = self.link.target, self.link.address
         last = -1
         for i, rx in enumerate(rxs):
@@ -381,36 +439,39 @@ class Companion:
             if rx.address == address and any(is_imu_from(m, target) for m in rx.messages):
                 last = i
         for i, rx in enumerate(rxs):
-            self._handle(rx, False, conflate=i < last)
+            self._handle(rx, conflate=i < last)
             if i == len(rxs) - 1 or self._outcome is not None:
                 return
             self.link.tick()
             self._advance()
-            self._flush_logs()
             if self._outcome is not None:
                 return
 
-    def _conflate(self, msg: mavlink.MAVLink_message, t_us: int) -> None:
+    def _conflate_stamp(self, t_us: int) -> None:
+        """Count the HIGHRES_IMU stamped ``t_us`` as conflated into a newer one (its log verdict is set
+        apart)."""
         self._clock_imu.skip(t_us)
         self.conflated += 1
         self._skipped += 1
-        set_verdict(msg, CONFLATED)
         n = self.conflated
         if n <= 5 or n % 100 == 0:
             self._events.event(
                 "conflated", f"HIGHRES_IMU conflated into a newer one queued behind it ({n} so far)", t_us
             )
 
-    def _handle(self, rx: Received, answered: bool, *, conflate: bool = False) -> None:
+    def _handle(self, rx: Received, verdict: str | None = None, *, conflate: bool = False) -> None:
+        """The session's and the application's handling of one parsed datagram. ``verdict``: the datagram
+        was one HIGHRES_IMU frame already dealt with on its bytes (answered or conflated), logged so."""
         msgs = self.link.handle(rx)
-        if answered:  # the datagram was one HIGHRES_IMU frame, answered by the fast path already
+        if verdict is not None:
             for msg in msgs:
-                set_verdict(msg, self._imu_verdict)
+                set_verdict(msg, verdict)
             return
         for msg in msgs:
             s = sense(msg, self.link.sim_time_us)
             if s is not None and conflate and s.source is SensorSource.IMU and self._outcome is None:
-                self._conflate(msg, s.time_us)
+                self._conflate_stamp(s.time_us)
+                set_verdict(msg, CONFLATED)
             elif s is not None:
                 self._on_sensor(s, rx.recv_mono_ns)
                 set_verdict(msg, self._imu_verdict if s.source is SensorSource.IMU else _verdict(s))

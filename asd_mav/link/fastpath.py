@@ -61,3 +61,15 @@ def peek_highres_imu(data: bytes, source: tuple[int, int]) -> FastImu | None:
         payload = payload + bytes(_USED.size - plen)
     t, ax, ay, az, gx, gy, gz = _USED.unpack_from(payload)
     return FastImu(t, (gx, gy, gz), (ax, ay, az))
+
+
+def single_frame_id(data: bytes) -> int | None:
+    """The message id if ``data`` is exactly one MAVLink 2 frame (signed or not; the CRC not checked), else
+    None (MAVLink 1, several frames, a truncated one): enough to know a datagram holds no HIGHRES_IMU."""
+    n = len(data)
+    if n < _HEAD + 2 or data[0] != 0xFD:
+        return None
+    signature = 13 if data[2] & 0x01 else 0
+    if n != _HEAD + data[1] + 2 + signature:
+        return None
+    return data[7] | (data[8] << 8) | (data[9] << 16)
