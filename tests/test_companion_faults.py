@@ -231,10 +231,10 @@ def test_samples_that_queue_are_conflated_into_the_newest_and_the_flight_goes_on
 
 
 def test_a_queue_is_answered_on_its_newest_sample_with_the_attitude_queued_before_it(rig: Rig) -> None:
-    """Each poll takes ATTITUDE (roll 0.01), HIGHRES_IMU, ATTITUDE (roll 0.02), HIGHRES_IMU, LOCAL_POSITION_NED:
-    the newest sample is answered (its stamp on the one setpoint) with the attitude queued before it (roll
-    error 0.02 rad), the older one conflated on its bytes; every message is logged once, the older sample
-    with the verdict "conflated", the newest "accepted"."""
+    """Each poll takes ATTITUDE (roll 0.01), HIGHRES_IMU, ATTITUDE (roll 0.02), HIGHRES_IMU and
+    LOCAL_POSITION_NED: the newest sample is answered (its stamp on the one setpoint) with the attitude
+    queued before it (roll error 0.02 rad), the older one conflated on its bytes; every message is logged
+    once, the older sample with the verdict "conflated", the newest "accepted"."""
     rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
     f = rig.fake
     before, fed = len(rig.setpoints()), len(rig.ctrl.samples)

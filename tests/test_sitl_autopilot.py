@@ -322,6 +322,21 @@ def test_offboard_loss_failsafe_after_timeout_then_land_and_disarm() -> None:
 # ---------------------------------------------------------------- inner rate loop tuning
 
 
+def test_a_motor_faster_than_the_poles_allow_keeps_the_bandwidth_with_no_derivative_action() -> None:
+    """t_m = 6 ms < 1/(20 + 100 + 1) s: the fast pole moves to 1/t_m − 21 ≈ 145.7 rad/s, kd = 0, and the
+    closed loop keeps its poles at −1 and −20 rad/s."""
+    tuning = SitlConfig().autopilot.inner
+    tm = 0.006
+    g = rate_gains(tuning, tm)
+    assert g.kd == 0.0
+    poles = np.roots([tm, 1 + g.kd, g.kp_1_s, g.ki_1_s2])
+    assert_allclose(sorted(-poles.real), [1.0, 20.0, 1 / tm - 21.0], rtol=1e-9)
+    assert_allclose(poles.imag, 0.0, atol=1e-9)
+    nominal = rate_gains(tuning, 0.01)  # slower motors than the limit: the configured poles, unchanged
+    nominal_poles = np.roots([0.01, 1 + nominal.kd, nominal.kp_1_s, nominal.ki_1_s2])
+    assert_allclose(sorted(-nominal_poles.real), [1.0, 20.0, 100.0], rtol=1e-9)
+
+
 def test_inner_rate_loop_is_close_to_first_order_at_20_rad_s() -> None:
     cfg = SitlConfig()
     g = rate_gains(cfg.autopilot.inner, cfg.airframe.motor_time_constant_s)

@@ -31,12 +31,13 @@ def rate_gains(tuning: InnerLoopTuning, motor_time_constant_s: float) -> RateGai
     = (kp s + ki)/(t_m (s+ωb)(s+ωf)(s+z)),
     so kd = t_m(ωb + ωf + z) − 1, kp = t_m(ωb ωf + (ωb + ωf) z), ki = t_m ωb ωf z. The zero −ki/kp sits next
     to −z (≈ 0.94 z for the defaults), leaving ≈ ωb ωf/((s + ωb)(s + ωf)): first order at ωb with a small lag.
+    A motor faster than 1/(ωb + ωf + z) would need a negative kd (the loop slowed on purpose): ωf then moves
+    up to 1/t_m − ωb − z, where kd = 0 — the motor's own pole, no derivative action, ωb and z kept.
     """
     tm = motor_time_constant_s
-    wb, wf, z = tuning.bandwidth_rad_s, tuning.fast_pole_rad_s, tuning.integral_pole_rad_s
-    kd = tm * (wb + wf + z) - 1.0
-    if kd < 0.0:
-        raise ValueError("motor too fast for these poles: the derivative gain would be negative")
+    wb, z = tuning.bandwidth_rad_s, tuning.integral_pole_rad_s
+    wf = max(tuning.fast_pole_rad_s, 1.0 / tm - wb - z)
+    kd = max(0.0, tm * (wb + wf + z) - 1.0)
     return RateGains(tm * (wb * wf + (wb + wf) * z), tm * wb * wf * z, kd)
 
 
