@@ -68,7 +68,10 @@ class RotorMeasurement:
 Sample = ImuSample | AttitudeMeasurement | PositionMeasurement | RotorMeasurement
 
 
-def _check(values: tuple[float, ...], bound: float) -> Reject | None:
+def _check(values: tuple[float, float, float], bound: float) -> Reject | None:
+    a, b, c = values
+    if -bound <= a <= bound and -bound <= b <= bound and -bound <= c <= bound:  # (False for NaN)
+        return None
     for v in values:
         if not math.isfinite(v):
             return Reject.NON_FINITE
@@ -114,6 +117,8 @@ def decode_rotors(msg: mavlink.MAVLink_message, received_us: int = 0) -> RotorMe
     return RotorMeasurement(sum(rpm) / len(rpm) * 2.0 * math.pi / 60.0, received_us)
 
 
+_DECODED_ATTR = "_asd_sample"  #: a stamped message's decoded sample, kept on the message
+
 DECODERS: dict[str, Callable[[mavlink.MAVLink_message], Sample | Reject]] = {
     "HIGHRES_IMU": decode_imu,
     "ATTITUDE": decode_attitude,
@@ -129,7 +134,14 @@ def decode_sensor(msg: mavlink.MAVLink_message, received_us: int = 0) -> Sample 
     if name == "ESC_TELEMETRY_1_TO_4":
         return decode_rotors(msg, received_us)
     dec = DECODERS.get(name)
-    return None if dec is None else dec(msg)
+    if dec is None:
+        return None
+    # the session decodes a stamped message for the vehicle time, the application again for its sample
+    sample: Sample | Reject | None = getattr(msg, _DECODED_ATTR, None)
+    if sample is None:
+        sample = dec(msg)
+        setattr(msg, _DECODED_ATTR, sample)
+    return sample
 
 
 class SensorSource(enum.Enum):
