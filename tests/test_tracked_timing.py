@@ -18,7 +18,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from asd_mav.control.factory import axis_lti
-from asd_mav.control.supervisor import FADE_S, HOLD_S, REASONS
+from asd_mav.control.supervisor import FADE_S, HOLD_S, REASON_RUNAWAY, REASONS, WARMUP_S
 from asd_mav.control.tracked import TrackedAttitudeController, tracked_axis_params
 from asd_mav.control.types import MAX_DELAY_S, AttitudeCommand, AttitudeSample, periods_to_step
 from asd_mav.design.config import load_controller_config
@@ -218,3 +218,22 @@ def test_a_loop_running_away_is_faded_out_at_once() -> None:
     assert rec.series("harmonic_gain")[-1] == 0.0
     ref = lockin_amplitude(t, p_pi, 500.0, 6.0, 10.0)
     assert lockin_amplitude(t, p, 500.0, 6.0, 10.0) < 1.5 * ref
+
+
+def test_a_fast_runaway_in_the_first_second_is_cut_on_the_sample_it_is_found() -> None:
+    """Three periods of delay the design does not have, unmeasured (a jittery link before TIMESYNC has an
+    estimate: ϖδ ≈ 3.9 rad at 650 rad/s): the branch's loop runs away within the supervisor's warm-up. It is
+    cut then, not after the warm-up, and at once — the gain is 0.0 from the sample after the one whose
+    reason turns to the runaway, no fade — and the attitude stays bounded with the tone back near pi's
+    level."""
+    t, a_pi, p_pi, _ = _fly("pi", 650.0, 3, report=False, duration_s=6.0)
+    _, a, p, rec = _fly("tracked", 650.0, 3, report=False, duration_s=6.0)
+    assert rec is not None
+    reason = rec.series("harmonic_reason")
+    first = int(np.argmax(reason == REASON_RUNAWAY))
+    assert reason[first] == REASON_RUNAWAY and first * T < 0.5 * WARMUP_S  # (found at 0.23 s)
+    gain = rec.series("harmonic_gain")
+    assert gain[first] == 1.0 and gain[first + 1] == 0.0
+    assert np.max(np.abs(a)) < 3.0 * np.max(np.abs(a_pi)) + 0.01  # rad: no flip
+    ref = lockin_amplitude(t, p_pi, 650.0, 3.0, 6.0)
+    assert lockin_amplitude(t, p, 650.0, 3.0, 6.0) < 1.5 * ref

@@ -15,7 +15,9 @@ cancels, so its timing matters: a timing error δ at ϖ leaves a residual ``|1 �
   it. That comparison starts when the low band is large against the tone cancelled (``SUSPECT_LOW_BAND``):
   the branch fades out, the low band is measured off, the branch fades back in after a hold and is measured
   on; more than ``LOW_BAND_HARM`` times the off energy sends it out again, with a hold that doubles at each
-  relapse (hysteresis). Each change of target is one reason code (:data:`REASONS`) in the internals.
+  relapse (hysteresis). A branch running away (it commands more than half the torque limit against a
+  standing tone) is cut at once, from the first sample on: there a jump in torque is the lesser harm. Each
+  change of target is one reason code (:data:`REASONS`) in the internals.
 
 Nothing here acts in a flight whose timing is exact and whose cancellation works (the lockstep SITL): the
 gain stays exactly 1.0 and the controller's arithmetic is unchanged.
@@ -232,7 +234,12 @@ class HarmonicSupervisor:
             self.residual = math.sqrt(self._e_left / self._e_dist)
         at_end = self._ramp >= 1.0 if self.target > 0.5 else self._ramp <= 0.0
         self._in_state_s = self._in_state_s + dt_s if at_end else 0.0
-        if self._age_s >= WARMUP_S:
+        if self.target > 0.5 and self._running_away():
+            # out at once, warm or not: a loop going unstable doubles in tens of ms (measured with a jittery
+            # link: from the take-off's first 0.2 s to a saturated, flipping vehicle inside the fade's 0.5 s)
+            self._fade_out(REASON_RUNAWAY)
+            self._ramp = 0.0
+        elif self._age_s >= WARMUP_S:
             self._judge(dt_s, spread_rad)
         step = dt_s / FADE_S
         self._ramp = min(self._ramp + step, 1.0) if self.target > 0.5 else max(self._ramp - step, 0.0)
@@ -256,9 +263,6 @@ class HarmonicSupervisor:
         if spread_rad is not None and spread_rad > SPREAD_OFF_RAD:
             self._fade_out(REASON_SPREAD)
             return
-        if tone and e > (RUNAWAY_TONE * TONE_MIN_RAD_S) ** 2 and math.sqrt(self._e_torque) > TORQUE_RUNAWAY:
-            self._fade_out(REASON_RUNAWAY)
-            return
         steady = settled and tone and self._quiet_s >= QUIET_S
         if not (steady and math.sqrt(self._e_torque) >= TORQUE_SIGNIFICANT):
             return
@@ -273,6 +277,16 @@ class HarmonicSupervisor:
             self._fade_out(REASON_RESIDUAL)
         elif self._check_s <= 0.0 and self.low_band_ratio > self._suspect:
             self._fade_out(REASON_PROBE)
+
+    def _running_away(self) -> bool:
+        """The branch commands more than TORQUE_RUNAWAY of the torque limit (RMS) against a standing tone of
+        more than RUNAWAY_TONE × TONE_MIN_RAD_S."""
+        e = self._e_dist
+        return (
+            e > (RUNAWAY_TONE * TONE_MIN_RAD_S) ** 2
+            and e >= TONE_CONTRAST * self._e_side
+            and math.sqrt(self._e_torque) > TORQUE_RUNAWAY
+        )
 
     def _set(self, target: float, reason: int) -> None:
         self.target = target
