@@ -277,3 +277,16 @@ def test_a_reason_to_land_early_lands_disarms_and_the_outcome_says_why(tmp_path:
     assert r.touchdown is not None and not r.touchdown.hard
     tr = load_topics(res.sitl_log, {"/sitl/truth": ["pos_ned_m", "armed"]}).topic("/sitl/truth")
     assert float(-tr["pos_ned_m"][-1, 2]) < 0.1 and bool(tr["armed"][-1]) is False
+
+
+def test_the_log_writer_is_chosen_by_cores_unless_set_and_a_wrong_one_names_the_field(tmp_path: Path) -> None:
+    auto = load_companion_config(CONFIGS / "companion.toml").companion
+    assert auto.log_writer == "auto"
+    assert [auto.log_in_process(n) for n in (None, 1, 2, 3, 4, 16)] == [False] * 4 + [True] * 2
+    inline_path = write_config(tmp_path, {'log_writer = "auto"': 'log_writer = "inline"'})
+    inline = load_companion_config(inline_path).companion
+    assert not inline.log_in_process(16)
+    path = write_config(tmp_path, {'log_writer = "auto"': 'log_writer = "thread"'})
+    with pytest.raises(ConfigError) as err:
+        load_companion_config(path)
+    assert err.value.field == "companion.log_writer" and "'thread'" in str(err.value)

@@ -24,18 +24,35 @@ from mcap.reader import make_reader
 from sitl_helpers import read_mcap
 
 from asd_mav.mcaplog.reader import load_topics
+from asd_mav.paths import CONFIG_DIR as CONFIGS
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]  # real processes: slow on a loaded machine
 
 
 @contextmanager
-def flight(tmp: Path) -> Iterator[Pair]:
-    with pair(tmp, duration_s=20.0) as f:
+def flight(tmp: Path, *extra: str) -> Iterator[Pair]:
+    with pair(tmp, *extra, duration_s=20.0) as f:
         yield f
 
 
-def test_sigkill_leaves_a_readable_log_missing_at_most_the_last_second(tmp_path: Path) -> None:
-    with flight(tmp_path) as f:
+def companion_config(tmp: Path, log_writer: str) -> Path:
+    """configs/companion.toml with ``log_writer`` set (its relative paths made absolute)."""
+    text = (CONFIGS / "companion.toml").read_text()
+    text = re.sub(r'^log_writer = "\w+"', f'log_writer = "{log_writer}"', text, flags=re.M)
+    relative = r'^(controller_config|scenario) = "([^"]+)"'
+    text = re.sub(relative, lambda m: f'{m[1]} = "{CONFIGS / m[2]}"', text, flags=re.M)
+    path = tmp / f"companion-{log_writer}.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("log_writer", ["process", "inline"])
+def test_sigkill_leaves_a_readable_log_missing_at_most_the_last_second(
+    tmp_path: Path, log_writer: str
+) -> None:
+    """Either writer: the file opens and holds all but the last second; the writer process (whose pipe
+    closed with the companion) also ends the file with its summary."""
+    with flight(tmp_path, "--config", str(companion_config(tmp_path, log_writer))) as f:
         f.wait_line(r"phase: scenario", 60)
         time.sleep(1.5)
         kill_ns = time.time_ns()
@@ -44,10 +61,10 @@ def test_sigkill_leaves_a_readable_log_missing_at_most_the_last_second(tmp_path:
         assert f.comp.returncode == -signal.SIGKILL
         data = load_topics(f.comp_log)  # opens; reads as far as the file goes
         deadline = time.monotonic() + 30.0
-        while not data.complete and time.monotonic() < deadline:  # the writer process finishing the file
-            time.sleep(0.1)
+        while log_writer == "process" and not data.complete and time.monotonic() < deadline:
+            time.sleep(0.1)  # the writer process finishing the file
             data = load_topics(f.comp_log)
-    assert data.complete, data.problem
+    assert data.complete or log_writer == "inline", data.problem
     out = data.topic("/mavlink/out/SET_ACTUATOR_CONTROL_TARGET")
     ctrl = data.topic("/controller")
     last_ns = int(out["_wall_ns"].max())  # (log times are the vehicle clock; the wall clock is a field)

@@ -150,6 +150,9 @@ class FlightConfig:
 
 #: ``output`` values: ``auto`` lets the companion choose from the autopilot's HEARTBEAT and AUTOPILOT_VERSION
 OUTPUTS = ("auto", "actuator", "rates")
+LOG_WRITERS = ("auto", "process", "inline")
+#: ``log_writer = "auto"`` writes the log from a process of its own on a machine with at least this many cores
+PROCESS_WRITER_MIN_CPUS = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,10 +174,20 @@ class CompanionConfig:
     effective_rate_window_s: float = 1.0
     effective_rate_min_hz: float = 100.0  # the slowest stepping the design tolerates (held samples between)
     timesync_interval_s: float = 0.2  # TIMESYNC requests (wall s; 0: none): clock offset, rate, link delay
+    #: who writes the MCAP: "process" (a writer process; the loop hands each iteration over; a SIGKILL'd
+    #: companion's file is still finished), "inline" (the loop thread, flushed every 0.5 s), "auto" (process
+    #: with ≥ PROCESS_WRITER_MIN_CPUS cores, else inline: on 2 cores the writer competes with the loop)
+    log_writer: str = "auto"
     link: LinkConfig = field(default_factory=LinkConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     hold: HoldConfig = field(default_factory=HoldConfig)
     flight: FlightConfig = field(default_factory=FlightConfig)
+
+    def log_in_process(self, cpus: int | None) -> bool:
+        """Whether the log gets a writer process on a machine with ``cpus`` cores (``os.cpu_count()``)."""
+        if self.log_writer == "auto":
+            return (cpus or 1) >= PROCESS_WRITER_MIN_CPUS
+        return self.log_writer == "process"
 
     def __post_init__(self) -> None:
         if not 10 <= self.loop_rate_hz <= 2000:
@@ -196,6 +209,8 @@ class CompanionConfig:
                 "effective_rate_min_hz",
                 f"must be in (0, loop_rate_hz = {self.loop_rate_hz:g}], got {self.effective_rate_min_hz}",
             )
+        if self.log_writer not in LOG_WRITERS:
+            raise ConfigError("log_writer", f"must be one of {list(LOG_WRITERS)}, got {self.log_writer!r}")
         if self.controller not in KINDS:
             raise ConfigError("controller", f"must be one of {list(KINDS)}, got {self.controller!r}")
         hover = self.hover_thrust_norm

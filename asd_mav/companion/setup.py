@@ -309,10 +309,15 @@ def open_flight(
             notify("error", text)
 
     try:
-        # written by a writer process (not a thread, whose serialisation holds the GIL against the loop):
-        # the loop only hands each iteration's messages over, docs/hardening.md
+        # a writer process (not a thread, whose serialisation holds the GIL against the loop) where there
+        # are cores for it: the loop only hands each iteration's messages over, docs/hardening.md
         log = SessionLog(
-            log_path, metadata=meta, clock=clock, on_error=on_log_error, exclusive=exclusive, process=True
+            log_path,
+            metadata=meta,
+            clock=clock,
+            on_error=on_log_error,
+            exclusive=exclusive,
+            process=plan.config.log_in_process(os.cpu_count()),
         )
     except FileExistsError:
         transport.close()
