@@ -171,7 +171,11 @@ def main() -> int:
         "sim_s": c.sim_time_s,
         "steps": c.steps,
         "memory": growth,
-        "memory_goal_ok": all(g["growth_mb"] is not None and g["growth_mb"] < 20 for g in growth.values()),
+        # (no log_writer figures when the companion writes its log inline: log_writer = "auto" below 4 cores)
+        "memory_goal_ok": all(
+            (g["growth_mb"] is not None or who == "log_writer") and (g["growth_mb"] or 0.0) < 20
+            for who, g in growth.items()
+        ),
         "latency_us": {"p50": lat.p50_us, "p99": lat.p99_us, "max": lat.max_us},
         "deadline_misses": lat.deadline_misses,
         "deadline_miss_fraction": lat.deadline_misses / max(1, lat.count),
