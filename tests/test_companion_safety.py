@@ -124,20 +124,25 @@ def test_sighup_lands_and_disarms_with_a_complete_log(tmp_path: Path) -> None:
     assert top > 0.85 and last < 0.1
 
 
-def test_a_second_companion_on_the_port_fails_at_once_and_the_first_flight_completes(tmp_path: Path) -> None:
-    # (a scenario long enough that the first flight is still on when the second process has started: the
-    # lockstep flight runs faster than the wall clock)
-    with pair(tmp_path, duration_s=30.0) as f:
+def test_a_second_companion_on_the_port_fails_at_once_and_the_first_flight_lands(tmp_path: Path) -> None:
+    # the first flight's scenario outlasts any start-up of the second process (the lockstep flight runs
+    # faster than the wall clock, a loaded machine starts a Python process slowly); once the second has
+    # been refused, SIGINT lands the first
+    with pair(tmp_path, duration_s=600.0) as f:
         f.wait_line(r"phase: scenario", 90)
         b_log = tmp_path / "b.mcap"
         b = f.start_companion(b_log, duration_s=6.0)
         _, b_err = b.communicate(timeout=120)
+        assert f.comp.poll() is None, f.lines[-5:]  # still flying when the second one was refused
+        f.comp.send_signal(signal.SIGINT)
         rc = f.finish()
     assert b.returncode == 2 and "address in use" in b_err, b_err
     assert "waiting for an autopilot" not in b_err  # refused when it tried to listen, before any heartbeat
     assert not b_log.exists()
     assert rc == 0, f.lines[-10:]
-    assert any("completed: scenario 'hover' flown, landed and disarmed" in s for s in f.lines)
+    assert any("stopped: landed and disarmed on request (SIGINT)" in s for s in f.lines), f.lines[-5:]
+    top, last = landed_and_disarmed(f.sitl_log)
+    assert top > 0.85 and last < 0.1
 
 
 def test_the_touchdown_is_measured_from_telemetry_and_agrees_with_the_truth(tmp_path: Path) -> None:
