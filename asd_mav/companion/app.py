@@ -378,15 +378,10 @@ class Companion:
     ) -> tuple[int, FastImu] | None:
         """The index and fields of the newest datagram in ``batch`` that is one HIGHRES_IMU frame of the
         target (what :meth:`_fast_imu` answers), if no datagram after it can hold a HIGHRES_IMU; else None."""
-        link = self.link
-        target = link.target
-        if target is None or link.dialect is None or link.state is LinkState.FAILED or transport.signed:
-            return None
         for i in range(len(batch) - 1, -1, -1):
-            raw = batch[i]
-            if raw.address == link.address and (fast := peek_highres_imu(raw.data, target)) is not None:
+            if (fast := self._peek_target_imu(batch[i], transport)) is not None:
                 return i, fast
-            if single_frame_id(raw.data) in (None, _IMU_ID):  # it may hold a newer sample: parse them all
+            if single_frame_id(batch[i].data) in (None, _IMU_ID):  # may hold a newer sample: parse them all
                 return None
         return None
 
@@ -398,11 +393,10 @@ class Companion:
         for the logs, waits until the setpoint is out), then the newest answered, then the rest. Tick and
         sequence run after each datagram, as if read one per iteration; the logs are flushed once."""
         link = self.link
-        target = link.target
         deferred: list[RawDatagram] = []
         answered = False
         for raw in batch[:newest]:
-            old = peek_highres_imu(raw.data, target) if raw.address == link.address and target else None
+            old = self._peek_target_imu(raw, transport)
             if old is not None:
                 self._conflate_stamp(old.time_us)
                 deferred.append(raw)
@@ -413,8 +407,7 @@ class Companion:
             if self._outcome is not None:
                 break
         else:
-            imu = check_imu(fast.time_us, fast.rate_rad_s, fast.accel_m_s2)
-            self._answer_imu(fast.time_us, imu, batch[newest].recv_mono_ns)
+            self._answer_fast(fast, batch[newest].recv_mono_ns)
             answered = True
         for raw in deferred:
             self._handle(transport.parse(raw), CONFLATED)
@@ -513,20 +506,28 @@ class Companion:
 
     def _fast_imu(self, raw: RawDatagram, transport: DatagramTransport) -> bool:
         """Answer a datagram that is one HIGHRES_IMU from the target without pymavlink; whether it was."""
-        link = self.link
-        if link.target is None or link.dialect is None or link.state is LinkState.FAILED:
-            return False
-        if transport.signed:  # the fast path cannot verify signatures
-            return False
-        if raw.address != link.address:  # another source claiming the target's id: the session reports it
-            return False
-        fast = peek_highres_imu(raw.data, link.target)
+        fast = self._peek_target_imu(raw, transport)
         if fast is None:
             return False
-        self._answer_imu(
-            fast.time_us, check_imu(fast.time_us, fast.rate_rad_s, fast.accel_m_s2), raw.recv_mono_ns
-        )
+        self._answer_fast(fast, raw.recv_mono_ns)
         return True
+
+    def _peek_target_imu(self, raw: RawDatagram, transport: DatagramTransport) -> FastImu | None:
+        """The fields of ``raw`` if the fast path may answer it: one unsigned HIGHRES_IMU frame of the bound
+        autopilot, from its address, on a live link with a known dialect; else None (pymavlink decides)."""
+        link = self.link
+        target = link.target
+        if target is None or link.dialect is None or link.state is LinkState.FAILED:
+            return None
+        if transport.signed:  # the fast path cannot verify signatures
+            return None
+        if raw.address != link.address:  # another source claiming the target's id: the session reports it
+            return None
+        return peek_highres_imu(raw.data, target)
+
+    def _answer_fast(self, fast: FastImu, recv_mono_ns: int) -> None:
+        imu = check_imu(fast.time_us, fast.rate_rad_s, fast.accel_m_s2)
+        self._answer_imu(fast.time_us, imu, recv_mono_ns)
 
     def _answer_imu(self, t_us: int, imu: ImuSample | Reject, recv_mono_ns: int) -> None:
         if self._outcome is not None:  # the flight has ended: no more commands
