@@ -34,7 +34,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -168,9 +168,13 @@ def echo_run(rate_hz: float, duration_s: float, out: Path, sitl_args: Sequence[s
     return LoopRun(rate_hz, latency_stats(lat, round(1e9 / rate_hz)), log)
 
 
-def companion_run(rate_hz: float, duration_s: float, out: Path, sitl_args: Sequence[str] = ()) -> LoopRun:
-    """The companion's hover flight (``duration_s`` simulated) against a real-time SITL at ``rate_hz``."""
+def companion_run(
+    rate_hz: float, duration_s: float, out: Path, sitl_args: Sequence[str] = (), spin_wait_us: float = 0.0
+) -> LoopRun:
+    """The companion's hover flight (``duration_s`` simulated) against a real-time SITL at ``rate_hz``;
+    ``spin_wait_us``: the companion's ``spin_wait_us``."""
     plan = make_plan(scenario="hover", duration_s=duration_s, loop_rate_hz=rate_hz)
+    plan = replace(plan, config=replace(plan.config, spin_wait_us=spin_wait_us))
     opts = SimOptions(out, lockstep=False, max_wall_s=60.0 + duration_s, sitl_args=tuple(sitl_args))
     res = run_sim(plan, opts)
     return LoopRun(rate_hz, res.companion.latency, res.sitl_log, res.companion.outcome.value)
@@ -194,6 +198,9 @@ def main() -> int:
         help="SCHED_FIFO priority for both runs (root)",
     )
     p.add_argument("--cpu-load", type=int, default=0, metavar="N", help="N busy processes during the runs")
+    p.add_argument(
+        "--spin-wait-us", type=float, default=0.0, help="the companion's spin_wait_us (0: sleep)"
+    )
     args = p.parse_args()
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
@@ -203,7 +210,7 @@ def main() -> int:
         out = Path(args.out) if args.out else Path(tmp)
         for rate in args.rates:
             echo = echo_run(rate, args.duration_s, out).as_dict()
-            run = companion_run(rate, args.duration_s, out)
+            run = companion_run(rate, args.duration_s, out, spin_wait_us=args.spin_wait_us)
             comp = {**run.as_dict(), **answer_counts(run.sitl_log, rate)}
             rows.append(
                 {
@@ -219,6 +226,7 @@ def main() -> int:
     load = os.getloadavg()[0]
     prio = f"SCHED_FIFO {args.rt_priority}" if args.rt_priority is not None else "normal scheduling"
     prio += f", {args.cpu_load} busy processes" if args.cpu_load else ""
+    prio += f", companion spin_wait_us = {args.spin_wait_us:g}" if args.spin_wait_us else ""
     if args.json:
         print(json.dumps({"rows": rows, "load_average": load, "scheduling": prio}))
         return 0

@@ -15,6 +15,7 @@ from asd_mav.companion.setup import make_plan
 from asd_mav.control import AttitudeCommand, AttitudeController, AttitudeSample
 from asd_mav.link import LinkFault, UdpTransport, decode_setpoint
 from asd_mav.link.dialect import PX4_MAIN_MODE_OFFBOARD
+from asd_mav.mav import mavlink
 from asd_mav.mcaplog.reader import load_topics
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import ManualClock
@@ -260,6 +261,50 @@ def test_a_queue_is_answered_on_its_newest_sample_with_the_attitude_queued_befor
     assert len(imu["time_usec"]) == len(verdict)  # each sample logged once
     assert [verdict[t] for t in old] == ["conflated"] * 50
     assert [verdict[t] for t in new] == ["accepted"] * 50
+
+
+@pytest.mark.parametrize("first", ["sensors", "heartbeat"])
+def test_a_bundled_datagram_is_answered_with_the_attitude_sent_with_it(rig: Rig, first: str) -> None:
+    """Each datagram is one instant as the SITL (and PX4's UDP packing) sends it: (a HEARTBEAT,)
+    LOCAL_POSITION_NED, ATTITUDE, HIGHRES_IMU. Each sample is answered (its stamp on a setpoint) with the
+    attitude of its own datagram (the roll error the controller gets), whether the fast path reads the
+    datagram (sensors first) or pymavlink does (a HEARTBEAT first); every message is logged once, accepted."""
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    f = rig.fake
+    before, fed = len(rig.setpoints()), len(rig.ctrl.samples)
+    stamps, rolls = [], []
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    for k in range(50):
+        f.time_us += 2000
+        roll = 0.002 * (k % 7)
+        msgs = [
+            f.mav.local_position_ned_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            f.mav.attitude_encode(f.time_us // 1000, roll, 0.0, 0.0, 0.0, 0.0, 0.0),
+            f.mav.highres_imu_encode(f.time_us, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
+        ]
+        if first == "heartbeat":
+            hb = (mavlink.MAV_TYPE_QUADROTOR, f.autopilot, base, f.custom_mode, mavlink.MAV_STATE_STANDBY)
+            msgs.insert(0, f.mav.heartbeat_encode(*hb))
+        buf = b""
+        for m in msgs:
+            buf += m.pack(f.mav)
+            f.mav.seq = (f.mav.seq + 1) % 256
+        f.sock.sendto(buf, ("127.0.0.1", f.companion_port))
+        assert rig.comp.poll(0.0)
+        f.pump()
+        rig.clock.advance_ns(2_000_000)
+        stamps.append(f.time_us)
+        rolls.append(roll)
+    assert [t for t, _, _ in rig.setpoints()[before:]] == stamps
+    fed_now = rig.ctrl.samples[fed:]
+    assert [round(s.t_s * 1e6) for s in fed_now] == stamps
+    assert [s.angle_error_rad[0] for s in fed_now] == pytest.approx(rolls, abs=1e-6)
+    rig.log.close()
+    log = load_topics(rig.log.path, {"/mavlink/in/ATTITUDE": ["time_boot_ms", "_verdict"]})
+    att = log.topic("/mavlink/in/ATTITUDE")
+    verdict = dict(zip(att["time_boot_ms"].tolist(), att["_verdict"].tolist(), strict=True))
+    assert len(att["time_boot_ms"]) == len(verdict)  # each logged once
+    assert [verdict[t // 1000] for t in stamps] == ["accepted"] * 50
 
 
 def test_a_companion_slower_than_the_stream_says_falling_behind(rig: Rig) -> None:

@@ -49,7 +49,7 @@ from asd_mav.link import (
 )
 from asd_mav.link.clock import Stamp, VehicleClock
 from asd_mav.link.dialect import OutputChoice
-from asd_mav.link.fastpath import FastImu, peek_highres_imu, single_frame_id
+from asd_mav.link.fastpath import FastDatagram, may_hold_imu, peek_datagram
 from asd_mav.link.sensors import Sensed, SensorSource, check_imu, is_imu_from, sense
 from asd_mav.link.timesync import TimesyncEstimator, timesync_answer
 from asd_mav.link.transport import DatagramTransport, RawDatagram
@@ -74,8 +74,9 @@ ControllerFactory = Callable[[float], AttitudeController]  # loop period (s) →
 #: (output, loop period s) → a controller designed for them (the output chosen from the autopilot)
 OutputFactory = Callable[[OutputMode, float], AttitudeController]
 RATE_SAMPLES = 10  # IMU intervals in a row that decide "the stream is slow" / "the stream is back"
-_IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 DRAIN_MAX = 256  # datagrams taken from the socket in one iteration (bounded work per iteration)
+#: after a spinning wait lost the core (another process wants it), the loop sleeps in its waits this long (ns)
+SPIN_BACKOFF_NS = 1_000_000_000
 CONFLATED = "conflated"  #: the verdict of a HIGHRES_IMU skipped for a newer one that queued behind it
 
 
@@ -162,6 +163,9 @@ class Companion:
         self._transport = transport
         #: the fast path (answer from the datagram's bytes) when the transport offers them
         self._raw = transport if isinstance(transport, DatagramTransport) else None
+        self._spin_ns = round(cfg.spin_wait_us * 1000)
+        self._spins_preempted = 0
+        self._spin_after_ns = 0  # no spinning wait before this (monotonic ns)
         lim = cfg.limits
         self._events = Events(log, notify, lambda: self._clock_imu.last_us or 0)
         hold = AltitudePositionHold(cfg.hold, lim.thrust_max_n, math.radians(lim.tilt_ref_max_deg))
@@ -354,7 +358,7 @@ class Companion:
     def _receive_datagrams(self, transport: DatagramTransport, timeout_s: float) -> None:
         """One datagram answered on its bytes (the fast path); when more wait behind it (up to ``DRAIN_MAX``),
         only the newest HIGHRES_IMU is answered, the older ones conflated into it."""
-        first = transport.receive_raw(timeout_s)
+        first = transport.receive_raw(timeout_s, self._spin_s(transport))
         if first is None:
             return
         batch = [first]
@@ -366,40 +370,57 @@ class Companion:
                 batch.append(nxt)
         finally:
             if len(batch) == 1:
-                answered = self._fast_imu(first, transport)  # the setpoint goes out before the full parse
-                self._handle(transport.parse(first), self._imu_verdict if answered else None)
-            elif (newest := self._newest_fast_imu(batch, transport)) is not None:
+                fast = self._peek_target(first, transport)
+                if fast is None:
+                    self._handle(transport.parse(first))
+                else:
+                    self._answer_fast(fast, first.recv_mono_ns)  # the setpoint goes out before the full parse
+                    self._handle(transport.parse(first), self._imu_verdict, done=fast.done)
+            elif (newest := self._newest_fast(batch, transport)) is not None:
                 self._handle_newest_first(batch, *newest, transport)
             else:
                 self._handle_queued([transport.parse(r) for r in batch])
 
-    def _newest_fast_imu(
+    def _spin_s(self, transport: DatagramTransport) -> float:
+        """How long the next wait polls the socket before sleeping (``spin_wait_us``, s): none for
+        ``SPIN_BACKOFF_S`` after a spinning wait lost the core (another process wants it)."""
+        if self._spin_ns <= 0:
+            return 0.0
+        now = self._clock.monotonic_ns()
+        if transport.spins_preempted != self._spins_preempted:
+            self._spins_preempted = transport.spins_preempted
+            self._spin_after_ns = now + SPIN_BACKOFF_NS
+        return 0.0 if now < self._spin_after_ns else self._spin_ns / 1e9
+
+    def _newest_fast(
         self, batch: list[RawDatagram], transport: DatagramTransport
-    ) -> tuple[int, FastImu] | None:
-        """The index and fields of the newest datagram in ``batch`` that is one HIGHRES_IMU frame of the
-        target (what :meth:`_fast_imu` answers), if no datagram after it can hold a HIGHRES_IMU; else None."""
+    ) -> tuple[int, FastDatagram] | None:
+        """The index and fast reading of the newest datagram in ``batch`` that the fast path answers (see
+        :meth:`_peek_target`), if no datagram after it can hold a HIGHRES_IMU; else None."""
         for i in range(len(batch) - 1, -1, -1):
-            if (fast := self._peek_target_imu(batch[i], transport)) is not None:
+            if (fast := self._peek_target(batch[i], transport)) is not None:
                 return i, fast
-            if single_frame_id(batch[i].data) in (None, _IMU_ID):  # may hold a newer sample: parse them all
+            if may_hold_imu(batch[i].data):  # may hold a newer sample: parse them all
                 return None
         return None
 
     def _handle_newest_first(
-        self, batch: list[RawDatagram], newest: int, fast: FastImu, transport: DatagramTransport
+        self, batch: list[RawDatagram], newest: int, fast: FastDatagram, transport: DatagramTransport
     ) -> None:
-        """A queue whose newest HIGHRES_IMU (``batch[newest]``) the fast path answers: the datagrams before it
-        handled in order, the older HIGHRES_IMU frames among them conflated on their bytes (their full parse,
-        for the logs, waits until the setpoint is out), then the newest answered, then the rest. Tick and
-        sequence run after each datagram, as if read one per iteration; the logs are flushed once."""
+        """A queue whose newest HIGHRES_IMU (in ``batch[newest]``) the fast path answers: the datagrams before
+        it handled in order, those the fast path reads taken on their bytes (their sensor samples used, their
+        HIGHRES_IMU conflated; their full parse, for the session and the logs, waits until the setpoint is
+        out), then the newest answered, then the rest. Tick and sequence run after each datagram, as if read
+        one per iteration; the logs are flushed once."""
         link = self.link
-        deferred: list[RawDatagram] = []
+        deferred: list[tuple[RawDatagram, int]] = []
         answered = False
         for raw in batch[:newest]:
-            old = self._peek_target_imu(raw, transport)
+            old = self._peek_target(raw, transport)
             if old is not None:
-                self._conflate_stamp(old.time_us)
-                deferred.append(raw)
+                self._use_samples(old.before, raw.recv_mono_ns)
+                self._conflate_stamp(old.imu.time_us)
+                deferred.append((raw, old.done))
             else:
                 self._handle(transport.parse(raw), conflate=True)
             link.tick()
@@ -409,11 +430,11 @@ class Companion:
         else:
             self._answer_fast(fast, batch[newest].recv_mono_ns)
             answered = True
-        for raw in deferred:
-            self._handle(transport.parse(raw), CONFLATED)
+        for raw, done in deferred:
+            self._handle(transport.parse(raw), CONFLATED, done=done)
         if not answered:  # the flight ended on the way: what is left is not acted on, as after any end
             return
-        self._handle(transport.parse(batch[newest]), self._imu_verdict)
+        self._handle(transport.parse(batch[newest]), self._imu_verdict, done=fast.done)
         for raw in batch[newest + 1 :]:
             link.tick()
             self._advance()
@@ -452,14 +473,24 @@ class Companion:
                 "conflated", f"HIGHRES_IMU conflated into a newer one queued behind it ({n} so far)", t_us
             )
 
-    def _handle(self, rx: Received, verdict: str | None = None, *, conflate: bool = False) -> None:
-        """The session's and the application's handling of one parsed datagram. ``verdict``: the datagram
-        was one HIGHRES_IMU frame already dealt with on its bytes (answered or conflated), logged so."""
+    def _handle(
+        self, rx: Received, verdict: str | None = None, *, conflate: bool = False, done: int = 0
+    ) -> None:
+        """The session's and the application's handling of one parsed datagram. ``verdict``: its first
+        ``done`` messages were dealt with on their bytes, the last of them a HIGHRES_IMU (answered or
+        conflated: logged with ``verdict``), the sensor samples before it used (accepted); the application
+        handles only the rest."""
         msgs = self.link.handle(rx)
         if verdict is not None:
-            for msg in msgs:
-                set_verdict(msg, verdict)
-            return
+            read = rx.messages[:done]
+            for msg in read:
+                set_verdict(msg, ACCEPTED)
+            if read:
+                set_verdict(read[-1], verdict)
+            if len(rx.messages) == done:
+                return
+            seen = {id(m) for m in read}
+            msgs = [m for m in msgs if id(m) not in seen]
         for msg in msgs:
             s = sense(msg, self.link.sim_time_us)
             if s is not None and conflate and s.source is SensorSource.IMU and self._outcome is None:
@@ -504,17 +535,10 @@ class Companion:
         elif isinstance(sample, RotorMeasurement):
             self._rotor = sample
 
-    def _fast_imu(self, raw: RawDatagram, transport: DatagramTransport) -> bool:
-        """Answer a datagram that is one HIGHRES_IMU from the target without pymavlink; whether it was."""
-        fast = self._peek_target_imu(raw, transport)
-        if fast is None:
-            return False
-        self._answer_fast(fast, raw.recv_mono_ns)
-        return True
-
-    def _peek_target_imu(self, raw: RawDatagram, transport: DatagramTransport) -> FastImu | None:
-        """The fields of ``raw`` if the fast path may answer it: one unsigned HIGHRES_IMU frame of the bound
-        autopilot, from its address, on a live link with a known dialect; else None (pymavlink decides)."""
+    def _peek_target(self, raw: RawDatagram, transport: DatagramTransport) -> FastDatagram | None:
+        """The fast reading of ``raw`` (``fastpath.peek_datagram``: a HIGHRES_IMU of the bound autopilot and
+        the sensor samples sent before it) if the fast path may answer it: from the autopilot's address, on
+        a live unsigned link with a known dialect; else None (pymavlink decides)."""
         link = self.link
         target = link.target
         if target is None or link.dialect is None or link.state is LinkState.FAILED:
@@ -523,11 +547,17 @@ class Companion:
             return None
         if raw.address != link.address:  # another source claiming the target's id: the session reports it
             return None
-        return peek_highres_imu(raw.data, target)
+        return peek_datagram(raw.data, target)
 
-    def _answer_fast(self, fast: FastImu, recv_mono_ns: int) -> None:
-        imu = check_imu(fast.time_us, fast.rate_rad_s, fast.accel_m_s2)
-        self._answer_imu(fast.time_us, imu, recv_mono_ns)
+    def _use_samples(self, samples: tuple[Sensed, ...], recv_mono_ns: int) -> None:
+        for s in samples:
+            self._on_sensor(s, recv_mono_ns)
+
+    def _answer_fast(self, fast: FastDatagram, recv_mono_ns: int) -> None:
+        """Use the sensor samples read before the HIGHRES_IMU, then answer it."""
+        self._use_samples(fast.before, recv_mono_ns)
+        imu = fast.imu
+        self._answer_imu(imu.time_us, check_imu(imu.time_us, imu.rate_rad_s, imu.accel_m_s2), recv_mono_ns)
 
     def _answer_imu(self, t_us: int, imu: ImuSample | Reject, recv_mono_ns: int) -> None:
         if self._outcome is not None:  # the flight has ended: no more commands

@@ -153,6 +153,8 @@ OUTPUTS = ("auto", "actuator", "rates")
 LOG_WRITERS = ("auto", "process", "inline")
 #: ``log_writer = "auto"`` writes the log from a process of its own on a machine with at least this many cores
 PROCESS_WRITER_MIN_CPUS = 4
+#: the longest spinning wait ``spin_wait_us`` takes (µs; longer than any loop period)
+SPIN_WAIT_MAX_US = 100_000.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,6 +180,10 @@ class CompanionConfig:
     #: companion's file is still finished), "inline" (the loop thread, flushed every 0.5 s), "auto" (process
     #: with ≥ PROCESS_WRITER_MIN_CPUS cores, else inline: on 2 cores the writer competes with the loop)
     log_writer: str = "auto"
+    #: real time, µs: each wait for a datagram first polls the socket this long, then sleeps, so a sample
+    #: is answered without a sleeping thread's wake-up and on a warm core; costs up to a core while it
+    #: spins, and backs off for 1 s whenever another process takes the core from it (0: always sleep)
+    spin_wait_us: float = 0.0
     link: LinkConfig = field(default_factory=LinkConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     hold: HoldConfig = field(default_factory=HoldConfig)
@@ -209,6 +215,9 @@ class CompanionConfig:
                 "effective_rate_min_hz",
                 f"must be in (0, loop_rate_hz = {self.loop_rate_hz:g}], got {self.effective_rate_min_hz}",
             )
+        if not (math.isfinite(self.spin_wait_us) and 0 <= self.spin_wait_us <= SPIN_WAIT_MAX_US):
+            bound = f"[0, {SPIN_WAIT_MAX_US:g}]"
+            raise ConfigError("spin_wait_us", f"must be in {bound}, got {self.spin_wait_us}")
         if self.log_writer not in LOG_WRITERS:
             raise ConfigError("log_writer", f"must be one of {list(LOG_WRITERS)}, got {self.log_writer!r}")
         if self.controller not in KINDS:

@@ -1,10 +1,13 @@
-"""A fast decoder for the one message on the latency path: an unsigned MAVLink 2 HIGHRES_IMU datagram.
+"""A fast decoder for the datagram on the latency path: the autopilot's HIGHRES_IMU and the sensor frames
+sent with it (ATTITUDE, LOCAL_POSITION_NED, ESC_TELEMETRY_1_TO_4), unsigned MAVLink 2.
 
-pymavlink's parser costs tens of µs a frame; the companion answers each HIGHRES_IMU with a setpoint, so
-it decodes that frame here first (header, length, ids, CRC with the message's CRC_EXTRA, MAVLink 2's
-truncated trailing zeros) and leaves everything else — and the full decode of the same bytes for the logs —
-to pymavlink after the setpoint is out. Any frame it is not sure about (MAVLink 1, signed, other ids, several
-frames in one datagram, a bad CRC) gives None, and pymavlink decides.
+pymavlink's parser costs tens of µs a frame; the companion answers each HIGHRES_IMU with a setpoint, so it
+reads that datagram here first (framing, ids, CRC with each message's CRC_EXTRA, MAVLink 2's truncated
+trailing zeros) and leaves everything else — and the full decode of the same bytes for the session and the
+logs — to pymavlink after the setpoint is out. A datagram it is not sure about gives None, and pymavlink
+decides: MAVLink 1 or signed frames, bytes that are not whole frames, a bad CRC, a frame before the
+HIGHRES_IMU from another source or of another kind (a HEARTBEAT or an acknowledgement may change what the
+companion does with the sample), a sensor value the checks reject.
 """
 
 from __future__ import annotations
@@ -12,6 +15,15 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+from asd_mav.link.sensors import (
+    Reject,
+    Sample,
+    Sensed,
+    SensorSource,
+    check_attitude,
+    check_position,
+    check_rotors,
+)
 from asd_mav.mav import mavlink
 
 try:
@@ -26,11 +38,16 @@ except ImportError:  # pragma: no cover - fastcrc is a dependency
         return int(mavlink.x25crc(data).crc)
 
 
-_MSG_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
-_CRC_EXTRA = bytes([mavlink.MAVLink_highres_imu_message.crc_extra])
+_IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
+_ATT_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
+_POS_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_ESC_ID = mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4
 _HEAD = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid[3]
-_USED = struct.Struct("<Qffffff")  # time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro: the first 32 bytes
-_FULL_LEN = mavlink.MAVLink_highres_imu_message.unpacker.size
+_IMU = struct.Struct("<Qffffff")  # time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro: the first 32 bytes
+_STAMPED6 = struct.Struct("<Iffffff")  # ATTITUDE and LOCAL_POSITION_NED: time_boot_ms and six floats
+_RPM = struct.Struct("<24x4H")  # ESC_TELEMETRY_1_TO_4: voltage, current, totalcurrent (uint16[4] each), rpm
+#: (sysid, compid, msg id, payload start, payload end) of one frame
+Frame = tuple[int, int, int, int, int]
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,34 +59,106 @@ class FastImu:
     accel_m_s2: tuple[float, float, float]
 
 
+@dataclass(frozen=True, slots=True)
+class FastDatagram:
+    """What the fast path read of a datagram: the source's (last) HIGHRES_IMU, and the accepted sensor
+    samples of the frames before it, in order. ``done``: how many frames that is, the HIGHRES_IMU included
+    (the messages the session's full parse finds first)."""
+
+    imu: FastImu
+    before: tuple[Sensed, ...]
+    done: int
+
+
+def split_frames(data: bytes) -> list[Frame] | None:
+    """The frames of a datagram made of whole unsigned MAVLink 2 frames; None for anything else."""
+    frames: list[Frame] = []
+    i, n = 0, len(data)
+    while i < n:
+        if n - i < _HEAD + 2 or data[i] != 0xFD or data[i + 2] != 0:  # v1, signed, other incompat flags
+            return None
+        end = i + _HEAD + data[i + 1]
+        if end + 2 > n:
+            return None
+        msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        frames.append((data[i + 5], data[i + 6], msg_id, i + _HEAD, end))
+        i = end + 2
+    return frames
+
+
+def may_hold_imu(data: bytes) -> bool:
+    """Whether ``data`` may hold a HIGHRES_IMU (True unless it is whole MAVLink 2 frames of other ids)."""
+    frames = split_frames(data)
+    return frames is None or any(f[2] == _IMU_ID for f in frames)
+
+
+def _payload(data: bytes, frame: Frame, size: int) -> bytes | None:
+    """The frame's payload padded to ``size`` bytes if its CRC holds (None otherwise, or if it is longer
+    than the message's whole payload)."""
+    _, _, msg_id, start, end = frame
+    cls = mavlink.mavlink_map.get(msg_id)
+    if cls is None or end - start > cls.unpacker.size:
+        return None
+    crc = _x25(data[start - _HEAD + 1 : end] + bytes((cls.crc_extra,)))
+    if crc != data[end] | (data[end + 1] << 8):
+        return None
+    payload = data[start:end]
+    return payload + bytes(size - len(payload)) if len(payload) < size else payload
+
+
+def _sensed(data: bytes, frame: Frame, received_us: int) -> Sensed | None:
+    """The accepted sample of a sensor frame; None for another kind, a bad CRC or a rejected value."""
+    msg_id = frame[2]
+    if msg_id in (_ATT_ID, _POS_ID):
+        p = _payload(data, frame, _STAMPED6.size)
+        if p is None:
+            return None
+        t, a, b, c, d, e, f = _STAMPED6.unpack_from(p)
+        sample: Sample | Reject
+        if msg_id == _ATT_ID:
+            source, sample = SensorSource.ATTITUDE, check_attitude(t, (a, b, c), (d, e, f))
+        else:
+            source, sample = SensorSource.POSITION, check_position(t, (a, b, c), (d, e, f))
+        return None if isinstance(sample, Reject) else Sensed(source, t * 1000, sample)
+    if msg_id == _ESC_ID:
+        p = _payload(data, frame, _RPM.size)
+        if p is None:
+            return None
+        rotors = check_rotors(_RPM.unpack_from(p), received_us)
+        return None if isinstance(rotors, Reject) else Sensed(SensorSource.ROTORS, received_us, rotors)
+    return None
+
+
+def peek_datagram(data: bytes, source: tuple[int, int]) -> FastDatagram | None:
+    """The last HIGHRES_IMU of ``source`` (sysid, compid) in ``data`` and the sensor samples before it, if
+    every frame up to it is one the fast path reads (see the module's docstring); else None. The ESC
+    telemetry before it is stamped with the HIGHRES_IMU's time (what the session's clock reads after it)."""
+    frames = split_frames(data)
+    if not frames:
+        return None
+    last = -1
+    for k, f in enumerate(frames):
+        if f[2] == _IMU_ID and f[0] == source[0] and f[1] == source[1]:
+            last = k
+    if last < 0:
+        return None
+    p = _payload(data, frames[last], _IMU.size)
+    if p is None:
+        return None
+    t, ax, ay, az, gx, gy, gz = _IMU.unpack_from(p)
+    before: list[Sensed] = []
+    for f in frames[:last]:
+        if f[0] != source[0] or f[1] != source[1]:
+            return None
+        s = _sensed(data, f, t)
+        if s is None:
+            return None
+        before.append(s)
+    return FastDatagram(FastImu(t, (gx, gy, gz), (ax, ay, az)), tuple(before), last + 1)
+
+
 def peek_highres_imu(data: bytes, source: tuple[int, int]) -> FastImu | None:
     """The HIGHRES_IMU in ``data`` if the datagram is exactly one valid unsigned MAVLink 2 HIGHRES_IMU frame
     from ``source`` (sysid, compid); else None."""
-    n = len(data)
-    if n < _HEAD + 2 or data[0] != 0xFD or data[2] != 0:  # not MAVLink 2, or signed / other incompat flags
-        return None
-    plen = data[1]
-    if n != _HEAD + plen + 2 or plen > _FULL_LEN:
-        return None
-    if data[7] != _MSG_ID or data[8] != 0 or data[9] != 0 or data[5] != source[0] or data[6] != source[1]:
-        return None
-    end = _HEAD + plen
-    if _x25(data[1:end] + _CRC_EXTRA) != data[end] | (data[end + 1] << 8):
-        return None
-    payload = data[_HEAD:end]
-    if plen < _USED.size:
-        payload = payload + bytes(_USED.size - plen)
-    t, ax, ay, az, gx, gy, gz = _USED.unpack_from(payload)
-    return FastImu(t, (gx, gy, gz), (ax, ay, az))
-
-
-def single_frame_id(data: bytes) -> int | None:
-    """The message id if ``data`` is exactly one MAVLink 2 frame (signed or not; the CRC not checked), else
-    None (MAVLink 1, several frames, a truncated one): enough to know a datagram holds no HIGHRES_IMU."""
-    n = len(data)
-    if n < _HEAD + 2 or data[0] != 0xFD:
-        return None
-    signature = 13 if data[2] & 0x01 else 0
-    if n != _HEAD + data[1] + 2 + signature:
-        return None
-    return data[7] | (data[8] << 8) | (data[9] << 16)
+    fast = peek_datagram(data, source)
+    return fast.imu if fast is not None and fast.done == 1 and len(split_frames(data) or ()) == 1 else None

@@ -94,27 +94,45 @@ def decode_imu(msg: mavlink.MAVLink_message) -> ImuSample | Reject:
     return check_imu(int(msg.time_usec), rates, acc)
 
 
-def decode_attitude(msg: mavlink.MAVLink_message) -> AttitudeMeasurement | Reject:
-    euler = (float(msg.roll), float(msg.pitch), float(msg.yaw))
-    rates = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
+def check_attitude(
+    time_boot_ms: int, euler: tuple[float, float, float], rates: tuple[float, float, float]
+) -> AttitudeMeasurement | Reject:
+    """An AttitudeMeasurement from ATTITUDE's fields (ms since boot, rad, rad/s), or why not."""
     bad = _check(euler, 2 * math.pi + 1e-6) or _check(rates, MAX_RATE_RAD_S)
     if bad is None and abs(euler[1]) > math.pi / 2 + 1e-6:
         bad = Reject.OUT_OF_RANGE
-    return bad if bad is not None else AttitudeMeasurement(int(msg.time_boot_ms) * 1000, euler, rates)
+    return bad if bad is not None else AttitudeMeasurement(time_boot_ms * 1000, euler, rates)
+
+
+def decode_attitude(msg: mavlink.MAVLink_message) -> AttitudeMeasurement | Reject:
+    euler = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+    rates = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
+    return check_attitude(int(msg.time_boot_ms), euler, rates)
+
+
+def check_position(
+    time_boot_ms: int, pos: tuple[float, float, float], vel: tuple[float, float, float]
+) -> PositionMeasurement | Reject:
+    """A PositionMeasurement from LOCAL_POSITION_NED's fields (ms since boot, m, m/s, NED), or why not."""
+    bad = _check(pos, MAX_POSITION_M) or _check(vel, MAX_VELOCITY_M_S)
+    return bad if bad is not None else PositionMeasurement(time_boot_ms * 1000, pos, vel)
 
 
 def decode_position(msg: mavlink.MAVLink_message) -> PositionMeasurement | Reject:
     pos = (float(msg.x), float(msg.y), float(msg.z))
     vel = (float(msg.vx), float(msg.vy), float(msg.vz))
-    bad = _check(pos, MAX_POSITION_M) or _check(vel, MAX_VELOCITY_M_S)
-    return bad if bad is not None else PositionMeasurement(int(msg.time_boot_ms) * 1000, pos, vel)
+    return check_position(int(msg.time_boot_ms), pos, vel)
 
 
-def decode_rotors(msg: mavlink.MAVLink_message, received_us: int = 0) -> RotorMeasurement | Reject:
-    rpm = [int(r) for r in msg.rpm]
+def check_rotors(rpm: tuple[int, ...] | list[int], received_us: int = 0) -> RotorMeasurement | Reject:
+    """A RotorMeasurement from ESC_TELEMETRY_1_TO_4's rpm (received at vehicle time ``received_us``)."""
     if any(r > MAX_ROTOR_RPM for r in rpm):
         return Reject.OUT_OF_RANGE
     return RotorMeasurement(sum(rpm) / len(rpm) * 2.0 * math.pi / 60.0, received_us)
+
+
+def decode_rotors(msg: mavlink.MAVLink_message, received_us: int = 0) -> RotorMeasurement | Reject:
+    return check_rotors([int(r) for r in msg.rpm], received_us)
 
 
 _DECODED_ATTR = "_asd_sample"  #: a stamped message's decoded sample, kept on the message

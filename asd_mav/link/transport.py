@@ -14,6 +14,7 @@ import os
 import select
 import socket
 import stat
+import time
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -66,6 +67,10 @@ class Transport(Protocol):
     def close(self) -> None: ...
 
 
+#: a spinning wait that loses the core for this long (s) stops spinning: another process wants it
+SPIN_PREEMPTED_S = 100e-6
+
+
 @runtime_checkable
 class DatagramTransport(Transport, Protocol):
     """A transport that can hand over a datagram's bytes before parsing them (the loop's fast path answers a
@@ -74,12 +79,14 @@ class DatagramTransport(Transport, Protocol):
     ``signed``: incoming frames need their signatures checked, which only the full parse does.
     ``backlog_since_mono_ns``: monotonic ns since which every receive has left more datagrams waiting (None:
     the queue emptied at the last receive).
+    ``spins_preempted``: how many spinning waits lost the core (``receive_raw``'s ``spin_s``).
     """
 
     signed: bool
     backlog_since_mono_ns: int | None
+    spins_preempted: int
 
-    def receive_raw(self, timeout_s: float) -> RawDatagram | None: ...
+    def receive_raw(self, timeout_s: float, spin_s: float = 0.0) -> RawDatagram | None: ...
 
     def parse(self, raw: RawDatagram) -> Received: ...
 
@@ -134,6 +141,7 @@ class UdpTransport:
         self._parser.robust_parsing = True
         self._packer = mavlink.MAVLink(None, source_system, source_component)
         self.signed = False
+        self.spins_preempted = 0
         self._poller = select.poll()
         self._poller.register(self._sock, select.POLLIN)
         #: monotonic ns since which every receive has left more datagrams waiting (None: the queue emptied):
@@ -168,25 +176,20 @@ class UdpTransport:
         raw = self.receive_raw(timeout_s)
         return None if raw is None else self.parse(raw)
 
-    def receive_raw(self, timeout_s: float) -> RawDatagram | None:
-        """One datagram's bytes and receipt times (parse later with :meth:`parse`)."""
-        try:
-            data, addr = self._sock.recvfrom(65535)
-        except BlockingIOError:
+    def receive_raw(self, timeout_s: float, spin_s: float = 0.0) -> RawDatagram | None:
+        """One datagram's bytes and receipt times (parse later with :meth:`parse`), waiting at most
+        ``timeout_s``: the first ``spin_s`` polling the socket (a datagram that comes then is read without a
+        sleeping thread's wake-up, and the code after it runs on a warm core; this costs the core, and stops
+        when the wait loses the core for ``SPIN_PREEMPTED_S``), then asleep."""
+        got = self._read()
+        if got is None:
             self.backlog_since_mono_ns = None
             if timeout_s <= 0:
                 return None
-            ready, _, _ = select.select([self._sock], [], [], timeout_s)
-            if not ready:
+            got = self._wait_read(timeout_s, spin_s)
+            if got is None:
                 return None
-            try:
-                data, addr = self._sock.recvfrom(65535)
-            except BlockingIOError:
-                return None
-            except ConnectionRefusedError:
-                raise LinkClosedError(f"{self.description}: connection refused (autopilot gone)") from None
-        except ConnectionRefusedError:
-            raise LinkClosedError(f"{self.description}: connection refused (autopilot gone)") from None
+        data, addr = got
         mono = self._clock.monotonic_ns()
         wall = self._clock.wall_ns()
         if not self._poller.poll(0):
@@ -196,6 +199,36 @@ class UdpTransport:
         if not self._connected and self._peer is None:
             self._peer = addr
         return RawDatagram(data, addr, mono, wall)
+
+    def _read(self) -> tuple[bytes, tuple[str, int]] | None:
+        """One datagram if one is waiting (the socket does not block)."""
+        try:
+            got: tuple[bytes, tuple[str, int]] = self._sock.recvfrom(65535)
+        except BlockingIOError:
+            return None
+        except ConnectionRefusedError:
+            raise LinkClosedError(f"{self.description}: connection refused (autopilot gone)") from None
+        return got
+
+    def _wait_read(self, timeout_s: float, spin_s: float) -> tuple[bytes, tuple[str, int]] | None:
+        """Wait ≤ ``timeout_s`` (real time: the OS clock, which ``select`` keeps) for a datagram; read it."""
+        now = time.monotonic()
+        end = now + timeout_s
+        if spin_s > 0:
+            stop = min(end, now + spin_s)
+            while True:
+                if (got := self._read()) is not None:
+                    return got
+                last, now = now, time.monotonic()
+                if now >= stop:
+                    break
+                if now - last > SPIN_PREEMPTED_S:
+                    self.spins_preempted += 1
+                    break
+        left = end - now
+        if left <= 0 or not select.select([self._sock], [], [], left)[0]:
+            return None
+        return self._read()
 
     def parse(self, raw: RawDatagram) -> Received:
         """The messages in one datagram (a datagram is self-contained)."""
