@@ -363,7 +363,8 @@ class Companion:
             return
         batch = [first]
         try:
-            while len(batch) < DRAIN_MAX:
+            # (no read is tried when the socket said it had nothing more: a failed one costs µs on the path)
+            while len(batch) < DRAIN_MAX and transport.backlog_since_mono_ns is not None:
                 nxt = transport.receive_raw(0.0)
                 if nxt is None:
                     break
