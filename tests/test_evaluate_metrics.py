@@ -193,3 +193,13 @@ def test_the_floor_does_not_read_a_strong_line_leaking_over_a_short_window() -> 
     assert fit.floor < 3.0 * noise_fit  # the largest of 16 noise-only fits, not the line's leakage
     leak = lockin(x, th + 0.01 * 650.0 * t[:, None])
     assert leak > 30.0 * noise_fit  # what the plain off-line fit would have called floor
+
+
+def test_a_line_back_because_the_supervisor_faded_the_cancellation_out_is_not_growth() -> None:
+    """tracked cancels the line in the early half (−40 dB) and the supervisor fades the branch out in the late
+    half, so the line comes back to pi's level: +40 dB late/early, but the loop flown is pi's, not one that
+    grows. With the cancellation on all through the late half the same figures are growth."""
+    kw = {"vib_early_rad_s": 3e-5, "growth_db": 40.0}
+    assert _run("vib_w500", "tracked", 3e-3, harmonic_off_share=0.6, **kw).stable
+    assert not _run("vib_w500", "tracked", 3e-3, harmonic_off_share=0.0, **kw).stable
+    assert not _run("vib_w500", "tracked", 3e-3, harmonic_off_share=0.6, max_tilt_deg=45.0, **kw).stable

@@ -27,7 +27,9 @@ simulated time), not over take-off and landing:
   apart from noise and is reported as "≤ floor" (never as its fit value, never as 0).
 - stable: completed flight, |roll|, |pitch| < 30°, torque saturated in ≤ 5 % of the steps, and no growth of
   the ϖ line above the floor: not (late/early > +3 dB and late > 3× floor); the line clause only where the
-  airframe has lift harmonics.
+  airframe has lift harmonics, and only while the cancellation stayed on through the late half: a line that
+  comes back because the supervisor faded the cancellation out (``harmonic_off_share`` > 0: the share of
+  the late half's steps with ``harmonic_gain`` < 1) is the loop without it, not a loop that grows.
 """
 
 from __future__ import annotations
@@ -89,6 +91,7 @@ class RunMetrics:
     problem: str | None = None
     extra: dict[str, float] = field(default_factory=dict)
     seed: int = 1  # the SITL's seed (sensor noise)
+    harmonic_off_share: float = 0.0  # late half: share of the steps the supervisor had the cancellation < 1
 
     @property
     def has_lift_line(self) -> bool:
@@ -105,6 +108,7 @@ class RunMetrics:
             and self.saturation_share <= SATURATION_LIMIT
             and not (
                 self.has_lift_line
+                and not self.harmonic_off_share > 0.0
                 and self.growth_db > GROWTH_DB_LIMIT
                 and self.vib_late_rad_s > FLOOR_FACTOR * self.vib_floor_rad_s
             )
@@ -243,7 +247,7 @@ def measure(
         lockstep_timeouts = int(timeouts[-1]) if len(timeouts) else 0
         ctrl = load_topics(
             companion_log,
-            {T.CONTROLLER: ["angle_error_rad", "torque_cmd_nm", "saturated", "latency_us"]},
+            {T.CONTROLLER: ["angle_error_rad", "torque_cmd_nm", "saturated", "latency_us", "harmonic_gain"]},
             workers=1,
         ).topic(T.CONTROLLER)
     nan = float("nan")
@@ -289,8 +293,14 @@ def measure(
         satc = np.asarray(ctrl["saturated"], bool)[cs]
         sat = float(np.mean(np.any(satc[:, :2], axis=1)))
         lat = float(np.percentile(np.asarray(ctrl["latency_us"], float)[cs], 99))
+        off = 0.0
+        if "harmonic_gain" in ctrl:
+            late_half = cs & (tc >= 0.5 * (t0 + t1))
+            gain = np.asarray(ctrl["harmonic_gain"], float)[late_half]
+            off = float(np.mean(gain < 1.0)) if len(gain) else 0.0
     else:
         rms_tilt = rms_roll = torque_rms = effort = sat = lat = nan
+        off = 0.0
         problem = problem or "no controller steps in the window"
     if lockstep_timeouts:
         problem = (problem + "; " if problem else "") + f"{lockstep_timeouts} lockstep timeouts"
@@ -328,6 +338,7 @@ def measure(
         analyze_effort_total=a_eff,
         envelope=env,
         wall_s=wall_s,
+        harmonic_off_share=off,
         problem=problem,
         seed=seed,
     )

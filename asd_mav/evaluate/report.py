@@ -64,9 +64,9 @@ def markdown_table(results: Sequence[RunMetrics]) -> str:
     head = (
         "| scenario | controller | seed | s | ϖ (rad/s) | ϖ2−ϖ4 | vib early (mrad/s) | vib late (mrad/s) | "
         "floor | early vs pi (dB) | late vs pi (dB) | growth (1/s) | RMS tilt err (°) | max tilt (°) | "
-        "τ RMS (N·m) | effort (N·m/s) | sat % | stable |"
+        "τ RMS (N·m) | effort (N·m/s) | sat % | cancellation off, late % | stable |"
     )
-    rows = [head, "|" + " --- |" * 18]
+    rows = [head, "|" + " --- |" * 19]
     for r in _sorted(results):
         vib = r.has_lift_line
         late = line_vs(results, r)
@@ -95,6 +95,7 @@ def markdown_table(results: Sequence[RunMetrics]) -> str:
                     _f(r.torque_rms_nm, ".4f"),
                     _f(r.effort_nm_s, ".3f"),
                     _f(100 * r.saturation_share, ".1f"),
+                    _f(100 * r.harmonic_off_share, ".0f") if r.controller.startswith("tracked") else "—",
                     ("yes" if r.stable else "**no**")
                     + ("" if r.problem is None else f" ({r.problem.strip()})"),
                 ]

@@ -56,7 +56,7 @@ LOCKSTEP_TIMEOUT_S = 1.0
 #: has not finished is ended
 FLIGHT_MARGIN_S = 60.0
 #: the ``/controller`` fields the metrics read
-CONTROLLER_COLUMNS = ("angle_error_rad", "torque_cmd_nm", "saturated", "latency_us")
+CONTROLLER_COLUMNS = ("angle_error_rad", "torque_cmd_nm", "saturated", "latency_us", "harmonic_gain")
 
 
 class LoopClock:
