@@ -294,8 +294,10 @@ def test_the_log_writer_is_chosen_by_cores_unless_set_and_a_wrong_one_names_the_
 
 @pytest.mark.parametrize("bad", ["-1.0", "nan", "200000.0"])
 def test_a_spin_wait_out_of_range_names_the_field(tmp_path: Path, bad: str) -> None:
-    assert load_companion_config(CONFIGS / "companion.toml").companion.spin_wait_us == 0.0  # sleeps by default
+    cfg = load_companion_config(CONFIGS / "companion.toml").companion
+    assert cfg.spin_wait_us == 0.0  # sleeps by default
     path = write_config(tmp_path, {"spin_wait_us = 0.0": f"spin_wait_us = {bad}"})
     with pytest.raises(ConfigError) as err:
         load_companion_config(path)
     assert err.value.field == "companion.spin_wait_us" and bad.rstrip("0").rstrip(".") in str(err.value)
+

@@ -127,7 +127,8 @@ def test_fast_datagram_reads_the_frames_before_the_imu_as_pymavlink_and_the_chec
         return
     assert fast is not None and fast.done == 4
     assert fast.before == tuple(want)
-    assert (fast.imu.time_us, fast.imu.rate_rad_s) == (t_us, (parsed[3].xgyro, parsed[3].ygyro, parsed[3].zgyro))
+    imu = parsed[3]
+    assert (fast.imu.time_us, fast.imu.rate_rad_s) == (t_us, (imu.xgyro, imu.ygyro, imu.zgyro))
 
 
 def test_fast_datagram_leaves_to_pymavlink_what_may_change_the_answer() -> None:
