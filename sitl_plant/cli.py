@@ -6,10 +6,13 @@ import argparse
 import dataclasses
 import gc
 import math
+import os
 import signal
 import socket
 import sys
-from collections.abc import Sequence
+import threading
+import time
+from collections.abc import Callable, Sequence
 from types import FrameType
 
 from asd_mav.errors import AsdMavError, ConfigError
@@ -21,6 +24,22 @@ from sitl_plant.dynamics.config import RotorHarmonic
 from sitl_plant.link.runner import Pacing, Runner, RunnerOptions
 from sitl_plant.link.udp import UdpLink
 from sitl_plant.session import Simulation
+
+#: how often the parent is looked for with ``--exit-with-parent`` (s)
+PARENT_POLL_S = 0.25
+
+
+def watch_parent(parent_pid: int, orphaned: threading.Event, stop: Callable[[], None]) -> None:
+    """A daemon thread that calls ``stop`` (and sets ``orphaned``) once this process's parent is no longer
+    ``parent_pid`` (it exited; the process was re-parented), polling every ``PARENT_POLL_S``."""
+
+    def poll() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        orphaned.set()
+        stop()
+
+    threading.Thread(target=poll, name="parent-watch", daemon=True).start()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -101,6 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
         "the airframe's harmonics; 0 removes them",
     )
     p.add_argument("--log", metavar="PATH", help="write an MCAP truth/MAVLink log here")
+    p.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop (log closed) when the process that started this one exits, even by SIGKILL: a SITL "
+        "started by a companion or a test does not outlive it",
+    )
     p.add_argument(
         "--signing-key",
         metavar="FILE",
@@ -246,6 +271,9 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    orphaned = threading.Event()
+    if args.exit_with_parent:
+        watch_parent(STARTED_BY, orphaned, runner.stop)
     host, port = link.local_address
     api = (
         f"; offboard API link to {args.remote_host}:{args.api_udp} from {api_link.local_address[1]}"
@@ -267,7 +295,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         stats = runner.run()
         reached = args.duration_s is not None and sim.plant.t_us + 1 >= round(args.duration_s * 1e6)
-        ended = ("completed", "ran its --duration-s", 0) if reached else ("stopped", "stopped by a signal", 0)
+        why = "its parent process exited" if orphaned.is_set() else "stopped by a signal"
+        ended = ("completed", "ran its --duration-s", 0) if reached else ("stopped", why, 0)
     finally:
         link.close()
         if api_link is not None:
@@ -300,6 +329,10 @@ def open_link(remote_host: str, remote_port: int, bind_host: str, bind_port: int
         )
     except OSError as exc:
         raise AsdMavError(f"cannot bind {bind_host}:{bind_port}: {exc.strerror}") from None
+
+
+#: the process that started this one, as it was when this module was loaded (``--exit-with-parent``)
+STARTED_BY = os.getppid()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
+from conftest import free_udp_port
 from numpy.testing import assert_allclose
 
+from asd_mav.mcaplog import topics as T
+from asd_mav.mcaplog.reader import load_topics
 from sitl_plant.cli import apply_overrides, build_parser, main
 from sitl_plant.config import SitlConfig
 
@@ -70,3 +76,52 @@ def test_overrides() -> None:
     )
     none = apply_overrides(cfg, build_parser().parse_args(["--harmonic-amplitude-n", "0"]))
     assert none.harmonics == ()
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie left for its new parent to reap has exited)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+def test_a_sitl_with_exit_with_parent_stops_and_closes_its_log_when_its_parent_dies(tmp_path: Path) -> None:
+    """A lockstep SITL started by a process that then dies by SIGKILL (a companion killed mid-flight) stops
+    within a second and ends its log with the outcome "its parent process exited"."""
+    log = tmp_path / "sitl.mcap"
+    port = free_udp_port()
+    parent = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import subprocess, sys, time\n"
+            f"p = subprocess.Popen([sys.executable, '-m', 'sitl_plant', '--udp', '{port}', '--lockstep', "
+            f"'--exit-with-parent', '--log', {str(log)!r}])\n"
+            "print(p.pid, flush=True)\n"
+            "time.sleep(600)\n",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,  # the SITL's too: its start line comes once its signals and watch are set
+        text=True,
+    )
+    try:
+        assert parent.stdout is not None and parent.stderr is not None
+        child = int(parent.stdout.readline())
+        assert parent.stderr.readline().startswith("sitl-plant: px4, lockstep")
+        assert _alive(child)
+        parent.kill()
+        parent.wait(10)
+        deadline = time.monotonic() + 10.0
+        while _alive(child) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(child)
+    finally:
+        parent.kill()
+        parent.wait(10)
+        for pipe in (parent.stdout, parent.stderr):
+            if pipe is not None:
+                pipe.close()
+    outcome = load_topics(log, [T.OUTCOME]).record("outcome")
+    assert outcome["kind"] == "stopped" and outcome["text"] == "its parent process exited", outcome

@@ -125,6 +125,7 @@ def sitl_command(port: int, plan: CompanionPlan, opts: SimOptions, log: Path) ->
         str(opts.seed),
         "--log",
         str(log),
+        "--exit-with-parent",  # a companion killed mid-flight leaves no SITL behind
     ]
     if opts.lockstep:
         # Both ends are ours and local: wait long for each setpoint, so that a stall of this machine (not of
