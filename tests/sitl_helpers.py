@@ -133,7 +133,7 @@ class SitlClient:
 
 
 def sitl_command(client_port: int, *args: str) -> list[str]:
-    """The command line that starts the SITL sending to ``client_port`` (it stops if the test process dies)."""
+    """The command line that starts the SITL sending to ``client_port`` (ends if the test process dies)."""
     return [sys.executable, "-m", "sitl_plant", "--udp", str(client_port), "--exit-with-parent", *args]
 
 

@@ -265,7 +265,7 @@ def test_a_queue_is_answered_on_its_newest_sample_with_the_attitude_queued_befor
 
 @pytest.mark.parametrize("first", ["sensors", "heartbeat"])
 def test_a_bundled_datagram_is_answered_with_the_attitude_sent_with_it(rig: Rig, first: str) -> None:
-    """Each datagram is one instant as the SITL (and PX4's UDP packing) sends it: (a HEARTBEAT,)
+    """Each datagram is one instant as the SITL bundles it: (a HEARTBEAT,)
     LOCAL_POSITION_NED, ATTITUDE, HIGHRES_IMU. Each sample is answered (its stamp on a setpoint) with the
     attitude of its own datagram (the roll error the controller gets), whether the fast path reads the
     datagram (sensors first) or pymavlink does (a HEARTBEAT first); every message is logged once, accepted."""

@@ -104,8 +104,8 @@ f32 = st.floats(-1.5, 1.5, width=32) | st.floats(width=32, allow_nan=True, allow
 def test_fast_datagram_reads_the_frames_before_the_imu_as_pymavlink_and_the_checks_do(
     t_us: int, att: list[float], pos: list[float], rpm: list[int], trailing: bool
 ) -> None:
-    """ESC telemetry, position and attitude bundled before a HIGHRES_IMU (the SITL's order, PX4's packing of
-    one instant): the fast reading gives the samples the full parse and the sensor checks give, bit for bit,
+    """ESC telemetry, position and attitude bundled before a HIGHRES_IMU (one instant, in the SITL's order):
+    the fast reading gives the samples the full parse and the sensor checks give, bit for bit,
     the ESC stamped with the HIGHRES_IMU's time; a value the checks reject leaves the datagram to pymavlink.
     Frames after the HIGHRES_IMU (a HEARTBEAT) are not read."""
     mav = mavlink.MAVLink(None, 1, 1)
