@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from asd_mav.link import UdpTransport
-from asd_mav.link.fastpath import may_hold_imu, peek_datagram, peek_highres_imu
+from asd_mav.link.fastpath import may_hold_imu, peek_datagram
 from asd_mav.link.sensors import Reject, sense
 from asd_mav.mav import mavlink
 
@@ -63,7 +63,9 @@ def test_fast_highres_imu_decode_agrees_with_pymavlink(t: int, vals: list[float]
     if zeros:  # MAVLink 2 drops trailing zero bytes: the fast path pads them back
         vals = [*vals[:2], 0.0, 0.0, 0.0, 0.0]
     buf = mav.highres_imu_encode(t, *vals[:3], *vals[3:], 0, 0, 0, 0, 0, 0, 0, 0).pack(mav)
-    fast = peek_highres_imu(buf, (1, 1))
+    read = peek_datagram(buf, (1, 1))
+    assert read is not None and read.before == () and read.done == 1
+    fast = read.imu
     (ref,) = mavlink.MAVLink(None, 1, 191).parse_buffer(buf) or []
     assert fast is not None
     got = (fast.time_us, *fast.accel_m_s2, *fast.rate_rad_s)
@@ -75,18 +77,18 @@ def test_fast_path_declines_what_it_is_not_sure_about() -> None:
     mav = mavlink.MAVLink(None, 1, 1)
     imu = mav.highres_imu_encode(5, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
     buf = imu.pack(mav)
-    assert peek_highres_imu(buf, (1, 1)) is not None
-    assert peek_highres_imu(buf, (2, 1)) is None  # another system
-    assert peek_highres_imu(buf, (1, 2)) is None  # another component
+    assert peek_datagram(buf, (1, 1)) is not None
+    assert peek_datagram(buf, (2, 1)) is None  # another system
+    assert peek_datagram(buf, (1, 2)) is None  # another component
     bad = bytearray(buf)
     bad[12] ^= 0x40
-    assert peek_highres_imu(bytes(bad), (1, 1)) is None  # CRC no longer matches
-    assert peek_highres_imu(buf + buf, (1, 1)) is None  # two frames: left to pymavlink
-    assert peek_highres_imu(buf[:-1], (1, 1)) is None  # truncated
+    assert peek_datagram(bytes(bad), (1, 1)) is None  # CRC no longer matches
+    assert peek_datagram(buf + buf, (1, 1)) is None  # two frames: left to pymavlink
+    assert peek_datagram(buf[:-1], (1, 1)) is None  # truncated
     att = mav.attitude_encode(5, 0, 0, 0, 0, 0, 0).pack(mav)
-    assert peek_highres_imu(att, (1, 1)) is None  # another message
+    assert peek_datagram(att, (1, 1)) is None  # another message
     v1 = mavlink.MAVLink(None, 1, 1)
-    assert peek_highres_imu(imu.pack(v1, force_mavlink1=True), (1, 1)) is None  # MAVLink 1
+    assert peek_datagram(imu.pack(v1, force_mavlink1=True), (1, 1)) is None  # MAVLink 1
 
 
 #: mostly values the checks accept, sometimes any float32 (NaN, Inf, out of range)

@@ -384,7 +384,7 @@ class Companion:
 
     def _spin_s(self, transport: DatagramTransport) -> float:
         """How long the next wait polls the socket before sleeping (``spin_wait_us``, s): none for
-        ``SPIN_BACKOFF_S`` after a spinning wait lost the core (another process wants it)."""
+        ``SPIN_BACKOFF_NS`` after a spinning wait lost the core (another process wants it)."""
         if self._spin_ns <= 0:
             return 0.0
         now = self._clock.monotonic_ns()

@@ -155,10 +155,3 @@ def peek_datagram(data: bytes, source: tuple[int, int]) -> FastDatagram | None:
             return None
         before.append(s)
     return FastDatagram(FastImu(t, (gx, gy, gz), (ax, ay, az)), tuple(before), last + 1)
-
-
-def peek_highres_imu(data: bytes, source: tuple[int, int]) -> FastImu | None:
-    """The HIGHRES_IMU in ``data`` if the datagram is exactly one valid unsigned MAVLink 2 HIGHRES_IMU frame
-    from ``source`` (sysid, compid); else None."""
-    fast = peek_datagram(data, source)
-    return fast.imu if fast is not None and fast.done == 1 and len(split_frames(data) or ()) == 1 else None
