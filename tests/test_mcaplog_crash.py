@@ -185,3 +185,31 @@ def full_times(raw: bytes) -> list[int]:
         for _, ch, m in make_reader(io.BytesIO(raw)).iter_messages(log_time_order=False)
         if ch.topic == "/controller"
     ]
+
+
+def test_a_cut_right_after_one_of_a_chunks_message_indexes_still_reads_the_whole_chunk(
+    closed_file: bytes,
+) -> None:
+    """A file cut exactly where one of a chunk's message indexes ends (the others lost): the chunk is whole,
+    so all its messages are read, those of the channels whose index was cut off too."""
+    offsets, pos = [], 8
+    # the data section's records by their lengths: opcode (1 byte), length (8 bytes), body
+    while pos + 9 <= len(closed_file):
+        op = closed_file[pos]
+        length = int.from_bytes(closed_file[pos + 1 : pos + 9], "little")
+        offsets.append((pos, op, pos + 9 + length))
+        if op == 0x0F:  # DataEnd
+            break
+        pos += 9 + length
+    chunk_at = [
+        i for i, (_, op, _) in enumerate(offsets)
+        if op == 0x06 and offsets[i + 1][1] == 0x07 and offsets[i + 2][1] == 0x07
+    ][2]  # fmt: skip  # (a chunk after the ones that define the channels: its indexes are used)
+    cut = offsets[chunk_at + 1][2]  # after the chunk's first message index, before its second
+    want = _mcap_lib_prefix(closed_file[: offsets[chunk_at][2]])  # every message up to the chunk's end
+    data = load_topics(io.BytesIO(closed_file[:cut]), ["/controller", "/mavlink/in/ESC_TELEMETRY_1_TO_4"])
+    got_k = data.topic("/controller")["k"].tolist()
+    want_k = [m["k"] for _, m in want if "k" in m]
+    assert got_k == want_k
+    n_esc = len(data.topic("/mavlink/in/ESC_TELEMETRY_1_TO_4").get("rpm", []))
+    assert n_esc == sum(1 for _, m in want if "rpm" in m) > 0

@@ -543,6 +543,8 @@ class _Reader:
                 break
             indexes[int.from_bytes(self.buf[ib : ib + 2], "little")] = bytes(self.buf[ib:inxt])
             q = inxt
+        else:  # the data ends right after them: a file cut there may have lost the chunk's other indexes
+            complete = False
         span = self.chunk_times.get(p - self.base)
         try:
             h = R.parse_chunk(self.buf, body, nxt)
