@@ -48,6 +48,10 @@ class Pair:
                 "--udp",
                 str(self.port),
                 "--lockstep",
+                # as asd-mav sim: both ends are local, so a stall of this machine (another test, a process
+                # starting) must not drop the SITL into real-time pacing mid-flight
+                "--lockstep-timeout-ms",
+                "1000",
                 "--seed",
                 "4",
                 "--log",
