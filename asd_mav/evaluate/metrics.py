@@ -108,7 +108,7 @@ class RunMetrics:
             and self.saturation_share <= SATURATION_LIMIT
             and not (
                 self.has_lift_line
-                and not self.harmonic_off_share > 0.0
+                and self.harmonic_off_share == 0.0
                 and self.growth_db > GROWTH_DB_LIMIT
                 and self.vib_late_rad_s > FLOOR_FACTOR * self.vib_floor_rad_s
             )
