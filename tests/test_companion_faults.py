@@ -295,16 +295,24 @@ def test_a_bundled_datagram_is_answered_with_the_attitude_sent_with_it(rig: Rig,
         rig.clock.advance_ns(2_000_000)
         stamps.append(f.time_us)
         rolls.append(roll)
+        # the vehicle time moved with the datagram's samples, read on its bytes or parsed
+        assert rig.comp.link.sim_time_us == f.time_us
     assert [t for t, _, _ in rig.setpoints()[before:]] == stamps
     fed_now = rig.ctrl.samples[fed:]
     assert [round(s.t_s * 1e6) for s in fed_now] == stamps
     assert [s.angle_error_rad[0] for s in fed_now] == pytest.approx(rolls, abs=1e-6)
     rig.log.close()
-    log = load_topics(rig.log.path, {"/mavlink/in/ATTITUDE": ["time_boot_ms", "_verdict"]})
-    att = log.topic("/mavlink/in/ATTITUDE")
-    verdict = dict(zip(att["time_boot_ms"].tolist(), att["_verdict"].tolist(), strict=True))
-    assert len(att["time_boot_ms"]) == len(verdict)  # each logged once
-    assert [verdict[t // 1000] for t in stamps] == ["accepted"] * 50
+    fields = ["time_boot_ms", "_verdict"]
+    topics = {"/mavlink/in/ATTITUDE": fields, "/mavlink/in/LOCAL_POSITION_NED": fields}
+    log = load_topics(rig.log.path, {**topics, "/mavlink/in/HIGHRES_IMU": ["time_usec", "_verdict"]})
+    for topic in topics:
+        got = log.topic(topic)
+        verdict = dict(zip(got["time_boot_ms"].tolist(), got["_verdict"].tolist(), strict=True))
+        assert len(got["time_boot_ms"]) == len(verdict)  # each logged once
+        assert [verdict[t // 1000] for t in stamps] == ["accepted"] * 50
+    imu = log.topic("/mavlink/in/HIGHRES_IMU")
+    verdict = dict(zip(imu["time_usec"].tolist(), imu["_verdict"].tolist(), strict=True))
+    assert [verdict[t] for t in stamps] == ["accepted"] * 50
 
 
 def test_a_companion_slower_than_the_stream_says_falling_behind(rig: Rig) -> None:

@@ -376,7 +376,7 @@ class Companion:
                     self._handle(transport.parse(first))
                 else:
                     self._answer_fast(fast, first.recv_mono_ns)  # the setpoint goes out before the full parse
-                    self._handle(transport.parse(first), self._imu_verdict, done=fast.done)
+                    self._handle_read(first, fast, self._imu_verdict, transport)
             elif (newest := self._newest_fast(batch, transport)) is not None:
                 self._handle_newest_first(batch, *newest, transport)
             else:
@@ -414,14 +414,14 @@ class Companion:
         out), then the newest answered, then the rest. Tick and sequence run after each datagram, as if read
         one per iteration; the logs are flushed once."""
         link = self.link
-        deferred: list[tuple[RawDatagram, int]] = []
+        deferred: list[tuple[RawDatagram, FastDatagram]] = []
         answered = False
         for raw in batch[:newest]:
             old = self._peek_target(raw, transport)
             if old is not None:
                 self._use_samples(old.before, raw.recv_mono_ns)
                 self._conflate_stamp(old.imu.time_us)
-                deferred.append((raw, old.done))
+                deferred.append((raw, old))
             else:
                 self._handle(transport.parse(raw), conflate=True)
             link.tick()
@@ -431,11 +431,11 @@ class Companion:
         else:
             self._answer_fast(fast, batch[newest].recv_mono_ns)
             answered = True
-        for raw, done in deferred:
-            self._handle(transport.parse(raw), CONFLATED, done=done)
+        for raw, old in deferred:
+            self._handle_read(raw, old, CONFLATED, transport)
         if not answered:  # the flight ended on the way: what is left is not acted on, as after any end
             return
-        self._handle(transport.parse(batch[newest]), self._imu_verdict, done=fast.done)
+        self._handle_read(batch[newest], fast, self._imu_verdict, transport)
         for raw in batch[newest + 1 :]:
             link.tick()
             self._advance()
@@ -473,6 +473,21 @@ class Companion:
             self._events.event(
                 "conflated", f"HIGHRES_IMU conflated into a newer one queued behind it ({n} so far)", t_us
             )
+
+    def _handle_read(
+        self, raw: RawDatagram, fast: FastDatagram, verdict: str, transport: DatagramTransport
+    ) -> None:
+        """The rest of the handling of a datagram whose HIGHRES_IMU the fast path answered or conflated
+        (logged with ``verdict``): a datagram it read whole goes to the session on its bytes, without
+        pymavlink's parse (its samples are already used); any other is parsed for what follows the sample."""
+        if not fast.whole:
+            self._handle(transport.parse(raw), verdict, done=fast.done)
+            return
+        imu = fast.imu
+        stamps = [s.time_us for s in fast.before if s.source is not SensorSource.ROTORS]
+        if not isinstance(check_imu(imu.time_us, imu.rate_rad_s, imu.accel_m_s2), Reject):
+            stamps.append(imu.time_us)
+        self.link.handle_read(raw, stamps, imu.time_us, (ACCEPTED,) * len(fast.before) + (verdict,))
 
     def _handle(
         self, rx: Received, verdict: str | None = None, *, conflate: bool = False, done: int = 0
@@ -602,7 +617,7 @@ class Companion:
         lat = self._clock.monotonic_ns() - recv_mono_ns
         self._last_sp = sp
         self._lat.add(lat)
-        if step is not None:  # built after the send: off the latency path
+        if step is not None and self._log is not None:  # built after the send: off the latency path
             record = controller_record(
                 step,
                 mode=self.phase.value,

@@ -63,11 +63,13 @@ class FastImu:
 class FastDatagram:
     """What the fast path read of a datagram: the source's (last) HIGHRES_IMU, and the accepted sensor
     samples of the frames before it, in order. ``done``: how many frames that is, the HIGHRES_IMU included
-    (the messages the session's full parse finds first)."""
+    (the messages the session's full parse finds first); ``whole``: the HIGHRES_IMU is the datagram's last
+    frame (the fast path read all of it: no parse is needed but the log's)."""
 
     imu: FastImu
     before: tuple[Sensed, ...]
     done: int
+    whole: bool
 
 
 def split_frames(data: bytes) -> list[Frame] | None:
@@ -154,4 +156,5 @@ def peek_datagram(data: bytes, source: tuple[int, int]) -> FastDatagram | None:
         if s is None:
             return None
         before.append(s)
-    return FastDatagram(FastImu(t, (gx, gy, gz), (ax, ay, az)), tuple(before), last + 1)
+    imu = FastImu(t, (gx, gy, gz), (ax, ay, az))
+    return FastDatagram(imu, tuple(before), last + 1, last + 1 == len(frames))

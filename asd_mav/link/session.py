@@ -64,10 +64,10 @@ from asd_mav.link.requests import (
 )
 from asd_mav.link.sensors import AttitudeMeasurement, ImuSample, PositionMeasurement, decode_sensor
 from asd_mav.link.setpoints import Setpoint, SetpointKind, encode_setpoint
-from asd_mav.link.transport import LinkClosedError, Received, Transport
+from asd_mav.link.transport import LinkClosedError, RawDatagram, Received, Transport
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.flight import autopilot_record, streams_record
-from asd_mav.mcaplog.mavlink import log_mavlink, set_verdict
+from asd_mav.mcaplog.mavlink import log_mavlink, log_mavlink_datagram, set_verdict
 from asd_mav.mcaplog.topics import ACCEPTED
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
@@ -207,7 +207,8 @@ class LinkSession:
         self._first_sp_time_us: int | None = None
         self._last_sp_time_us = 0
         self._out_log: list[tuple[mavlink.MAVLink_message, int]] = []
-        self._in_log: list[Received] = []
+        #: received datagrams to log: parsed, or read on their bytes (with their verdicts)
+        self._in_log: list[Received | tuple[RawDatagram, tuple[str, ...]]] = []
         self._refused: list[str] = []  # optional requests the autopilot refused
         self._rates = RateNegotiation()
         self.landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state, once the autopilot sends it
@@ -278,6 +279,25 @@ class LinkSession:
                 self._on_version(msg)
             out.append(msg)
         return out
+
+    def handle_read(
+        self,
+        raw: RawDatagram,
+        stamps_us: Sequence[int],
+        imu_time_us: int,
+        verdicts: tuple[str, ...],
+    ) -> None:
+        """The session's side of :meth:`handle` for a datagram read whole on its bytes
+        (:mod:`asd_mav.link.fastpath`: every frame from the target at its address, each a sensor sample the
+        checks accepted, the last a HIGHRES_IMU stamped ``imu_time_us``), without pymavlink's parse: the
+        vehicle time from ``stamps_us`` (the accepted stamped samples, µs, in order), the link's liveness, the
+        rate measurement, and the datagram logged from its bytes with ``verdicts`` (one per frame)."""
+        self._in_log.append((raw, verdicts))
+        self._last_any_in_ns = raw.recv_mono_ns
+        for t_us in stamps_us:
+            self._note_time(t_us)
+        if self._rates.measuring:
+            self._rates.note_imu(imu_time_us)
 
     def _conflict(self, other: tuple[str, int]) -> None:
         """Another source claims the target's system id: say so once per address, act on none of it."""
@@ -766,8 +786,12 @@ class LinkSession:
         """Write the deferred in/out messages to the session log (after the time-critical send)."""
         if self._log is not None:
             for rx in self._in_log:
-                for m in rx.messages:
-                    log_mavlink(self._log, "in", m, wall_ns=rx.recv_wall_ns)
+                if isinstance(rx, Received):
+                    for m in rx.messages:
+                        log_mavlink(self._log, "in", m, wall_ns=rx.recv_wall_ns)
+                else:
+                    raw, verdicts = rx
+                    log_mavlink_datagram(self._log, "in", raw.data, verdicts, raw.recv_wall_ns)
             for m, t in self._out_log:
                 log_mavlink(self._log, "out", m, wall_ns=t)
         self._in_log.clear()

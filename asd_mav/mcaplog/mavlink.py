@@ -86,6 +86,40 @@ def log_mavlink(
     )
 
 
+def log_mavlink_datagram(
+    log: SessionLog, direction: Direction, data: bytes, verdicts: tuple[str | None, ...], wall_ns: int
+) -> None:
+    """Log the messages of one datagram of whole, valid MAVLink frames as :func:`log_mavlink` logs each
+    (``verdicts``: one per frame, in order), decoded from ``data`` where the log writes: the loop that read
+    the datagram on its bytes never pays pymavlink's parse for it."""
+    log.write_built_many(datagram_records, (direction, bytes(data), verdicts), wall_ns=wall_ns)
+
+
+#: the parser of :func:`datagram_records` (one per process: it only ever holds one datagram)
+_PARSER: mavlink.MAVLink | None = None
+
+
+def datagram_records(
+    source: tuple[Direction, bytes, tuple[str | None, ...]],
+) -> list[tuple[str, dict[str, object], int | None]]:
+    """``(topic, payload, publish_time_ns)`` of each message of a :func:`log_mavlink_datagram` datagram."""
+    global _PARSER
+    direction, data, verdicts = source
+    if _PARSER is None:
+        _PARSER = mavlink.MAVLink(None)
+        _PARSER.robust_parsing = True
+    msgs = [m for m in _PARSER.parse_buffer(data) or () if not isinstance(m, mavlink.MAVLink_bad_data)]
+    _PARSER.buf, _PARSER.buf_index = bytearray(), 0
+    if len(msgs) != len(verdicts):
+        raise ValueError(f"datagram of {len(msgs)} messages logged with {len(verdicts)} verdicts")
+    out = []
+    for msg, verdict in zip(msgs, verdicts, strict=True):
+        if verdict is not None:
+            set_verdict(msg, verdict)
+        out.append((T.mavlink_topic(direction, msg.get_type()), message_payload(msg), message_time_ns(msg)))
+    return out
+
+
 #: a message as plain data (cheap to pickle): its class's name (:func:`class_name`), field values, source
 #: system and component, verdict
 MessageValues = tuple[str, Any, int, int, str | None]

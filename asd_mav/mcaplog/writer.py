@@ -47,7 +47,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from importlib import metadata as _importlib_metadata
 from pathlib import Path
 from types import TracebackType
@@ -332,6 +332,34 @@ class SessionLog:
         else:
             self._write_payload(topic, build(source), publish_time_ns, log_ns, wall)
 
+    def write_built_many(
+        self,
+        build: Callable[[Any], Iterable[tuple[str, Mapping[str, Any], int | None]]],
+        source: Any,
+        *,
+        wall_ns: int | None = None,
+    ) -> None:
+        """Log every ``(topic, payload, publish_time_ns)`` of ``build(source)``, built where the log writes
+        (as :meth:`write_built`; ``build`` a module-level function): one received datagram's messages, decoded
+        there from its bytes. All of them get the log time of now (the vehicle clock's) and ``wall_ns``."""
+        if self._closed:
+            return
+        log_ns, wall = self.vehicle_time_ns(), self._clock.wall_ns() if wall_ns is None else wall_ns
+        if self._proc is not None:
+            self._put((_BUILD_MANY, P.callable_name(build), source, log_ns, wall))
+        elif self._queue is not None:
+            self._put((_BUILD_MANY, build, source, log_ns, wall))
+        else:
+            self._write_many(build(source), log_ns, wall)
+
+    def _write_many(
+        self, records: Iterable[tuple[str, Mapping[str, Any], int | None]], log_ns: int, wall: int
+    ) -> None:
+        for topic, payload, pub_ns in records:
+            if pub_ns is not None and pub_ns > self._latest_pub_ns:
+                self._latest_pub_ns = pub_ns
+            self._write_payload(topic, payload, pub_ns, log_ns, wall)
+
     def _stamp(self, publish_time_ns: int | None, wall_ns: int | None) -> tuple[int, int]:
         """A message's log time (vehicle clock, ns) and wall time, read when it is logged."""
         if publish_time_ns is not None and publish_time_ns > self._latest_pub_ns:
@@ -589,6 +617,11 @@ class SessionLog:
             if isinstance(build, str):
                 build = P.resolve(build)
             self._write_payload(topic, build(source), pub, log_ns, wall)
+        elif kind == _BUILD_MANY:
+            _, build, source, log_ns, wall = item
+            if isinstance(build, str):
+                build = P.resolve(build)
+            self._write_many(build(source), log_ns, wall)
         elif kind == _EVENT:
             _, ekind, text, fields, pub, log_ns, wall = item
             self._write_payload(T.EVENTS, _event(ekind, text, fields), pub, log_ns, wall)
@@ -651,7 +684,7 @@ def writer_process_main() -> int:
 
 
 # the writer thread's or process's work items (the first element of each queued tuple; picklable)
-_WRITE, _ENCODED, _BUILD, _EVENT, _RECORD, _FLUSH, _STOP = range(7)
+_WRITE, _ENCODED, _BUILD, _EVENT, _RECORD, _FLUSH, _STOP, _BUILD_MANY = range(8)
 #: a batch this long is handed over at once, without waiting for hand_over()
 BATCH_MAX_ITEMS = 256
 #: how long close() waits for the writer thread to write what is queued (s)

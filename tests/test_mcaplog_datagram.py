@@ -1,0 +1,89 @@
+"""A received datagram logged from its bytes (``log_mavlink_datagram``, decoded where the log writes) gives
+the same MCAP messages as its parsed messages logged one by one (``log_mavlink``): topics, log and publish
+times, fields, source ids, verdicts, wall clock. Inline, with a writer thread and with a writer process."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+
+from asd_mav.mav import mavlink
+from asd_mav.mcaplog import SessionLog
+from asd_mav.mcaplog.mavlink import datagram_records, log_mavlink, log_mavlink_datagram, set_verdict
+from asd_mav.timebase import ManualClock
+
+pytestmark = pytest.mark.timeout(120)
+
+VERDICTS = ("accepted", "accepted", "out_of_range", "conflated")
+
+
+def _datagram(k: int) -> bytes:
+    """One instant's bundle as the SITL sends it: ESC telemetry, position, attitude, HIGHRES_IMU last."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.seq = k % 256
+    t_ms = 1000 + 2 * k
+    msgs = [
+        mav.esc_telemetry_1_to_4_encode(
+            [0] * 4, [0] * 4, [0] * 4, [0] * 4, [4700 + k, 4701, 4702, 4703], [0] * 4
+        ),
+        mav.local_position_ned_encode(t_ms, 0.1, -0.2, -1.5 - 0.001 * k, 0.0, 0.01, -0.02),
+        mav.attitude_encode(t_ms, 0.01 * k, -0.02, 1.5, 0.1, 0.2, 0.3),
+        mav.highres_imu_encode(t_ms * 1000, 0.1, 0.2, -9.8, 0.01 * k, 0.02, -0.03, 0, 0, 0, 0, 0, 0, 0, 0, 0),
+    ]
+    return b"".join(m.pack(mav) for m in msgs)
+
+
+def _messages(path: Path) -> list[tuple[str, int, int, bytes]]:
+    with open(path, "rb") as f:
+        return [
+            (ch.topic, m.log_time, m.publish_time, m.data)
+            for _s, ch, m in make_reader(f).iter_messages(log_time_order=False)
+        ]
+
+
+def _log(path: Path, mode: str, from_bytes: bool) -> None:
+    clock = ManualClock()
+    kw: dict[str, Any] = {"background": mode == "thread", "process": mode == "process"}
+    log = SessionLog(path, metadata={}, clock=clock, **kw)
+    vehicle_us = [0]
+    log.use_vehicle_clock(lambda: vehicle_us[0], unit_ns=1000)
+    parser = mavlink.MAVLink(None)
+    for k in range(50):
+        data = _datagram(k)
+        vehicle_us[0] = (1000 + 2 * k) * 1000
+        wall = 1_700_000_000_000_000_000 + k * 2_000_000
+        if from_bytes:
+            log_mavlink_datagram(log, "in", data, VERDICTS, wall)
+        else:
+            for msg, verdict in zip(parser.parse_buffer(data) or (), VERDICTS, strict=True):
+                set_verdict(msg, verdict)
+                log_mavlink(log, "in", msg, wall_ns=wall)
+        log.hand_over()
+    log.close()
+
+
+@pytest.mark.parametrize("mode", ["inline", "thread", "process"])
+def test_a_datagram_logged_from_its_bytes_equals_its_messages_logged_one_by_one(
+    tmp_path: Path, mode: str
+) -> None:
+    _log(tmp_path / "objects.mcap", mode, from_bytes=False)
+    _log(tmp_path / "bytes.mcap", mode, from_bytes=True)
+    want = _messages(tmp_path / "objects.mcap")
+    got = _messages(tmp_path / "bytes.mcap")
+    assert len(want) == 200
+    assert {t for t, *_ in want} == {
+        "/mavlink/in/ESC_TELEMETRY_1_TO_4",
+        "/mavlink/in/LOCAL_POSITION_NED",
+        "/mavlink/in/ATTITUDE",
+        "/mavlink/in/HIGHRES_IMU",
+    }
+    assert got == want
+    assert b'"_verdict":"conflated"' in got[3][3] and b'"_verdict":"out_of_range"' in got[2][3]
+
+
+def test_a_datagram_with_a_verdict_count_that_does_not_match_its_frames_is_refused() -> None:
+    with pytest.raises(ValueError, match="4 messages logged with 3 verdicts"):
+        datagram_records(("in", _datagram(0), VERDICTS[:3]))
