@@ -4,9 +4,11 @@ times, fields, source ids, verdicts, wall clock. Inline, with a writer thread an
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -87,3 +89,41 @@ def test_a_datagram_logged_from_its_bytes_equals_its_messages_logged_one_by_one(
 def test_a_datagram_with_a_verdict_count_that_does_not_match_its_frames_is_refused() -> None:
     with pytest.raises(ValueError, match="4 messages logged with 3 verdicts"):
         datagram_records(("in", _datagram(0), VERDICTS[:3]))
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_a_sent_frame_is_logged_as_the_wire_carries_it(tmp_path: Path, signed: bool) -> None:
+    """What the companion sends is logged from the bytes it sent: the message as the autopilot decodes it
+    (floats rounded to the wire's float32), signed frames too (the log does not check signatures)."""
+    mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=191)
+    if signed:
+        mav.signing.secret_key = bytes(range(32))
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = 1
+        mav.signing.timestamp = 123_456_789
+    receiver = mavlink.MAVLink(None)
+    paths = {}
+    sent = []
+    for from_bytes in (False, True):
+        paths[from_bytes] = tmp_path / f"out-{from_bytes}.mcap"
+        log = SessionLog(paths[from_bytes], metadata={}, clock=ManualClock(), process=from_bytes)
+        log.use_vehicle_clock(lambda: 5_000_000, unit_ns=1000)
+        for k in range(20):
+            controls = [0.01 * k, -0.02, 0.0, 0.5, 0, 0, 0, 0]
+            msg = mav.set_actuator_control_target_encode(1000 + k, 0, 1, 1, controls)
+            data = msg.pack(mav)
+            assert bool(data[2] & mavlink.MAVLINK_IFLAG_SIGNED) is signed
+            wall = 1_700_000_000_000_000_000 + k
+            if from_bytes:
+                log_mavlink_datagram(log, "out", data, (None,), wall)
+                sent.append(controls)
+            else:
+                (decoded,) = receiver.parse_buffer(data) or ()
+                log_mavlink(log, "out", decoded, wall_ns=wall)
+            log.hand_over()
+        log.close()
+    want, got = _messages(paths[False]), _messages(paths[True])
+    assert len(want) == 20 and {t for t, *_ in want} == {"/mavlink/out/SET_ACTUATOR_CONTROL_TARGET"}
+    assert got == want and b"_verdict" not in got[0][3]
+    logged = [json.loads(m[3])["controls"] for m in got]
+    np.testing.assert_allclose(logged, sent, rtol=1e-7, atol=1e-9)  # float32 of what was sent

@@ -206,7 +206,7 @@ class LinkSession:
         self._time_at_hb_us = 0
         self._first_sp_time_us: int | None = None
         self._last_sp_time_us = 0
-        self._out_log: list[tuple[mavlink.MAVLink_message, int]] = []
+        self._out_log: list[tuple[mavlink.MAVLink_message | bytes, int]] = []  # (sent, wall ns)
         #: received datagrams to log: parsed, or read on their bytes (with their verdicts)
         self._in_log: list[Received | tuple[RawDatagram, tuple[str, ...]]] = []
         self._refused: list[str] = []  # optional requests the autopilot refused
@@ -554,11 +554,12 @@ class LinkSession:
 
     def _send(self, msg: mavlink.MAVLink_message) -> None:
         try:
-            self.transport.send(msg)
+            sent = self.transport.send(msg)
         except LinkClosedError as exc:
             self._fail(LinkFault.LINK_CLOSED, str(exc))
             return
-        self._out_log.append((msg, self._clock.wall_ns()))
+        # logged from its bytes where there are some (decoded where the log writes), else from the message
+        self._out_log.append((sent or msg, self._clock.wall_ns()))
 
     def send_timesync(self, ts1_ns: int) -> None:
         """A TIMESYNC request (``tc1 = 0``, ``ts1`` our clock in ns) to the target (``link.timesync``)."""
@@ -793,7 +794,10 @@ class LinkSession:
                     raw, verdicts = rx
                     log_mavlink_datagram(self._log, "in", raw.data, verdicts, raw.recv_wall_ns)
             for m, t in self._out_log:
-                log_mavlink(self._log, "out", m, wall_ns=t)
+                if isinstance(m, bytes):
+                    log_mavlink_datagram(self._log, "out", m, (None,), t)
+                else:
+                    log_mavlink(self._log, "out", m, wall_ns=t)
         self._in_log.clear()
         self._out_log.clear()
 

@@ -90,9 +90,9 @@ def log_mavlink_datagram(
     log: SessionLog, direction: Direction, data: bytes, verdicts: tuple[str | None, ...], wall_ns: int
 ) -> None:
     """Log the messages of one datagram of whole, valid MAVLink frames as :func:`log_mavlink` logs each
-    (``verdicts``: one per frame, in order), decoded from ``data`` where the log writes: the loop that read
-    the datagram on its bytes never pays pymavlink's parse for it."""
-    log.write_built_many(datagram_records, (direction, bytes(data), verdicts), wall_ns=wall_ns)
+    (``verdicts``: one per frame, in order; None: no verdict, as for what is sent), decoded from ``data``
+    where the log writes: the loop that read or packed the datagram never pays pymavlink for its log."""
+    log.write_built_many(datagram_records, (direction, data, verdicts), wall_ns=wall_ns)
 
 
 #: the parser of :func:`datagram_records` (one per process: it only ever holds one datagram)

@@ -2,12 +2,13 @@
 
 ``SessionLog(path, process=True)`` (the companion's log) starts :func:`serve` in a new Python process with a
 pipe on its stdin. The caller's thread stamps each message (log time, wall clock), collects it as plain data
-(a tuple; a MAVLink message as its field values) and hands a batch over once per loop iteration: one pickle
-and one non-blocking ``write``. The process builds the JSON, writes the MCAP file with an inline
-:class:`~asd_mav.mcaplog.writer.SessionLog` (so every behaviour of the inline writer holds: chunk flushes
-every ``flush_interval_ns``, cut back to the last good chunk and a footer after a write error) and reports a
-write error as one line on its stdout. It ends the file (summary and footer) when its pipe closes, whether the
-caller closed the log or died (SIGKILL): what is lost is what was not yet handed over, one iteration's worth.
+(a tuple, marshalled at once; a MAVLink message as its field values or its bytes) and hands the batch over
+every ``HAND_OVER_INTERVAL_NS`` (0.25 s): one non-blocking ``write``. The process builds the JSON, writes
+the MCAP file with an inline :class:`~asd_mav.mcaplog.writer.SessionLog` (so every behaviour of the inline
+writer holds: chunk flushes every ``flush_interval_ns``, cut back to the last good chunk and a footer after a
+write error) and reports a write error as one line on its stdout. It ends the file (summary and footer) when
+its pipe closes, whether the caller closed the log or died (SIGKILL): what is lost is what was not yet
+handed over, ≤ 0.25 s.
 
 It ignores SIGINT/SIGTERM/SIGHUP and runs in its own session (a Ctrl-C or a kill of the caller's process group
 must not end the file before the caller lands). It never competes with the control loop for a core when the
@@ -16,10 +17,11 @@ task that is running when it wakes), niced, and it is not woken by the caller's 
 every ``POLL_S`` and takes everything there (measured: woken per write, it preempted the loop after every
 hand-over, +150 µs a step on a loaded 2-core machine).
 
-Frames on the pipe: a 4-byte little-endian length and a ``marshal`` of a list of work items (plain numbers,
-strings, bytes, lists, tuples, dicts, as logged; marshal takes them in about half pickle's time, and both ends
-run the same interpreter). A payload built in the writer names its builder (:func:`callable_name`). The first
-frame is the header: ``(path, metadata, flush_interval_ns, chunk_size_bytes, compression)``, as a pickle.
+Frames on the pipe: a 4-byte little-endian length and the work items, one ``marshal`` object each, back to
+back (plain numbers, strings, bytes, lists, tuples, dicts, as logged; marshal takes them in about half
+pickle's time, and both ends run the same interpreter). A payload built in the writer names its builder
+(:func:`callable_name`). The first frame is the header: ``(path, metadata, flush_interval_ns,
+chunk_size_bytes, compression)``, as a pickle.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import errno
 import fcntl
 import functools
 import importlib
+import io
 import marshal
 import os
 import pickle
@@ -56,9 +59,19 @@ STATUS_EVERY = 16  # hand-overs between two looks at the writer's status line (o
 
 
 def frame(obj: Any, *, header: bool = False) -> bytes:
-    """One pipe frame of ``obj`` (ValueError if it holds a type marshal cannot write)."""
-    data = pickle.dumps(obj, protocol=5) if header else marshal.dumps(obj)
+    """One pipe frame of ``obj``: the header (a pickle), or a list of work items (ValueError if one holds a
+    type marshal cannot write)."""
+    data = pickle.dumps(obj, protocol=5) if header else b"".join(marshal.dumps(item) for item in obj)
     return FRAME.pack(len(data)) + data
+
+
+def frame_items(data: bytes) -> list[Any]:
+    """The work items of a frame's body (marshal objects back to back)."""
+    f = io.BytesIO(data)
+    out = []
+    while f.tell() < len(data):
+        out.append(marshal.load(f))
+    return out
 
 
 @functools.cache
@@ -82,7 +95,10 @@ class WriterProcess:
     def __init__(self, header: tuple[Any, ...], on_error: Callable[[str], None]) -> None:
         self.path = header[0]
         self._on_error = on_error
-        self.batch: list[tuple[Any, ...]] = []
+        #: the work items collected since the last hand-over, each already marshalled
+        self.batch: list[bytes] = []
+        self.batch_bytes = 0
+        self.last_send_ns = 0
         self.pending: memoryview | None = None
         self._sends = 0
         self.dead = False
@@ -129,35 +145,45 @@ class WriterProcess:
             line += chunk
         return line
 
-    def send(self) -> int:
+    def add(self, item: tuple[Any, ...]) -> bool:
+        """Collect one work item, marshalled now (the cost spread over the loop's iterations); False if it
+        holds a type marshal cannot write (not collected)."""
+        try:
+            data = marshal.dumps(item)
+        except ValueError:
+            return False
+        self.batch.append(data)
+        self.batch_bytes += len(data)
+        return True
+
+    def _frame(self) -> memoryview:
+        data = memoryview(FRAME.pack(self.batch_bytes) + b"".join(self.batch))
+        self.batch.clear()
+        self.batch_bytes = 0
+        return data
+
+    def send(self, now_ns: int) -> int:
         """Write ``batch`` to the pipe as one frame, never blocking; returns the number of items dropped
-        (the pipe still held part of an earlier frame)."""
+        (the pipe still held part of an earlier frame). ``now_ns``: monotonic, the time of this hand-over."""
         self._sends += 1
+        self.last_send_ns = now_ns
         if self._sends % STATUS_EVERY == 0:
             self._read_status()
         batch = self.batch
         if self.dead:
             batch.clear()
+            self.batch_bytes = 0
             return 0
+        n = len(batch)
         if self.pending is not None and not self._write(self.pending):
-            n = len(batch)
             batch.clear()
+            self.batch_bytes = 0
             return n
         if not batch:
             return 0
-        try:
-            data = frame(batch)
-        except ValueError:  # an item marshal cannot write: the others go
-            good = [item for item in batch if _portable(item)]
-            dropped = len(batch) - len(good)
-            data = frame(good)
-        else:
-            dropped = 0
-        n = len(batch)
-        batch.clear()
-        if not self._write(memoryview(data)) and self.pending is None:
+        if not self._write(self._frame()) and self.pending is None:
             return n  # nothing of it went: dropped whole
-        return dropped
+        return 0
 
     def _write(self, data: memoryview) -> bool:
         """Write ``data`` without blocking; False if some is left (kept in ``pending`` if part went)."""
@@ -204,8 +230,7 @@ class WriterProcess:
         deadline = time.monotonic() + CLOSE_WAIT_S
         rest = [self.pending] if self.pending is not None else []
         if self.batch:
-            rest.append(memoryview(frame(self.batch)))
-            self.batch.clear()
+            rest.append(self._frame())
         for data in rest:
             while data and not self.dead and time.monotonic() < deadline:
                 select.select([], [self._in], [], max(0.0, deadline - time.monotonic()))
@@ -230,14 +255,6 @@ class WriterProcess:
             self._status(tail)
             if proc.returncode not in (0, 3):
                 self._ended(f"the log writer process exited with status {proc.returncode}")
-
-
-def _portable(item: Any) -> bool:
-    try:
-        marshal.dumps(item)
-    except ValueError:
-        return False
-    return True
 
 
 def _detach() -> None:
@@ -272,7 +289,7 @@ def _read_frames(fd: int, buf: bytearray, *, header: bool = False) -> tuple[list
         if len(buf) - pos - FRAME.size < n:
             break
         data = bytes(buf[pos + FRAME.size : pos + FRAME.size + n])
-        out.append(pickle.loads(data) if header and not out else marshal.loads(data))
+        out.append(pickle.loads(data) if header and not out else frame_items(data))
         pos += FRAME.size + n
     del buf[:pos]
     return out, closed

@@ -21,8 +21,9 @@ SIGKILL loses at most the last second. Chunks are small (64 KiB): a 64 KiB zstd 
 close where a 256 KiB one costs ≈ 3 ms (measured here).
 
 With ``process=True`` (the companion's log) the caller's thread only stamps each message (log time from the
-vehicle clock, wall clock) and collects it as plain data; :meth:`SessionLog.hand_over` (once per loop
-iteration) passes the batch to a writer process through a pipe with one non-blocking write, and that process
+vehicle clock, wall clock) and collects it as plain data; :meth:`SessionLog.hand_over` (called once per loop
+iteration, writing every ``HAND_OVER_INTERVAL_NS``) passes the batch to a writer process through a pipe with
+one non-blocking write, and that process
 serialises, compresses and flushes (:mod:`asd_mav.mcaplog.process`). A full pipe never blocks the caller: the
 batch is dropped, counted (``dropped``) and the drop logged as a ``log_dropped`` event with the next batch
 that fits. With ``background=True`` the same happens on a writer thread behind a bounded queue (whose
@@ -369,9 +370,10 @@ class SessionLog:
     def _put(self, item: tuple[Any, ...]) -> None:
         proc = self._proc
         if proc is not None:
-            proc.batch.append(item)
-            if len(proc.batch) >= BATCH_MAX_ITEMS:
-                self.hand_over()
+            if not proc.add(item):  # a value marshal cannot write (a caller's bug): that one message only
+                self.dropped += 1
+            elif proc.batch_bytes >= HAND_OVER_BYTES:
+                self._send()
             return
         q = self._queue
         assert q is not None
@@ -480,7 +482,7 @@ class SessionLog:
             return
         if self._proc is not None:
             self._put((_FLUSH,))
-            self.hand_over()
+            self._send()
             return
         if self._queue is not None and threading.current_thread() is not self._thread:
             self._put((_FLUSH,))
@@ -502,13 +504,21 @@ class SessionLog:
             self.flush(mono)
 
     def hand_over(self) -> None:
-        """Pass what was logged since the last call to the writer process, without blocking (the control loop
-        calls it once per iteration, after its setpoint is out); inline or with a thread: nothing to do."""
+        """Pass what was logged to the writer process once ``HAND_OVER_INTERVAL_NS`` has passed since the
+        last hand-over, without blocking (the control loop calls it once per iteration, after its setpoint is
+        out); inline or with a thread: nothing to do."""
         proc = self._proc
         if proc is None or self._closed:
             return
+        now = self._clock.monotonic_ns()
+        if now - proc.last_send_ns >= HAND_OVER_INTERVAL_NS:
+            self._send(now)
+
+    def _send(self, now_ns: int | None = None) -> None:
+        proc = self._proc
+        assert proc is not None
         told = self._tell_drops() if proc.pending is None else 0
-        lost = proc.send()
+        lost = proc.send(self._clock.monotonic_ns() if now_ns is None else now_ns)
         if told and lost:  # the event went with the batch that did not fit: told with a later one
             lost -= 1
             self._dropped_logged -= told
@@ -522,7 +532,7 @@ class SessionLog:
             return 0
         self._dropped_logged = self.dropped
         ev = _event("log_dropped", f"{n} messages dropped: the log's pipe was full", {"dropped": n})
-        proc.batch.append((_WRITE, T.EVENTS, ev, None, self.vehicle_time_ns(), self._clock.wall_ns()))
+        proc.add((_WRITE, T.EVENTS, ev, None, self.vehicle_time_ns(), self._clock.wall_ns()))
         return n
 
     def do_batch(self, batch: list[tuple[Any, ...]]) -> None:
@@ -685,8 +695,12 @@ def writer_process_main() -> int:
 
 # the writer thread's or process's work items (the first element of each queued tuple; picklable)
 _WRITE, _ENCODED, _BUILD, _EVENT, _RECORD, _FLUSH, _STOP, _BUILD_MANY = range(8)
-#: a batch this long is handed over at once, without waiting for hand_over()
-BATCH_MAX_ITEMS = 256
+#: the writer process gets the batch this often (ns; :meth:`SessionLog.hand_over`): a SIGKILL loses at most
+#: this much more than the writer's own ``flush_interval_ns``, and at 500 Hz fewer than 1 % of the loop's
+#: iterations pay for a pipe write
+HAND_OVER_INTERVAL_NS = 250_000_000
+#: a batch this large (bytes) is handed over at once, without waiting for the interval
+HAND_OVER_BYTES = 256 * 1024
 #: how long close() waits for the writer thread to write what is queued (s)
 CLOSE_WAIT_S = 30.0
 #: the writer thread looks at its queue this often (s): batches, no wake-up per message for the loop to pay
