@@ -1,7 +1,7 @@
 """Sweep speed: one in-process flight against the same flight in UDP lockstep, and sweep throughput.
 
     .venv/bin/python bench/sweep_speed.py [--controller tracked] [--duration-s 12] [--samples 3]
-        [--throughput N] [--profile]
+        [--throughput N] [--profile] [--floor [CONTROLLER ...]]
 
 1. Flight speed: the default spec's samples 0..samples-1 flown by ``--controller`` on vib_w500 with a
    ``--duration-s`` scenario (take-off, settle, landing: ≈ 4.5 s more simulated time), in process
@@ -10,6 +10,10 @@
    apart the two flights' metrics are (line at ϖ in dB, RMS tilt in %).
 2. ``--profile``: where an in-process flight's CPU goes, by part (cProfile, own time; numpy, builtins and
    stdlib charged to the part that called them).
+   ``--floor``: the parts alone, without any link or flight logic, per controller period (the same plan and
+   SITL config as the flight, hovering): the physics (physics_hz / loop rate steps), the IMU and attitude
+   sensor models, the controller's ``step`` on those samples, the mixer; their sum bounds how fast any
+   in-process flight of these objects can run in this interpreter (the ceiling, × real time per CPU).
 3. ``--throughput N``: N in-process flights of the default spec through ``run_sweep`` on a LocalCluster of
    1 and of 2 workers: flights per hour (wall, cluster start-up included).
 """
@@ -25,13 +29,17 @@ import shutil
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
+from asd_mav.control.types import AttitudeSample
 from asd_mav.sweep.flight import FlightTask, Mode, flight_key, fly_task, plan_for, sitl_config_for
 from asd_mav.sweep.inprocess import fly_inprocess
 from asd_mav.sweep.run import SweepOptions, run_sweep
 from asd_mav.sweep.sample import draw_sample
 from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
+from sitl_plant.dynamics.mixer import Mixer
+from sitl_plant.session import Simulation, hover_initial
 
 #: where a profiled function's file lies → the part it belongs to (first match wins); library code (numpy,
 #: builtins, stdlib) is charged to the project code that called it
@@ -128,6 +136,54 @@ def profile(controller: str, duration_s: float) -> None:
         print(f"  {part:52s} {100 * t / total:5.1f} %")
 
 
+def _per_period_us(fn: Callable[[int], object], periods: int) -> float:
+    """CPU µs per call of ``fn(k)``, k = 0 .. periods - 1."""
+    c0 = time.process_time()
+    for k in range(periods):
+        fn(k)
+    return (time.process_time() - c0) / periods * 1e6
+
+
+def floor_of(controller: str, duration_s: float, periods: int = 6000) -> dict[str, float]:
+    """CPU µs per controller period of each part alone (see the module docstring)."""
+    spec = load_spec(DEFAULT_SPEC)
+    s = draw_sample(spec, 0)
+    plan = plan_for(controller, "vib_w500", duration_s)
+    cfg = sitl_config_for(plan, s.as_dict(), controller)
+    sim = Simulation(cfg, s.seed, initial=hover_initial(cfg))
+    plant, imu_model, att_model = sim.plant, sim.sensors.imu, sim.sensors.attitude
+    w = cfg.airframe.hover_rotor_speed_rad_s
+    plant.set_rotor_commands(w, w, w, w)
+    period_s = 1.0 / plan.config.loop_rate_hz
+    n_phys = round(cfg.sim.physics_hz * period_s)
+    ctrl = plan.build_controller()
+    mixer = Mixer(cfg.airframe)
+    thrust_n = cfg.airframe.mass_kg * cfg.airframe.gravity_m_s2
+    samples: list[AttitudeSample] = []
+
+    def sense(k: int) -> None:
+        imu, att = imu_model.sample(plant), att_model.sample(plant)
+        samples.append(AttitudeSample(k * period_s, period_s, att.euler_rad, imu.gyro_rad_s, w))
+
+    return {
+        "physics": _per_period_us(lambda _k: plant.step_n(n_phys), periods),
+        "sensors": _per_period_us(sense, periods),
+        "controller": _per_period_us(lambda k: ctrl.step(samples[k]), periods),
+        "mixer": _per_period_us(lambda _k: mixer.mix(thrust_n, 0.01, -0.01, 0.0), periods),
+        "period": period_s * 1e6,
+    }
+
+
+def floor(controllers: list[str], duration_s: float) -> None:
+    for controller in controllers:
+        t = floor_of(controller, duration_s)
+        period = t.pop("period")
+        total = sum(t.values())
+        parts = ", ".join(f"{k} {v:.1f}" for k, v in t.items())
+        print(f"floor {controller:8s} µs per {period / 1e3:g} ms period: {parts}; sum {total:.1f} "
+              f"→ ceiling {period / total:.1f}x real time per CPU")  # fmt: skip
+
+
 def throughput(n: int) -> None:
     spec = load_spec(DEFAULT_SPEC)
     per = len(spec.controllers) * len(spec.scenarios)
@@ -149,12 +205,15 @@ def main() -> None:
     p.add_argument("--samples", type=int, default=3)
     p.add_argument("--throughput", type=int, default=0, metavar="N")
     p.add_argument("--profile", action="store_true")
+    p.add_argument("--floor", nargs="*", metavar="CONTROLLER", help="the parts alone (pi tracked px4pid)")
     a = p.parse_args()
     print(f"load average {Path('/proc/loadavg').read_text().split()[0]}")
     if a.samples:
         flight_speed(a.controller, a.duration_s, a.samples)
     if a.profile:
         profile(a.controller, a.duration_s)
+    if a.floor is not None:
+        floor(a.floor or ["pi", "tracked", "px4pid"], a.duration_s)
     if a.throughput:
         throughput(a.throughput)
     print(f"load average {Path('/proc/loadavg').read_text().split()[0]}")
