@@ -169,12 +169,17 @@ def echo_run(rate_hz: float, duration_s: float, out: Path, sitl_args: Sequence[s
 
 
 def companion_run(
-    rate_hz: float, duration_s: float, out: Path, sitl_args: Sequence[str] = (), spin_wait_us: float = 0.0
+    rate_hz: float,
+    duration_s: float,
+    out: Path,
+    sitl_args: Sequence[str] = (),
+    spin_wait_us: float = 0.0,
+    log_writer: str = "auto",
 ) -> LoopRun:
     """The companion's hover flight (``duration_s`` simulated) against a real-time SITL at ``rate_hz``;
-    ``spin_wait_us``: the companion's ``spin_wait_us``."""
+    ``spin_wait_us``, ``log_writer``: the companion's settings of those names."""
     plan = make_plan(scenario="hover", duration_s=duration_s, loop_rate_hz=rate_hz)
-    plan = replace(plan, config=replace(plan.config, spin_wait_us=spin_wait_us))
+    plan = replace(plan, config=replace(plan.config, spin_wait_us=spin_wait_us, log_writer=log_writer))
     opts = SimOptions(out, lockstep=False, max_wall_s=60.0 + duration_s, sitl_args=tuple(sitl_args))
     res = run_sim(plan, opts)
     return LoopRun(rate_hz, res.companion.latency, res.sitl_log, res.companion.outcome.value)
@@ -201,6 +206,9 @@ def main() -> int:
     p.add_argument(
         "--spin-wait-us", type=float, default=0.0, help="the companion's spin_wait_us (0: sleep)"
     )
+    p.add_argument(
+        "--log-writer", choices=("auto", "inline", "process"), default="auto", help="companion log_writer"
+    )
     args = p.parse_args()
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
@@ -210,7 +218,9 @@ def main() -> int:
         out = Path(args.out) if args.out else Path(tmp)
         for rate in args.rates:
             echo = echo_run(rate, args.duration_s, out).as_dict()
-            run = companion_run(rate, args.duration_s, out, spin_wait_us=args.spin_wait_us)
+            run = companion_run(
+                rate, args.duration_s, out, spin_wait_us=args.spin_wait_us, log_writer=args.log_writer
+            )
             comp = {**run.as_dict(), **answer_counts(run.sitl_log, rate)}
             rows.append(
                 {
@@ -227,6 +237,7 @@ def main() -> int:
     prio = f"SCHED_FIFO {args.rt_priority}" if args.rt_priority is not None else "normal scheduling"
     prio += f", {args.cpu_load} busy processes" if args.cpu_load else ""
     prio += f", companion spin_wait_us = {args.spin_wait_us:g}" if args.spin_wait_us else ""
+    prio += f", log_writer = {args.log_writer}"
     if args.json:
         print(json.dumps({"rows": rows, "load_average": load, "scheduling": prio}))
         return 0

@@ -5,6 +5,8 @@ times, fields, source ids, verdicts, wall clock. Inline, with a writer thread an
 from __future__ import annotations
 
 import json
+import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -127,3 +129,42 @@ def test_a_sent_frame_is_logged_as_the_wire_carries_it(tmp_path: Path, signed: b
     assert got == want and b"_verdict" not in got[0][3]
     logged = [json.loads(m[3])["controls"] for m in got]
     np.testing.assert_allclose(logged, sent, rtol=1e-7, atol=1e-9)  # float32 of what was sent
+
+
+def test_datagrams_decoded_in_two_threads_at_once_each_keep_their_own_messages() -> None:
+    """Flights in threads of one process log inline, each from its own loop thread: the decoding must not
+    mix their datagrams (the GIL switched as often as it can)."""
+    four, three = _datagram(1), b"".join(_frames(_datagram(2))[1:])
+    errors: list[str] = []
+
+    def decode(data: bytes, n: int) -> None:
+        for _ in range(1500):
+            got = datagram_records(("in", data, VERDICTS[:n]))
+            if [t for t, _p, _pub in got] != [
+                t for t, _p, _pub in datagram_records(("in", data, VERDICTS[:n]))
+            ]:
+                errors.append("differs")
+            if len(got) != n:
+                errors.append(f"{len(got)} of {n}")
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=decode, args=a) for a in ((four, 4), (three, 3))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert not errors, errors[:5]
+
+
+def _frames(data: bytes) -> list[bytes]:
+    """The frames of a datagram of unsigned MAVLink 2 frames."""
+    out, i = [], 0
+    while i < len(data):
+        end = i + 12 + data[i + 1]
+        out.append(data[i:end])
+        i = end
+    return out

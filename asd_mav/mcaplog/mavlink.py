@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import importlib
 import operator
+import threading
 from collections.abc import Callable
 from typing import Any, Literal
 
@@ -95,21 +96,22 @@ def log_mavlink_datagram(
     log.write_built_many(datagram_records, (direction, data, verdicts), wall_ns=wall_ns)
 
 
-#: the parser of :func:`datagram_records` (one per process: it only ever holds one datagram)
-_PARSER: mavlink.MAVLink | None = None
+#: the parsers of :func:`datagram_records`, one per thread (flights in threads of one process log inline,
+#: each from its own loop thread); each only ever holds one datagram
+_PARSERS = threading.local()
 
 
 def datagram_records(
     source: tuple[Direction, bytes, tuple[str | None, ...]],
 ) -> list[tuple[str, dict[str, object], int | None]]:
     """``(topic, payload, publish_time_ns)`` of each message of a :func:`log_mavlink_datagram` datagram."""
-    global _PARSER
     direction, data, verdicts = source
-    if _PARSER is None:
-        _PARSER = mavlink.MAVLink(None)
-        _PARSER.robust_parsing = True
-    msgs = [m for m in _PARSER.parse_buffer(data) or () if not isinstance(m, mavlink.MAVLink_bad_data)]
-    _PARSER.buf, _PARSER.buf_index = bytearray(), 0
+    parser: mavlink.MAVLink | None = getattr(_PARSERS, "parser", None)
+    if parser is None:
+        parser = _PARSERS.parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+    msgs = [m for m in parser.parse_buffer(data) or () if not isinstance(m, mavlink.MAVLink_bad_data)]
+    parser.buf, parser.buf_index = bytearray(), 0
     if len(msgs) != len(verdicts):
         raise ValueError(f"datagram of {len(msgs)} messages logged with {len(verdicts)} verdicts")
     out = []
