@@ -222,7 +222,12 @@ def test_companion_flies_through_fuzz_rejects_bad_samples_and_sends_only_sane_se
     # what the companion sent: finite and in range, every one
     out = read_mcap(res.companion_log, ["/mavlink/out/SET_ACTUATOR_CONTROL_TARGET"])
     sps = [m for _, m in out["/mavlink/out/SET_ACTUATOR_CONTROL_TARGET"]]
-    assert len(sps) > 3000
+    # lockstep: every sample of the autopilot's is answered, however many hostile datagrams come between
+    # (a count that holds on a busy machine too, where the lockstep flight flies slower)
+    stamps = np.array([m["time_usec"] for m in sps], dtype=np.int64)
+    span_s = (th.sim_end_us - th.sim_start_us) / 1e6
+    during = np.count_nonzero((stamps >= th.sim_start_us) & (stamps <= th.sim_end_us))
+    assert span_s > 0.5 and during >= 0.99 * span_s * plan.config.loop_rate_hz, (during, span_s)
     c = np.array([m["controls"][:4] for m in sps], dtype=float)  # a logged NaN would be None -> nan
     assert np.all(np.isfinite(c))
     assert np.all(np.abs(c[:, :3]) <= 1.0) and np.all((c[:, 3] >= 0.0) & (c[:, 3] <= 1.0))
