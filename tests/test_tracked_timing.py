@@ -237,3 +237,50 @@ def test_a_fast_runaway_in_the_first_second_is_cut_on_the_sample_it_is_found() -
     assert np.max(np.abs(a)) < 3.0 * np.max(np.abs(a_pi)) + 0.01  # rad: no flip
     ref = lockin_amplitude(t, p_pi, 650.0, 3.0, 6.0)
     assert lockin_amplitude(t, p, 650.0, 3.0, 6.0) < 1.5 * ref
+
+
+class ResetAt(Recorder):
+    """A Recorder whose controller is reset before the steps at ``times_s`` (what the companion does on a
+    late sample: a gap of more than three periods)."""
+
+    def __init__(self, ctl: TrackedAttitudeController, times_s: tuple[float, ...]) -> None:
+        super().__init__(ctl)
+        self._at = {round(t / T) for t in times_s}
+
+    def step(self, sample: AttitudeSample) -> AttitudeCommand:
+        if len(self.commands) in self._at:
+            self.ctl.reset()
+        return super().step(sample)
+
+
+def test_a_reset_for_a_late_sample_keeps_the_verdict_against_the_link() -> None:
+    """The jittery link of the test above, measured; the controller is reset at 5 and 6 s (late samples, as a
+    jittery link makes them): the branch, faded out for the timing spread before them, stays out through both
+    resets — no jump back to full gain — and comes back only after its hold once the delay is steady (8 s on).
+    A reset forgets the controller's state, not what the supervisor learnt of the link."""
+    jit = _jitter(2)
+
+    def delay(k: int) -> int:
+        return jit(k) if k * T < 8.0 else 1
+
+    ctl = controller_for("tracked", SETUP)
+    assert isinstance(ctl, TrackedAttitudeController)
+    rec = ResetAt(ctl, (5.0, 6.0))
+    run = run_axis(
+        SETUP.plant,
+        rec,
+        dt_s=T,
+        duration_s=14.0,
+        disturbance=Disturbance(AMPLITUDE, 0.2, 500.0),
+        delay_samples=delay,
+        report_delay=True,
+    )
+    g = rec.series("harmonic_gain")
+    reason = rec.series("harmonic_reason")
+    tc = np.arange(len(g)) * T
+    assert np.any(reason == 1.0)
+    off = (tc >= 4.0) & (tc < 8.0)
+    assert np.all(g[off] == 0.0), np.unique(g[off])
+    back = np.nonzero((reason == 3.0) & (tc >= 8.0))[0]
+    assert len(back) and tc[back[0]] >= 8.0 + HOLD_S - 0.5
+    assert g[-1] == 1.0 and np.all(np.isfinite(run.angle_rad))

@@ -177,25 +177,32 @@ class HarmonicSupervisor:
         self.reset()
 
     def reset(self) -> None:
+        """A new start: the branch on, nothing measured, nothing held against it."""
         self.gain = 1.0
         self.target = 1.0
         self.reason = REASON_OK
-        self.residual = 0.0
         self._ramp = 1.0
+        self._e_low_off = math.nan  # low-band energy measured with the branch off (none yet)
+        self.restart()
+        self._hold_s = HOLD_S
+        self._good_s = 0.0  # time the timing has been good while off, s
+        self._in_state_s = 0.0  # time at the current end of the ramp (fully on or fully off), s
+        self._check_s = 0.0  # > 0: fully on again after being off, comparing against the off energy
+        self._relapse_s = math.inf
+        self._suspect = SUSPECT_LOW_BAND
+
+    def restart(self) -> None:
+        """The controller's state was reset mid-flight (a late sample, a stale attitude): the measurements
+        start again (energies, warm-up), the verdict stays — a branch faded out for its timing or its harm
+        stays out, its hold and relapses counted on, since the link that caused them has not changed."""
+        self.residual = 0.0
         self._age_s = 0.0
         self._e_dist = 0.0
         self._e_side = 0.0
         self._e_left = 0.0
         self._e_low = 0.0
-        self._e_low_off = math.nan  # low-band energy measured with the branch off (none yet)
         self._e_torque = 0.0
-        self._hold_s = HOLD_S
-        self._good_s = 0.0  # time the timing has been good while off, s
-        self._in_state_s = 0.0  # time at the current end of the ramp (fully on or fully off), s
-        self._check_s = 0.0  # > 0: fully on again after being off, comparing against the off energy
         self._quiet_s = 0.0  # time since the last manoeuvre, s
-        self._relapse_s = math.inf
-        self._suspect = SUSPECT_LOW_BAND
 
     @property
     def low_band_ratio(self) -> float:

@@ -300,17 +300,15 @@ class TrackedAttitudeController:
         return self._supervisor.gain
 
     def reset(self) -> None:
-        """Zero state; the centre goes back to the nominal ω0 until telemetry arrives, the delay estimate
-        and the supervisor start again."""
+        """Zero state; the centre goes back to the nominal ω0 until telemetry arrives. What it has learnt of
+        the link stays: the delay estimate and the advance, and the supervisor's verdict (a branch faded out
+        for its timing or its harm stays out through a reset for a late sample;
+        ``HarmonicSupervisor.restart``)."""
         for a in self._axes:
             a.reset()
-        self._delay.reset()
-        self._supervisor.reset()
+        self._supervisor.restart()
         for lb in self._low:
             lb.reset()
-        if self._advance_s:
-            self._advance_s = 0.0
-            self._lead()
         if self._tracker.reset():
             self._retune()
 
