@@ -375,8 +375,8 @@ class Companion:
                 if fast is None:
                     self._handle(transport.parse(first))
                 else:
-                    self._answer_fast(fast, first.recv_mono_ns)  # the setpoint goes out before the full parse
-                    self._handle_read(first, fast, self._imu_verdict, transport)
+                    imu = self._answer_fast(fast, first.recv_mono_ns)  # the setpoint goes out first
+                    self._handle_read(first, fast, self._imu_verdict, transport, imu)
             elif (newest := self._newest_fast(batch, transport)) is not None:
                 self._handle_newest_first(batch, *newest, transport)
             else:
@@ -429,13 +429,13 @@ class Companion:
             if self._outcome is not None:
                 break
         else:
-            self._answer_fast(fast, batch[newest].recv_mono_ns)
+            imu = self._answer_fast(fast, batch[newest].recv_mono_ns)
             answered = True
         for raw, old in deferred:
             self._handle_read(raw, old, CONFLATED, transport)
         if not answered:  # the flight ended on the way: what is left is not acted on, as after any end
             return
-        self._handle_read(batch[newest], fast, self._imu_verdict, transport)
+        self._handle_read(batch[newest], fast, self._imu_verdict, transport, imu)
         for raw in batch[newest + 1 :]:
             link.tick()
             self._advance()
@@ -475,17 +475,25 @@ class Companion:
             )
 
     def _handle_read(
-        self, raw: RawDatagram, fast: FastDatagram, verdict: str, transport: DatagramTransport
+        self,
+        raw: RawDatagram,
+        fast: FastDatagram,
+        verdict: str,
+        transport: DatagramTransport,
+        checked: ImuSample | Reject | None = None,
     ) -> None:
         """The rest of the handling of a datagram whose HIGHRES_IMU the fast path answered or conflated
-        (logged with ``verdict``): a datagram it read whole goes to the session on its bytes, without
-        pymavlink's parse (its samples are already used); any other is parsed for what follows the sample."""
+        (logged with ``verdict``; ``checked``: its sample as the answer checked it, None: not checked yet): a
+        datagram it read whole goes to the session on its bytes, without pymavlink's parse (its samples are
+        already used); any other is parsed for what follows the sample."""
         if not fast.whole:
             self._handle(transport.parse(raw), verdict, done=fast.done)
             return
         imu = fast.imu
         stamps = [s.time_us for s in fast.before if s.source is not SensorSource.ROTORS]
-        if not isinstance(check_imu(imu.time_us, imu.rate_rad_s, imu.accel_m_s2), Reject):
+        if checked is None:
+            checked = check_imu(imu.time_us, imu.rate_rad_s, imu.accel_m_s2)
+        if not isinstance(checked, Reject):
             stamps.append(imu.time_us)
         self.link.handle_read(raw, stamps, imu.time_us, (ACCEPTED,) * len(fast.before) + (verdict,))
 
@@ -569,11 +577,13 @@ class Companion:
         for s in samples:
             self._on_sensor(s, recv_mono_ns)
 
-    def _answer_fast(self, fast: FastDatagram, recv_mono_ns: int) -> None:
-        """Use the sensor samples read before the HIGHRES_IMU, then answer it."""
+    def _answer_fast(self, fast: FastDatagram, recv_mono_ns: int) -> ImuSample | Reject:
+        """Use the sensor samples read before the HIGHRES_IMU, then answer it; returns it as checked."""
         self._use_samples(fast.before, recv_mono_ns)
         imu = fast.imu
-        self._answer_imu(imu.time_us, check_imu(imu.time_us, imu.rate_rad_s, imu.accel_m_s2), recv_mono_ns)
+        checked = check_imu(imu.time_us, imu.rate_rad_s, imu.accel_m_s2)
+        self._answer_imu(imu.time_us, checked, recv_mono_ns)
+        return checked
 
     def _answer_imu(self, t_us: int, imu: ImuSample | Reject, recv_mono_ns: int) -> None:
         if self._outcome is not None:  # the flight has ended: no more commands

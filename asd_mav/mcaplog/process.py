@@ -58,10 +58,9 @@ CLOSE_WAIT_S = 30.0  # how long close() waits for the writer to write what it wa
 STATUS_EVERY = 16  # hand-overs between two looks at the writer's status line (one syscall each)
 
 
-def frame(obj: Any, *, header: bool = False) -> bytes:
-    """One pipe frame of ``obj``: the header (a pickle), or a list of work items (ValueError if one holds a
-    type marshal cannot write)."""
-    data = pickle.dumps(obj, protocol=5) if header else b"".join(marshal.dumps(item) for item in obj)
+def header_frame(header: tuple[Any, ...]) -> bytes:
+    """The pipe's first frame: the header, as a pickle (the work items' frames: ``WriterProcess._frame``)."""
+    data = pickle.dumps(header, protocol=5)
     return FRAME.pack(len(data)) + data
 
 
@@ -112,7 +111,7 @@ class WriterProcess:
         self._in = self._proc.stdin.fileno()
         self._out = self._proc.stdout.fileno()
         try:
-            os.write(self._in, frame(header, header=True))
+            os.write(self._in, header_frame(header))
             line = self._start_line()
         except BaseException:
             self._proc.kill()
@@ -157,6 +156,7 @@ class WriterProcess:
         return True
 
     def _frame(self) -> memoryview:
+        """The collected items as one frame (the batch is emptied)."""
         data = memoryview(FRAME.pack(self.batch_bytes) + b"".join(self.batch))
         self.batch.clear()
         self.batch_bytes = 0

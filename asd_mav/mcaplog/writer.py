@@ -23,12 +23,11 @@ close where a 256 KiB one costs ≈ 3 ms (measured here).
 With ``process=True`` (the companion's log) the caller's thread only stamps each message (log time from the
 vehicle clock, wall clock) and collects it as plain data; :meth:`SessionLog.hand_over` (called once per loop
 iteration, writing every ``HAND_OVER_INTERVAL_NS``) passes the batch to a writer process through a pipe with
-one non-blocking write, and that process
-serialises, compresses and flushes (:mod:`asd_mav.mcaplog.process`). A full pipe never blocks the caller: the
-batch is dropped, counted (``dropped``) and the drop logged as a ``log_dropped`` event with the next batch
-that fits. With ``background=True`` the same happens on a writer thread behind a bounded queue (whose
-serialisation holds the GIL against the caller's loop). Without either (the SITL's log, tools) everything
-happens in the caller's thread, in order.
+one non-blocking write, and that process serialises, compresses and flushes (:mod:`asd_mav.mcaplog.process`).
+A full pipe never blocks the caller: the batch is dropped, counted (``dropped``) and the drop logged as a
+``log_dropped`` event with the next batch that fits. With ``background=True`` the same happens on a writer
+thread behind a bounded queue (whose serialisation holds the GIL against the caller's loop). Without either
+(the SITL's log, tools) everything happens in the caller's thread, in order.
 
 Logging is best effort with respect to the vehicle: a write error (disk full, file-size limit, I/O error) is
 reported once through ``on_error``, logging stops, and ``close()`` cuts the file back to the last complete
