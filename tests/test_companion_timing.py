@@ -124,6 +124,7 @@ class TimesyncRig(Rig):
     its vehicle clock (ns since boot)."""
 
     answer_timesync = True
+    tc1_lead_ns = 0  #: how far the vehicle clock in the TIMESYNC answers runs ahead of the sample stamps
 
     def __init__(self, tmp_path: Path) -> None:
         super().__init__(tmp_path)
@@ -148,7 +149,7 @@ class TimesyncRig(Rig):
             f = self.fake
             for m in f.received[n:]:
                 if m.get_type() == "TIMESYNC" and m.tc1 == 0:
-                    f._send(f.mav.timesync_encode(f.time_us * 1000, m.ts1))
+                    f._send(f.mav.timesync_encode(f.time_us * 1000 + self.tc1_lead_ns, m.ts1))
 
 
 @pytest.fixture
@@ -179,6 +180,41 @@ def test_the_delay_estimate_reaches_the_controller_once_the_vehicle_clock_is_kno
     d = np.asarray(ctl["delay_est_us"], dtype=float)
     assert len(d) == len(delays) and np.max(np.abs(d - 1000.0)) < 1e-6
     assert (np.asarray(ctl["skipped"]) == 0).all()
+
+
+def test_a_measured_delay_beyond_max_delay_s_is_unknown_to_the_controller_and_the_flight_goes_on(
+    tmp_path: Path,
+) -> None:
+    """The vehicle's TIMESYNC clock runs 0.8 s ahead of its sample stamps (as a lockstep SITL paced near real
+    time, or a clock that stepped, makes it look): every sample measures ≈ 0.8 s old, beyond MAX_DELAY_S.
+    The controller is told the delay is unknown (it raises on such a delay), the flight goes on, and the
+    log says so once; when the clocks agree again the delay is given again."""
+    r = TimesyncRig(tmp_path)
+    r.tc1_lead_ns = 800_000_000
+    try:
+        r.until(lambda: r.comp.phase is Phase.TAKEOFF)
+        for _ in range(600):
+            r.height_m = min(1.0, r.height_m + 0.001)  # it climbs at 0.5 m/s to the take-off altitude
+            r.step()
+        assert r.comp.timesync.realtime() and r.comp.phase is not Phase.DONE
+        assert r.ctrl.samples and all(s.delay_s is None for s in r.ctrl.samples)
+        n = len(r.ctrl.samples)
+        r.tc1_lead_ns = 0  # the answers agree with the stamps again; the window of 25 answers turns over
+        for _ in range(3000):
+            r.height_m = min(1.0, r.height_m + 0.001)
+            r.step()
+        assert r.comp.phase in (Phase.SETTLE, Phase.SCENARIO) and r.comp.timesync.realtime()
+        back = [s.delay_s for s in r.ctrl.samples[n:]]
+        assert back[-1] is not None and back[-1] == pytest.approx(0.001, abs=1e-9)
+    finally:
+        r.log.close()
+        r.close()
+    ev = load_topics(tmp_path / "c.mcap", ["/events"]).topic("/events")
+    kinds = list(ev["kind"])
+    assert kinds.count("delay_unusable") == 1 and kinds.count("delay_usable") == 1
+    assert kinds.index("delay_unusable") < kinds.index("delay_usable")
+    (text,) = [t for k, t in zip(kinds, ev["text"], strict=True) if k == "delay_unusable"]
+    assert "beyond MAX_DELAY_S = 0.5 s" in text and "0.80" in text
 
 
 def test_without_timesync_answers_or_in_lockstep_the_delay_stays_unknown(tmp_path: Path) -> None:

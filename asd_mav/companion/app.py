@@ -29,6 +29,7 @@ from asd_mav.companion.record import ControlStep, controller_record
 from asd_mav.companion.sequence import FlightSequence, Outcome, Phase, Touchdown, wrap_pi
 from asd_mav.control import AttitudeCommand, AttitudeController, AttitudeSample, OutputMode
 from asd_mav.control.supervisor import REASONS
+from asd_mav.control.types import MAX_DELAY_S
 from asd_mav.link import (
     AttitudeMeasurement,
     ImuSample,
@@ -207,6 +208,7 @@ class Companion:
         self._window_us = cfg.effective_rate_window_s * 1e6
         self._realtime = realtime
         self.timesync = TimesyncEstimator()
+        self._delay_usable = True  # whether the last measured delay was one a controller can use
         self._timesync_ns = round(cfg.timesync_interval_s * 1e9) if realtime else 0
         self._timesync_next_ns = 0
         self._window: tuple[int, int, int] | None = None  # (start stamp, steps, skipped) of the rate window
@@ -347,13 +349,27 @@ class Companion:
     def _delay_s(self, t_us: int, recv_mono_ns: int) -> tuple[float | None, int]:
         """``AttitudeSample.delay_s`` for a sample stamped ``t_us`` received at ``recv_mono_ns``: its age at
         receipt (TIMESYNC offset) + our hold so far + the link's one-way delay; None unless the vehicle clock
-        runs in real time. Also the hold so far, ns."""
+        runs in real time, or beyond ``MAX_DELAY_S`` (no delay a controller can use). Also the hold so far,
+        ns."""
         hold_ns = self._clock.monotonic_ns() - recv_mono_ns
         est = self.timesync.estimate
         if not self._realtime or est is None or not self.timesync.realtime():
             return None, hold_ns
         age_ns = max(0.0, est.vehicle_ns(recv_mono_ns) - t_us * 1000)
-        return (age_ns + hold_ns) / 1e9 + est.one_way_s, hold_ns
+        delay_s = (age_ns + hold_ns) / 1e9 + est.one_way_s
+        usable = delay_s <= MAX_DELAY_S  # (a clock that stepped, a lockstep SITL paced near real time)
+        if usable != self._delay_usable:
+            self._delay_usable = usable
+            if usable:
+                self._events.event("delay_usable", f"sample-to-effect delay {delay_s * 1e3:.1f} ms", t_us)
+            else:
+                self._events.event(
+                    "delay_unusable",
+                    f"sample-to-effect delay {delay_s:.3f} s is beyond MAX_DELAY_S = {MAX_DELAY_S:g} s: "
+                    "the controller is told it is unknown until it is back within",
+                    t_us,
+                )
+        return (delay_s if usable else None), hold_ns
 
     def _receive_datagrams(self, transport: DatagramTransport, timeout_s: float) -> None:
         """One datagram answered on its bytes (the fast path); when more wait behind it (up to ``DRAIN_MAX``),
