@@ -18,7 +18,7 @@ from test_companion_faults import Rig
 
 from asd_mav.companion.app import Companion, Phase
 from asd_mav.companion.setup import make_plan
-from asd_mav.link.timesync import TimesyncEstimator, timesync_answer
+from asd_mav.link.timesync import RATE_TOLERANCE, TimesyncEstimator, timesync_answer
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.reader import load_topics
 from asd_mav.mcaplog.topics import CONTROLLER, TIMESYNC
@@ -65,6 +65,23 @@ def test_a_vehicle_clock_at_another_rate_is_not_real_time_and_foreign_answers_ar
     assert est.answer(0, ts1, t + 1) is None  # a vehicle clock of 0 is no answer
     assert est.answer(100, ts1, ts1 - 1) is None  # answered before it was asked: impossible
     assert est.unmatched == 3
+
+
+def test_a_clock_at_our_rate_on_average_that_wanders_off_its_line_is_not_real_time() -> None:
+    """A lockstep SITL paced near real time by a busy machine: over 5 s its clock gains what it loses (rate
+    1.0 in the least-squares fit) but runs ±60 ms off the line. Not real time. The same wander at 0.5 ms (a
+    ticking clock, within FIT_SLACK_NS) is."""
+    for wander_ns, want in ((60_000_000, False), (500_000, True)):
+        est = TimesyncEstimator()
+        t = 1_000_000_000
+        for k in range(25):
+            ts1 = est.request(t)
+            tc1 = 5_000_000_000 + t + round(wander_ns * math.sin(2 * math.pi * k / 12.5))
+            assert est.answer(tc1, ts1, t + 1_000_000) is not None
+            t += 200_000_000
+        e = est.estimate
+        assert e is not None and e.rate == pytest.approx(1.0, abs=RATE_TOLERANCE)
+        assert est.realtime() is want, wander_ns
 
 
 def test_a_pymavlink_responder_over_udp_gives_its_clock_offset() -> None:

@@ -9,7 +9,10 @@ Outlier-robust as PX4's filter is in spirit: of the last ``window`` answers the 
 trip gives the offset (a queued or preempted exchange only lengthens the round trip, so the shortest is the
 least disturbed), extrapolated with the vehicle clock's rate, which is the least-squares slope of ``tc1``
 against the midpoints over the window. The vehicle clock runs at our rate in real time; in lockstep it stops
-between samples, so its rate is not 1 — :meth:`TimesyncEstimator.realtime` tells which.
+between samples, so its rate is not 1 — :meth:`TimesyncEstimator.realtime` tells which. A lockstep clock can
+also run at our rate on average (a busy machine paces it near real time) while it wanders off the line by tens
+or hundreds of ms; so every answer of the window must also lie on the fitted line within what its own round
+trip and the estimate's leave open (``FIT_SLACK_NS`` more for a vehicle clock that ticks).
 
 Pure: our clock is passed in (monotonic ns), nothing here reads a clock or a socket.
 """
@@ -26,6 +29,9 @@ RATE_TOLERANCE = 0.02
 #: answers (and the span of our clock they cover, ns) needed before the rate is trusted
 MIN_ANSWERS = 5
 MIN_SPAN_NS = 500_000_000
+#: how far (ns) an answer may lie off the fitted line beyond half its and the shortest round trip: the
+#: vehicle clock's own granularity (the SITL answers with its physics tick's time, 0.5 ms at 2 kHz)
+FIT_SLACK_NS = 2_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,7 +66,7 @@ class TimesyncEstimate:
         """The link's one-way delay, s (half the shortest recent round trip)."""
         return self.rtt_ns / 2e9
 
-    def vehicle_ns(self, local_ns: int) -> float:
+    def vehicle_ns(self, local_ns: float) -> float:
         """Our clock (monotonic ns) → the vehicle's (ns since its boot)."""
         return local_ns + self.offset_ns + (self.rate - 1.0) * (local_ns - self.at_ns)
 
@@ -72,6 +78,7 @@ class TimesyncEstimator:
         self._answers: deque[TimesyncAnswer] = deque(maxlen=window)
         self._pending: deque[int] = deque(maxlen=pending_max)  # ts1 of requests not yet answered
         self.estimate: TimesyncEstimate | None = None
+        self._realtime = False
         self.unmatched = 0  # answers to no request of ours (another system's, or too old)
 
     def request(self, now_ns: int) -> int:
@@ -90,6 +97,7 @@ class TimesyncEstimator:
         a = TimesyncAnswer(ts1_ns, now_ns, tc1_ns)
         self._answers.append(a)
         self.estimate = self._estimate()
+        self._realtime = self._judge_realtime()
         return a
 
     def _estimate(self) -> TimesyncEstimate:
@@ -106,11 +114,21 @@ class TimesyncEstimator:
         return TimesyncEstimate(best.vehicle_ns - best.mid_ns, best.mid_ns, rate, best.rtt_ns, n)
 
     def realtime(self) -> bool:
-        """Whether the vehicle clock runs at our rate (enough answers over enough time to tell)."""
+        """Whether the vehicle clock runs at our rate (enough answers over enough time to tell), every answer
+        of the window on the fitted line (judged at each answer)."""
+        return self._realtime
+
+    def _judge_realtime(self) -> bool:
         est, xs = self.estimate, self._answers
         if est is None or len(xs) < MIN_ANSWERS or xs[-1].mid_ns - xs[0].mid_ns < MIN_SPAN_NS:
             return False
-        return abs(est.rate - 1.0) <= RATE_TOLERANCE
+        if abs(est.rate - 1.0) > RATE_TOLERANCE:
+            return False
+        for a in xs:
+            slack = (a.rtt_ns + est.rtt_ns) / 2 + FIT_SLACK_NS
+            if abs(a.vehicle_ns - est.vehicle_ns(a.mid_ns)) > slack:
+                return False
+        return True
 
 
 def timesync_answer(msg: mavlink.MAVLink_message) -> tuple[int, int] | None:
