@@ -205,3 +205,45 @@ def test_parallel_read_of_a_corrupt_file_falls_back_to_the_sequential_result(tmp
     par = load_topics(path, workers=3)
     assert seq.problem is not None and "damaged chunk" in seq.problem
     _same(seq, par)
+
+
+def test_a_cut_log_whose_schema_record_sits_in_an_indexed_chunk_still_decodes_its_fields() -> None:
+    """The mcap writer puts a Schema record in the open chunk and may close it there, so the schema of a new
+    topic can sit in a chunk of known channels (read by its message index alone, its other records never
+    walked) and its Channel record in the next. A log cut before its summary then has the channel but not the
+    schema: the fields come from the messages themselves, the same columns as from the intact file."""
+    from mcap.records import Channel, Chunk, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    from mcap.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=2000)
+    w.start()
+    schema = {"type": "object", "properties": {"k": {"type": "number"}, "pad": {"type": "string"}}}
+    s1 = w.register_schema("a", "jsonschema", json.dumps(schema).encode())
+    c1 = w.register_channel("/a", "json", s1)
+    for k in range(25):  # ≈ 109-byte records: the first chunk closes after ≈ 18, the rest stay open
+        w.add_message(c1, k, json.dumps({"k": k, "pad": "x" * 60}).encode(), k)
+    big = {**schema, "description": "y" * 1500}  # closes the open chunk with the schema in it
+    s2 = w.register_schema("b", "jsonschema", json.dumps(big).encode())
+    c2 = w.register_channel("/b", "json", s2)
+    for k in range(30):
+        w.add_message(c2, 100 + k, json.dumps({"k": float(k), "pad": "b"}).encode(), 100 + k)
+    w.finish()
+    raw = buf.getvalue()
+    where: dict[str, int] = {}
+    chunks = [r for r in StreamReader(io.BytesIO(raw), emit_chunks=True).records if isinstance(r, Chunk)]
+    for i, ch in enumerate(chunks):
+        for rec in breakup_chunk(ch):
+            if isinstance(rec, Schema | Channel):
+                where.setdefault(f"{type(rec).__name__}:{rec.id}", i)
+    assert where["Schema:2"] == where["Channel:1"] + 1 == where["Channel:2"] - 1  # the layout this is about
+    # the file without its data-end record and summary (footer: opcode, length, summary_start, ...; magic)
+    (summary_start,) = struct.unpack_from("<Q", raw, len(raw) - 8 - 29 + 9)
+    cut = raw[: summary_start - 13]
+    full = load_topics(io.BytesIO(raw), ["/b"]).topic("/b")
+    got = load_topics(io.BytesIO(cut), ["/b"]).topic("/b")
+    n = len(got["t_log_ns"])
+    assert n == 30 and set(got) == set(full)
+    for k in ("k", "pad"):
+        assert list(got[k]) == list(full[k][:n])

@@ -75,10 +75,14 @@ def _loads_one(raw: bytes) -> Any:
 def columns_of(
     msgs: list[Any], fields: Iterable[str] | None, schema: Mapping[str, Any]
 ) -> dict[str, np.ndarray]:
-    """One column per field of the decoded messages ``msgs`` (None for a message without it)."""
+    """One column per field of the decoded messages ``msgs`` (None for a message without it): the schema's
+    fields, or without one (a cut log whose Schema record was in a chunk read by its index alone, a damaged
+    one) the fields the messages hold, in the order they first appear."""
     props: Mapping[str, Any] = schema.get("properties", {}) if isinstance(schema, Mapping) else {}
     if not isinstance(props, Mapping):
         props = {}
+    if fields is None and not props:
+        fields = dict.fromkeys(k for m in msgs if isinstance(m, dict) for k in m)
     names = [k for k in (list(props) if fields is None else list(fields)) if not props or k in props]
     if not names:
         return {}
