@@ -210,8 +210,8 @@ def test_parallel_read_of_a_corrupt_file_falls_back_to_the_sequential_result(tmp
 def test_a_cut_log_whose_schema_record_sits_in_an_indexed_chunk_still_decodes_its_fields() -> None:
     """The mcap writer puts a Schema record in the open chunk and may close it there, so the schema of a new
     topic can sit in a chunk of known channels (read by its message index alone, its other records never
-    walked) and its Channel record in the next. A log cut before its summary then has the channel but not the
-    schema: the fields come from the messages themselves, the same columns as from the intact file."""
+    walked) and its Channel record in the next. A log cut before its summary must still read that schema:
+    the same columns as from the intact file."""
     from mcap.records import Channel, Chunk, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
     from mcap.writer import Writer
@@ -247,3 +247,52 @@ def test_a_cut_log_whose_schema_record_sits_in_an_indexed_chunk_still_decodes_it
     assert n == 30 and set(got) == set(full)
     for k in ("k", "pad"):
         assert list(got[k]) == list(full[k][:n])
+
+
+def test_a_cut_log_whose_channel_record_closed_an_indexed_chunk_loses_none_of_its_messages() -> None:
+    """The same with the Channel record: a topic's channel (a long topic name) closes a chunk of known
+    channels, and its first messages sit in the next. Without the summary every one of them is read, with
+    the schema's column types, as from the intact file."""
+    from mcap.records import Channel, Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    from mcap.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=2000)
+    w.start()
+    schema = {"type": "object", "properties": {"k": {"type": "number"}}}
+    sid = w.register_schema("a", "jsonschema", json.dumps(schema).encode())
+    c1 = w.register_channel("/a", "json", sid)
+    for k in range(25):
+        w.add_message(c1, k, json.dumps({"k": k, "pad": "x" * 60}).encode(), k)
+    c2 = w.register_channel("/b/" + "n" * 1500, "json", sid)  # closes the open chunk
+    for k in range(30):
+        w.add_message(c2, 100 + k, json.dumps({"k": k}).encode(), 100 + k)  # integers: the schema says number
+    w.finish()
+    raw = buf.getvalue()
+    first: dict[str, int] = {}
+    chunks = [r for r in StreamReader(io.BytesIO(raw), emit_chunks=True).records if isinstance(r, Chunk)]
+    for i, ch in enumerate(chunks):
+        for rec in breakup_chunk(ch):
+            if isinstance(rec, Channel) and rec.id == c2:
+                first.setdefault("channel", i)
+            if isinstance(rec, Message) and rec.channel_id == c2:
+                first.setdefault("message", i)
+            if isinstance(rec, Message) and rec.channel_id == c1:
+                first.setdefault("known", i)
+    assert first["known"] < first["channel"] < first["message"]  # the layout this is about
+    (summary_start,) = struct.unpack_from("<Q", raw, len(raw) - 8 - 29 + 9)
+    topic = "/b/" + "n" * 1500
+    full = load_topics(io.BytesIO(raw), [topic]).topic(topic)
+    got = load_topics(io.BytesIO(raw[: summary_start - 13]), [topic]).topic(topic)
+    assert len(got["t_log_ns"]) == len(full["t_log_ns"]) == 30
+    assert got["k"].dtype == full["k"].dtype == np.float64 and list(got["k"]) == list(full["k"])
+
+
+def test_without_a_schema_the_columns_are_the_fields_the_messages_hold() -> None:
+    """(A channel whose Schema record was damaged.) Fields in the order they first appear; a message without
+    one gives None there."""
+    cols = columns.columns_of([{"a": 1, "b": [1.0, 2.0]}, {"a": 2, "c": "x"}], None, {})
+    assert list(cols) == ["a", "b", "c"]
+    assert list(cols["a"]) == [1, 2] and list(cols["c"]) == [None, "x"]
+    assert cols["b"][0] == [1.0, 2.0] and cols["b"][1] is None

@@ -76,8 +76,8 @@ def columns_of(
     msgs: list[Any], fields: Iterable[str] | None, schema: Mapping[str, Any]
 ) -> dict[str, np.ndarray]:
     """One column per field of the decoded messages ``msgs`` (None for a message without it): the schema's
-    fields, or without one (a cut log whose Schema record was in a chunk read by its index alone, a damaged
-    one) the fields the messages hold, in the order they first appear."""
+    fields, or without one (its Schema record damaged) the fields the messages hold, in the order they first
+    appear."""
     props: Mapping[str, Any] = schema.get("properties", {}) if isinstance(schema, Mapping) else {}
     if not isinstance(props, Mapping):
         props = {}

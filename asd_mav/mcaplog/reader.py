@@ -569,7 +569,12 @@ class _Reader:
         expected = self.chunk_indexed.get(p - self.base)
         if expected is not None:
             complete = set(indexes) == expected  # (the summary lists which indexes follow the chunk)
-        if complete and indexes and all(cid in self.channels for cid in indexes):
+        if (
+            complete
+            and indexes
+            and all(cid in self.channels for cid in indexes)
+            and (self.summary is not None or _only_messages(data, indexes))
+        ):
             try:
                 self._indexed(data, indexes, where)
                 return q
@@ -786,6 +791,25 @@ class _Reader:
             if len(col) == n:
                 out[k] = col
         return out
+
+
+def _only_messages(data: bytes, indexes: Mapping[int, bytes]) -> bool:
+    """Whether the messages the chunk's indexes list are all its records, back to back. Without a summary a
+    chunk read by its indexes alone must hold nothing else: the mcap writer puts a Schema or Channel record in
+    the open chunk and may close it there, and the record would be lost with every message it describes."""
+    parts = []
+    for body in indexes.values():
+        nbytes = int.from_bytes(body[2:6], "little")
+        if nbytes % 16 or 6 + nbytes != len(body):
+            return False
+        parts.append(np.frombuffer(body, dtype="<u8", count=nbytes // 8, offset=6)[1::2])
+    offs = np.sort(np.concatenate(parts)).astype(np.int64) if parts else np.zeros(0, np.int64)
+    if not len(offs) or offs[0] != 0 or int(offs[-1]) + R.RECORD_HEAD > len(data):
+        return False
+    arr = np.frombuffer(data, dtype=np.uint8)
+    lengths = arr[offs[:, None] + np.arange(1, R.RECORD_HEAD)].copy().view("<u8").ravel().astype(np.int64)
+    ends = offs + R.RECORD_HEAD + lengths
+    return bool((ends[:-1] == offs[1:]).all()) and int(ends[-1]) == len(data)
 
 
 #: opcodes a data section may hold at the top level (message indexes are read with their chunk)
