@@ -207,13 +207,34 @@ def test_parallel_read_of_a_corrupt_file_falls_back_to_the_sequential_result(tmp
     _same(seq, par)
 
 
+def _first_chunk(raw: bytes) -> dict[str, int]:
+    """The index of the first chunk holding each ``Schema:<id>``, ``Channel:<id>`` and ``Message:<channel>``
+    (read with the mcap library)."""
+    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    first: dict[str, int] = {}
+    chunks = [r for r in StreamReader(io.BytesIO(raw), emit_chunks=True).records if isinstance(r, Chunk)]
+    for i, ch in enumerate(chunks):
+        for rec in breakup_chunk(ch):
+            if isinstance(rec, Schema | Channel):
+                first.setdefault(f"{type(rec).__name__}:{rec.id}", i)
+            elif isinstance(rec, Message):
+                first.setdefault(f"Message:{rec.channel_id}", i)
+    return first
+
+
+def _without_summary(raw: bytes) -> bytes:
+    """The file without its data-end record and summary (the footer: opcode, length, summary_start, ...)."""
+    (summary_start,) = struct.unpack_from("<Q", raw, len(raw) - 8 - 29 + 9)
+    return raw[: summary_start - 13]
+
+
 def test_a_cut_log_whose_schema_record_sits_in_an_indexed_chunk_still_decodes_its_fields() -> None:
     """The mcap writer puts a Schema record in the open chunk and may close it there, so the schema of a new
     topic can sit in a chunk of known channels (read by its message index alone, its other records never
     walked) and its Channel record in the next. A log cut before its summary must still read that schema:
     the same columns as from the intact file."""
-    from mcap.records import Channel, Chunk, Schema
-    from mcap.stream_reader import StreamReader, breakup_chunk
     from mcap.writer import Writer
 
     buf = io.BytesIO()
@@ -231,16 +252,9 @@ def test_a_cut_log_whose_schema_record_sits_in_an_indexed_chunk_still_decodes_it
         w.add_message(c2, 100 + k, json.dumps({"k": float(k), "pad": "b"}).encode(), 100 + k)
     w.finish()
     raw = buf.getvalue()
-    where: dict[str, int] = {}
-    chunks = [r for r in StreamReader(io.BytesIO(raw), emit_chunks=True).records if isinstance(r, Chunk)]
-    for i, ch in enumerate(chunks):
-        for rec in breakup_chunk(ch):
-            if isinstance(rec, Schema | Channel):
-                where.setdefault(f"{type(rec).__name__}:{rec.id}", i)
+    where = _first_chunk(raw)
     assert where["Schema:2"] == where["Channel:1"] + 1 == where["Channel:2"] - 1  # the layout this is about
-    # the file without its data-end record and summary (footer: opcode, length, summary_start, ...; magic)
-    (summary_start,) = struct.unpack_from("<Q", raw, len(raw) - 8 - 29 + 9)
-    cut = raw[: summary_start - 13]
+    cut = _without_summary(raw)
     full = load_topics(io.BytesIO(raw), ["/b"]).topic("/b")
     got = load_topics(io.BytesIO(cut), ["/b"]).topic("/b")
     n = len(got["t_log_ns"])
@@ -253,8 +267,6 @@ def test_a_cut_log_whose_channel_record_closed_an_indexed_chunk_loses_none_of_it
     """The same with the Channel record: a topic's channel (a long topic name) closes a chunk of known
     channels, and its first messages sit in the next. Without the summary every one of them is read, with
     the schema's column types, as from the intact file."""
-    from mcap.records import Channel, Chunk, Message
-    from mcap.stream_reader import StreamReader, breakup_chunk
     from mcap.writer import Writer
 
     buf = io.BytesIO()
@@ -270,21 +282,12 @@ def test_a_cut_log_whose_channel_record_closed_an_indexed_chunk_loses_none_of_it
         w.add_message(c2, 100 + k, json.dumps({"k": k}).encode(), 100 + k)  # integers: the schema says number
     w.finish()
     raw = buf.getvalue()
-    first: dict[str, int] = {}
-    chunks = [r for r in StreamReader(io.BytesIO(raw), emit_chunks=True).records if isinstance(r, Chunk)]
-    for i, ch in enumerate(chunks):
-        for rec in breakup_chunk(ch):
-            if isinstance(rec, Channel) and rec.id == c2:
-                first.setdefault("channel", i)
-            if isinstance(rec, Message) and rec.channel_id == c2:
-                first.setdefault("message", i)
-            if isinstance(rec, Message) and rec.channel_id == c1:
-                first.setdefault("known", i)
-    assert first["known"] < first["channel"] < first["message"]  # the layout this is about
-    (summary_start,) = struct.unpack_from("<Q", raw, len(raw) - 8 - 29 + 9)
+    first = _first_chunk(raw)
+    # the layout this is about
+    assert first[f"Message:{c1}"] < first[f"Channel:{c2}"] < first[f"Message:{c2}"]
     topic = "/b/" + "n" * 1500
     full = load_topics(io.BytesIO(raw), [topic]).topic(topic)
-    got = load_topics(io.BytesIO(raw[: summary_start - 13]), [topic]).topic(topic)
+    got = load_topics(io.BytesIO(_without_summary(raw)), [topic]).topic(topic)
     assert len(got["t_log_ns"]) == len(full["t_log_ns"]) == 30
     assert got["k"].dtype == full["k"].dtype == np.float64 and list(got["k"]) == list(full["k"])
 

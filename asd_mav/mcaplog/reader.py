@@ -597,10 +597,7 @@ class _Reader:
         groups: list[tuple[int, np.ndarray]] = []
         counted: dict[int, int] = {}
         for cid, body in indexes.items():
-            nbytes = int.from_bytes(body[2:6], "little")
-            if nbytes % 16 or 6 + nbytes != len(body):
-                raise R.Corrupt("message index length")
-            entries = np.frombuffer(body, dtype="<u8", count=nbytes // 8, offset=6).reshape(-1, 2)
+            entries = _index_entries(body)
             counted[cid] = len(entries)
             if cid in self.accums and len(entries):
                 offs = np.sort(entries[:, 1].astype(np.int64))
@@ -793,16 +790,22 @@ class _Reader:
         return out
 
 
+def _index_entries(body: bytes) -> np.ndarray:
+    """A MessageIndex record body's (log time, record offset) pairs, as u64 rows; Corrupt for a bad length."""
+    nbytes = int.from_bytes(body[2:6], "little")
+    if nbytes % 16 or 6 + nbytes != len(body):
+        raise R.Corrupt("message index length")
+    return np.frombuffer(body, dtype="<u8", count=nbytes // 8, offset=6).reshape(-1, 2)
+
+
 def _only_messages(data: bytes, indexes: Mapping[int, bytes]) -> bool:
     """Whether the messages the chunk's indexes list are all its records, back to back. Without a summary a
     chunk read by its indexes alone must hold nothing else: the mcap writer puts a Schema or Channel record in
     the open chunk and may close it there, and the record would be lost with every message it describes."""
-    parts = []
-    for body in indexes.values():
-        nbytes = int.from_bytes(body[2:6], "little")
-        if nbytes % 16 or 6 + nbytes != len(body):
-            return False
-        parts.append(np.frombuffer(body, dtype="<u8", count=nbytes // 8, offset=6)[1::2])
+    try:
+        parts = [_index_entries(body)[:, 1] for body in indexes.values()]
+    except R.Corrupt:
+        return False
     offs = np.sort(np.concatenate(parts)).astype(np.int64) if parts else np.zeros(0, np.int64)
     if not len(offs) or offs[0] != 0 or int(offs[-1]) + R.RECORD_HEAD > len(data):
         return False
