@@ -10,6 +10,9 @@ import pytest
 from test_companion_faults import Rig
 
 from asd_mav.companion.app import Outcome, Phase
+from asd_mav.link.clock import OUTLIER_SAMPLES
+
+PERIOD_US = 2000  # the rig's sample period
 
 
 @pytest.fixture
@@ -37,16 +40,24 @@ def imu_at(rig: Rig, t_us: int) -> None:
     f.pump()
 
 
-@pytest.mark.parametrize("ahead_us", [10**9, 400_000], ids=["1000s-ahead", "0.4s-ahead"])
+@pytest.mark.parametrize(
+    ("ahead_us", "held"), [(10**9, 0), (400_000, OUTLIER_SAMPLES - 1)], ids=["1000s-ahead", "0.4s-ahead"]
+)
 def test_one_sample_far_ahead_is_an_outlier_and_the_controller_keeps_stepping(
-    rig: Rig, ahead_us: int
+    rig: Rig, ahead_us: int, held: int
 ) -> None:
+    """Far ahead (beyond ``time_jump_max_s``) the next sample shows it an outlier; closer ahead it was a late
+    sample until ``OUTLIER_SAMPLES`` samples went on behind it, ``held`` of them answered without a step."""
     flying(rig)
-    imu_at(rig, rig.fake.time_us + ahead_us)
+    t0 = rig.fake.time_us
+    imu_at(rig, t0 + ahead_us)
     fed = len(rig.ctrl.samples)
     for _ in range(20):
         rig.step()
-    assert len(rig.ctrl.samples) >= fed + 19  # every real sample after the outlier was stepped
+    samples = rig.ctrl.samples[fed:]
+    stepped = sorted({round((s.t_s * 1e6 - t0) / PERIOD_US) for s in samples})
+    assert stepped == list(range(1 + held, 21))  # every real sample after the outlier, in order
+    assert sum(s.dt_s for s in samples) == pytest.approx(20 * PERIOD_US / 1e6, abs=1e-9)  # the held: a gap
     assert rig.comp.rejected == {"HIGHRES_IMU:future_time": 1}
     assert rig.comp.phase is Phase.TAKEOFF  # the flight sequence did not jump ahead on the forged time
     assert rig.ctrl.samples[-1].t_s == pytest.approx(rig.fake.time_us / 1e6, abs=1e-9)

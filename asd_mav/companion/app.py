@@ -627,7 +627,7 @@ class Companion:
             else:
                 prev_us = clock.stepped_from_us
                 dt_us = None if prev_us is None else t_us - prev_us
-                skipped, self._skipped = self._skipped, 0
+                skipped, self._skipped = self._skipped + clock.held, 0  # (held behind an outlier: skipped)
                 sp, step = self._control(imu, dt_us, recv_mono_ns, skipped)
                 self._judge_rate(t_us, skipped)
         if self.link.state is LinkState.FAILED or self.link.target is None:

@@ -5,9 +5,13 @@ time its watchdogs and logs use) and for the companion loop (which samples to st
 
 - a forward jump of more than ``jump_max_us`` is believed only once a second sample continues from it (a
   real gap); if the stream goes on at the old times it was an outlier;
-- a late sample (more than ``late_us`` after the previous) is stepped at once, but if the next sample falls
-  between the previous one and it, and more than ``late_us`` behind it, it was an outlier and the stream's
-  clock is restored (closer behind, it is the link reordering: the delayed sample is old);
+- a late sample (more than ``late_us`` after the previous) is stepped at once. If the stream then goes on
+  from the previous one instead — a run of ``OUTLIER_SAMPLES`` samples, each newer than the one before and
+  at most ``late_us`` after it, all more than ``late_us`` behind the late one — the late one was an outlier
+  (a forged stamp) and the stream's clock is restored; the last of the run is stepped on (``held``: the
+  others, answered as old). A sample newer than the late one ends the doubt. Samples a jittery link
+  reordered, or a burst a stalled link let go at once, are old: their order among themselves is random, so
+  they seldom make such a run, while a forged stamp is followed by the whole stream;
 - back by more than ``late_us`` for ``back_samples`` samples in a row (not going back among themselves): the
   autopilot restarted or its clock is broken.
 
@@ -18,6 +22,13 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+
+# The run of samples that shows a late stamp was forged: ascending, each within ``late_us`` of the one before,
+# none arriving close behind the late one (which only reordering explains). A burst a stalled link lets go in
+# random order makes one seldom: never for a 14 ms stall, 0.5 % of orders for 16 ms, 3 % for 20 ms, where any
+# undone stamp was a sample reordered, stepped once out of order. A forged stamp costs this many samples
+# minus one answered without a step (more when the link reorders the stream behind it).
+OUTLIER_SAMPLES = 4
 
 
 class Stamp(enum.Enum):
@@ -51,7 +62,9 @@ class VehicleClock:
         self.jump_candidate_us: int | None = None  # a stamp far ahead, not yet confirmed
         self.jumps_ignored = 0  # forward jumps not (yet) believed, by :meth:`advance`
         self.outliers: list[Outlier] = []  # found by the last :meth:`judge` (the caller logs and clears)
+        self.held = 0  # samples answered as old behind the outlier the last STEP undid (0: none undone)
         self._late_memo: tuple[int, int] | None = None  # (previous stamp, late stamp) of the last late sample
+        self._run: tuple[int, int] | None = None  # (newest stamp, count) of the stream going on behind it
         self._back: tuple[int, int] | None = None  # (latest stamp, count) of samples in a row gone back
         self._skip_us: int | None = None  # the newest sample conflated since the last step (not stepped on)
 
@@ -87,6 +100,7 @@ class VehicleClock:
     def judge(self, t_us: int) -> Stamp:
         """Classify ``t_us`` (module docstring); STEP moves :attr:`last_us` to it, from
         :attr:`stepped_from_us` (the stamp stepped on before, after any outlier was undone)."""
+        self.held = 0
         verdict = self._judge(t_us)
         if verdict is Stamp.STEP:
             self.stepped_from_us = self.last_us
@@ -107,10 +121,12 @@ class VehicleClock:
             if last < t_us < cand:
                 self.outliers.append(Outlier(cand, t_us))
         late = self._late_memo
-        self._late_memo = None
-        if late is not None and late[0] < t_us < late[1] - self._late_us:
-            self.outliers.append(Outlier(late[1], t_us))
-            last = self.last_us = late[0]
+        if late is not None:
+            held = self._behind_late(t_us, late)
+            if held is not None:
+                return held
+            last = self.last_us  # (the previous stamp, if the late one was undone)
+            assert last is not None
         d = t_us - last
         if d > self._jump_us:
             self.jump_candidate_us = t_us
@@ -120,6 +136,7 @@ class VehicleClock:
             skip, self._skip_us = self._skip_us, None
             if t_us - max(last, skip or last) > self._late_us:
                 self._late_memo = (last, t_us)
+                self._run = None
             return Stamp.STEP
         if d < -self._late_us:
             prev = self._back
@@ -130,3 +147,31 @@ class VehicleClock:
         else:
             self._back = None
         return Stamp.REPEATED if t_us == last else Stamp.OLD
+
+    def _behind_late(self, t_us: int, late: tuple[int, int]) -> Stamp | None:
+        """``t_us`` after a late sample ``late`` = (previous, late stamp): OLD while the stream may be going
+        on behind the late one, or None to judge it as usual (the doubt is over: newer than the late one, or
+        the run is long enough — then the late one is an outlier and the clock goes back to before it)."""
+        prev, bad = late
+        if t_us > bad:
+            self._late_memo = self._run = None  # the late sample was real
+            return None
+        if not prev < t_us < bad:
+            return None  # behind the previous: old (or the clock going back)
+        if t_us >= bad - self._late_us:
+            self._run = None  # close behind the late one: the link reordered it, not the stream going on
+            return None
+        run = self._run
+        newest, n = run if run is not None else (prev, 0)
+        if t_us <= newest:
+            return Stamp.OLD  # reordered behind the run
+        n = n + 1 if t_us - newest <= self._late_us else 1
+        if n < OUTLIER_SAMPLES:
+            self._run = (t_us, n)
+            return Stamp.OLD
+        self._late_memo = self._run = None
+        self.outliers.append(Outlier(bad, t_us))
+        self.last_us = prev
+        self.held = n - 1
+        self._skip_us = newest  # the step from ``prev`` covers the held samples: it is not late
+        return None
