@@ -1,6 +1,7 @@
-"""A received datagram logged from its bytes (``log_mavlink_datagram``, decoded where the log writes) gives
-the same MCAP messages as its parsed messages logged one by one (``log_mavlink``): topics, log and publish
-times, fields, source ids, verdicts, wall clock. Inline, with a writer thread and with a writer process."""
+"""A received datagram logged from its bytes (``log_mavlink_datagram``, decoded where the log writes), or its
+parsed messages logged together from their frames' bytes (``log_mavlink_messages``), gives the same MCAP
+messages as its parsed messages logged one by one (``log_mavlink``): topics, log and publish times, fields,
+source ids, verdicts, wall clock. Inline, with a writer thread and with a writer process."""
 
 from __future__ import annotations
 
@@ -16,7 +17,13 @@ from mcap.reader import make_reader
 
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog import SessionLog
-from asd_mav.mcaplog.mavlink import datagram_records, log_mavlink, log_mavlink_datagram, set_verdict
+from asd_mav.mcaplog.mavlink import (
+    datagram_records,
+    log_mavlink,
+    log_mavlink_datagram,
+    log_mavlink_messages,
+    set_verdict,
+)
 from asd_mav.timebase import ManualClock
 
 pytestmark = pytest.mark.timeout(120)
@@ -48,7 +55,9 @@ def _messages(path: Path) -> list[tuple[str, int, int, bytes]]:
         ]
 
 
-def _log(path: Path, mode: str, from_bytes: bool) -> None:
+def _log(path: Path, mode: str, how: str) -> None:
+    """Log 50 datagrams ``how``: "bytes" (their bytes), "parsed" (their parsed messages, logged together
+    from the frames' own bytes) or "each" (each parsed message on its own)."""
     clock = ManualClock()
     kw: dict[str, Any] = {"background": mode == "thread", "process": mode == "process"}
     log = SessionLog(path, metadata={}, clock=clock, **kw)
@@ -59,11 +68,16 @@ def _log(path: Path, mode: str, from_bytes: bool) -> None:
         data = _datagram(k)
         vehicle_us[0] = (1000 + 2 * k) * 1000
         wall = 1_700_000_000_000_000_000 + k * 2_000_000
-        if from_bytes:
+        if how == "bytes":
             log_mavlink_datagram(log, "in", data, VERDICTS, wall)
+            continue
+        msgs = tuple(parser.parse_buffer(data) or ())
+        for msg, verdict in zip(msgs, VERDICTS, strict=True):
+            set_verdict(msg, verdict)
+        if how == "parsed":
+            log_mavlink_messages(log, "in", msgs, wall)
         else:
-            for msg, verdict in zip(parser.parse_buffer(data) or (), VERDICTS, strict=True):
-                set_verdict(msg, verdict)
+            for msg in msgs:
                 log_mavlink(log, "in", msg, wall_ns=wall)
         log.hand_over()
     log.close()
@@ -73,10 +87,12 @@ def _log(path: Path, mode: str, from_bytes: bool) -> None:
 def test_a_datagram_logged_from_its_bytes_equals_its_messages_logged_one_by_one(
     tmp_path: Path, mode: str
 ) -> None:
-    _log(tmp_path / "objects.mcap", mode, from_bytes=False)
-    _log(tmp_path / "bytes.mcap", mode, from_bytes=True)
+    _log(tmp_path / "objects.mcap", mode, "each")
+    _log(tmp_path / "bytes.mcap", mode, "bytes")
+    _log(tmp_path / "parsed.mcap", mode, "parsed")
     want = _messages(tmp_path / "objects.mcap")
     got = _messages(tmp_path / "bytes.mcap")
+    assert _messages(tmp_path / "parsed.mcap") == want
     assert len(want) == 200
     assert {t for t, *_ in want} == {
         "/mavlink/in/ESC_TELEMETRY_1_TO_4",

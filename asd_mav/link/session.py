@@ -67,7 +67,7 @@ from asd_mav.link.setpoints import Setpoint, SetpointKind, encode_setpoint
 from asd_mav.link.transport import LinkClosedError, RawDatagram, Received, Transport
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.flight import autopilot_record, streams_record
-from asd_mav.mcaplog.mavlink import log_mavlink, log_mavlink_datagram, set_verdict
+from asd_mav.mcaplog.mavlink import log_mavlink, log_mavlink_datagram, log_mavlink_messages, set_verdict
 from asd_mav.mcaplog.topics import ACCEPTED
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
@@ -788,8 +788,8 @@ class LinkSession:
         if self._log is not None:
             for rx in self._in_log:
                 if isinstance(rx, Received):
-                    for m in rx.messages:
-                        log_mavlink(self._log, "in", m, wall_ns=rx.recv_wall_ns)
+                    if rx.messages:
+                        log_mavlink_messages(self._log, "in", rx.messages, rx.recv_wall_ns)
                 else:
                     raw, verdicts = rx
                     log_mavlink_datagram(self._log, "in", raw.data, verdicts, raw.recv_wall_ns)

@@ -96,6 +96,21 @@ def log_mavlink_datagram(
     log.write_built_many(datagram_records, (direction, data, verdicts), wall_ns=wall_ns)
 
 
+def log_mavlink_messages(
+    log: SessionLog, direction: Direction, msgs: tuple[mavlink.MAVLink_message, ...], wall_ns: int
+) -> None:
+    """Log the parsed messages of one datagram as :func:`log_mavlink` logs each, from the frames' own bytes
+    (``get_msgbuf``) and verdicts as :func:`log_mavlink_datagram` does: one work item for the datagram, not
+    one field-value copy per message on the loop. A message without its bytes is logged on its fields."""
+    bufs = [m.get_msgbuf() for m in msgs]
+    if all(isinstance(b, bytes | bytearray) and b for b in bufs):
+        verdicts = tuple(getattr(m, _VERDICT_ATTR, None) for m in msgs)
+        log_mavlink_datagram(log, direction, b"".join(bufs), verdicts, wall_ns)
+        return
+    for m in msgs:
+        log_mavlink(log, direction, m, wall_ns=wall_ns)
+
+
 #: the parsers of :func:`datagram_records`, one per thread (flights in threads of one process log inline,
 #: each from its own loop thread); each only ever holds one datagram
 _PARSERS = threading.local()
