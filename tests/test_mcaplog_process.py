@@ -5,6 +5,7 @@
   dropped.
 - A writer killed mid-session is reported once through ``on_error``; the caller goes on; the file keeps
   what the writer had flushed.
+- A message marshal cannot write is dropped alone, and counted.
 - ``exclusive`` refuses an existing file in the caller, before any process starts, as the inline writer does.
 """
 
@@ -23,7 +24,12 @@ from asd_mav.mcaplog.reader import load_topics
 
 pytestmark = pytest.mark.timeout(120)
 
-PAYLOAD = {"x": 1.0, "text": "y" * 1000}  # ≈ 1 kB a message: the pipe fills after ≈ 1000 of them
+
+
+def _payload(k: int) -> dict[str, object]:
+    """≈ 1 kB a message, each its own objects as logged messages are (marshal writes an object it has
+    already written in a batch as a reference): the pipe fills after ≈ 1000 of them."""
+    return {"x": float(k), "text": f"{k:08d}" + "y" * 992}
 
 
 def _count(path: Path, topic: str) -> int:
@@ -40,7 +46,7 @@ def test_a_stopped_writer_never_blocks_the_caller_and_drops_are_counted_and_logg
     os.kill(pid, signal.SIGSTOP)
     try:
         for k in range(20_000):  # ≈ 20 MB: far more than any pipe holds; a blocking write would hang here
-            log.write("/data", PAYLOAD, publish_time_ns=k)
+            log.write("/data", _payload(k), publish_time_ns=k)
             written += 1
             if k % 10 == 9:
                 log.hand_over()
@@ -48,7 +54,7 @@ def test_a_stopped_writer_never_blocks_the_caller_and_drops_are_counted_and_logg
     finally:
         os.kill(pid, signal.SIGCONT)
     assert 0 < dropped < written
-    log.write("/data", PAYLOAD, publish_time_ns=written)  # the next hand-over carries the drop's event
+    log.write("/data", _payload(written), publish_time_ns=written)  # the next hand-over: the drop event
     written += 1
     log.close()
     assert log.error is None
@@ -89,6 +95,21 @@ def test_a_killed_writer_is_said_once_and_the_caller_goes_on(tmp_path: Path) -> 
     kept = load_topics(path, {"/data": None})
     assert not kept.complete
     assert kept.topic("/data")["k"].tolist() == list(range(100))
+
+
+def test_a_value_marshal_cannot_write_drops_that_message_only(tmp_path: Path) -> None:
+    """A step's messages are marshalled together (one call a hand_over): one payload holding a type marshal
+    does not know (a caller's bug) costs that message, counted, not the step's others or any other step's."""
+    path = tmp_path / "s.mcap"
+    log = SessionLog(path, metadata={}, process=True)
+    for k in range(50):
+        log.write("/data", {"k": k}, publish_time_ns=k)
+        if k == 20:
+            log.write("/data", {"k": k, "bad": object()}, publish_time_ns=k)
+        log.hand_over()
+    log.close()
+    assert log.error is None and log.dropped == 1
+    assert load_topics(path, {"/data": None}).topic("/data")["k"].tolist() == list(range(50))
 
 
 def test_exclusive_refuses_an_existing_file_before_starting_a_writer(tmp_path: Path) -> None:

@@ -2,13 +2,14 @@
 
 ``SessionLog(path, process=True)`` (the companion's log) starts :func:`serve` in a new Python process with a
 pipe on its stdin. The caller's thread stamps each message (log time, wall clock), collects it as plain data
-(a tuple, marshalled at once; a MAVLink message as its field values or its bytes) and hands the batch over
-every ``HAND_OVER_INTERVAL_NS`` (0.25 s): one non-blocking ``write``. The process builds the JSON, writes
-the MCAP file with an inline :class:`~asd_mav.mcaplog.writer.SessionLog` (so every behaviour of the inline
-writer holds: chunk flushes every ``flush_interval_ns``, cut back to the last good chunk and a footer after a
-write error) and reports a write error as one line on its stdout. It ends the file (summary and footer) when
-its pipe closes, whether the caller closed the log or died (SIGKILL): what is lost is what was not yet
-handed over, ≤ 0.25 s.
+(a tuple: a MAVLink message as its field values or its bytes), marshals each loop iteration's messages
+together (:meth:`WriterProcess.seal`: one marshal call a step, where one a message cost the loop 5–10 µs each
+on its cold caches) and hands the batch over every ``HAND_OVER_INTERVAL_NS`` (0.25 s): one non-blocking
+``write``. The process builds the JSON, writes the MCAP file with an inline
+:class:`~asd_mav.mcaplog.writer.SessionLog` (so every behaviour of the inline writer holds: chunk flushes
+every ``flush_interval_ns``, cut back to the last good chunk and a footer after a write error) and reports a
+write error as one line on its stdout. It ends the file (summary and footer) when its pipe closes, whether the
+caller closed the log or died (SIGKILL): what is lost is what was not yet handed over, ≤ 0.25 s.
 
 It ignores SIGINT/SIGTERM/SIGHUP and runs in its own session (a Ctrl-C or a kill of the caller's process group
 must not end the file before the caller lands). It never competes with the control loop for a core when the
@@ -17,8 +18,8 @@ task that is running when it wakes), niced, and it is not woken by the caller's 
 every ``POLL_S`` and takes everything there (measured: woken per write, it preempted the loop after every
 hand-over, +150 µs a step on a loaded 2-core machine).
 
-Frames on the pipe: a 4-byte little-endian length and the work items, one ``marshal`` object each, back to
-back (plain numbers, strings, bytes, lists, tuples, dicts, as logged; marshal takes them in about half
+Frames on the pipe: a 4-byte little-endian length and ``marshal`` objects back to back, each a list of work
+items (plain numbers, strings, bytes, lists, tuples, dicts, as logged; marshal takes them in about half
 pickle's time, and both ends run the same interpreter). A payload built in the writer names its builder
 (:func:`callable_name`). The first frame is the header: ``(path, metadata, flush_interval_ns,
 chunk_size_bytes, compression)``, as a pickle.
@@ -65,12 +66,21 @@ def header_frame(header: tuple[Any, ...]) -> bytes:
 
 
 def frame_items(data: bytes) -> list[Any]:
-    """The work items of a frame's body (marshal objects back to back)."""
+    """The work items of a frame's body (marshal objects back to back, each a list of items)."""
     f = io.BytesIO(data)
-    out = []
+    out: list[Any] = []
     while f.tell() < len(data):
-        out.append(marshal.load(f))
+        out += marshal.load(f)
     return out
+
+
+def _marshals(item: Any) -> bool:
+    """Whether marshal can write ``item`` (a caller's bug if not: a type it does not know)."""
+    try:
+        marshal.dumps(item)
+    except ValueError:
+        return False
+    return True
 
 
 @functools.cache
@@ -87,16 +97,19 @@ def resolve(name: str) -> Any:
 
 
 class WriterProcess:
-    """The caller's side: the process, its pipe, the batch being collected (``batch``) and the part of a frame
-    the pipe could not take yet (``pending``). ``on_error(text)`` is told of the writer's first error (its
-    write error, or its end)."""
+    """The caller's side: the process, its pipe, the items being collected (``fresh``, then ``parts``) and
+    the part of a frame the pipe could not take yet (``pending``). ``on_error(text)`` is told of the writer's
+    first error (its write error, or its end)."""
 
     def __init__(self, header: tuple[Any, ...], on_error: Callable[[str], None]) -> None:
         self.path = header[0]
         self._on_error = on_error
-        #: the work items collected since the last hand-over, each already marshalled
-        self.batch: list[bytes] = []
-        self.batch_bytes = 0
+        #: the work items collected since the last :meth:`seal` (a loop iteration's: it seals once a step)
+        self.fresh: list[tuple[Any, ...]] = []
+        #: the sealed lists of work items since the last hand-over, marshalled; their bytes and item count
+        self.parts: list[bytes] = []
+        self.parts_bytes = 0
+        self.parts_items = 0
         self.last_send_ns = 0
         self.pending: memoryview | None = None
         self._sends = 0
@@ -144,46 +157,63 @@ class WriterProcess:
             line += chunk
         return line
 
-    def add(self, item: tuple[Any, ...]) -> bool:
-        """Collect one work item, marshalled now (the cost spread over the loop's iterations); False if it
-        holds a type marshal cannot write (not collected)."""
+    def add(self, item: tuple[Any, ...]) -> None:
+        """Collect one work item (kept as it is until :meth:`seal`: it must not change before)."""
+        self.fresh.append(item)
+
+    def seal(self) -> int:
+        """Marshal the items collected since the last seal as one list: one marshal call a loop iteration,
+        not one a message, and no batch-sized one at the hand-over (≈ 2.5 µs an item, 2 ms for a 0.25 s
+        batch: a sample late). Returns how many were left out because marshal cannot write them (a caller's
+        bug: those messages only)."""
+        fresh = self.fresh
+        if not fresh:
+            return 0
+        self.fresh = []
+        bad = 0
         try:
-            data = marshal.dumps(item)
+            data = marshal.dumps(fresh)
         except ValueError:
-            return False
-        self.batch.append(data)
-        self.batch_bytes += len(data)
-        return True
+            good = [item for item in fresh if _marshals(item)]
+            bad = len(fresh) - len(good)
+            data = marshal.dumps(good)
+        self.parts.append(data)
+        self.parts_bytes += len(data)
+        self.parts_items += len(fresh) - bad
+        return bad
 
     def _frame(self) -> memoryview:
-        """The collected items as one frame (the batch is emptied)."""
-        data = memoryview(FRAME.pack(self.batch_bytes) + b"".join(self.batch))
-        self.batch.clear()
-        self.batch_bytes = 0
+        """The sealed items as one frame (the parts are emptied)."""
+        data = memoryview(FRAME.pack(self.parts_bytes) + b"".join(self.parts))
+        self._clear()
         return data
 
-    def send(self, now_ns: int) -> int:
-        """Write ``batch`` to the pipe as one frame, never blocking; returns the number of items dropped
-        (the pipe still held part of an earlier frame). ``now_ns``: monotonic, the time of this hand-over."""
+    def _clear(self) -> None:
+        self.parts.clear()
+        self.parts_bytes = 0
+        self.parts_items = 0
+
+    def send(self, now_ns: int) -> tuple[int, int]:
+        """Seal, then write the parts to the pipe as one frame, never blocking. Returns (items dropped with
+        the frame: the pipe still held part of an earlier frame, or took none of this one; items marshal
+        could not write, from :meth:`seal`). ``now_ns``: monotonic, the time of this hand-over."""
+        bad = self.seal()
         self._sends += 1
         self.last_send_ns = now_ns
         if self._sends % STATUS_EVERY == 0:
             self._read_status()
-        batch = self.batch
+        n = self.parts_items
         if self.dead:
-            batch.clear()
-            self.batch_bytes = 0
-            return 0
-        n = len(batch)
+            self._clear()
+            return 0, bad
         if self.pending is not None and not self._write(self.pending):
-            batch.clear()
-            self.batch_bytes = 0
-            return n
-        if not batch:
-            return 0
+            self._clear()
+            return n, bad
+        if not self.parts:
+            return 0, bad
         if not self._write(self._frame()) and self.pending is None:
-            return n  # nothing of it went: dropped whole
-        return 0
+            return n, bad  # nothing of it went: dropped whole
+        return 0, bad
 
     def _write(self, data: memoryview) -> bool:
         """Write ``data`` without blocking; False if some is left (kept in ``pending`` if part went)."""
@@ -229,7 +259,8 @@ class WriterProcess:
             return
         deadline = time.monotonic() + CLOSE_WAIT_S
         rest = [self.pending] if self.pending is not None else []
-        if self.batch:
+        self.seal()
+        if self.parts:
             rest.append(self._frame())
         for data in rest:
             while data and not self.dead and time.monotonic() < deadline:

@@ -369,10 +369,11 @@ class SessionLog:
     def _put(self, item: tuple[Any, ...]) -> None:
         proc = self._proc
         if proc is not None:
-            if not proc.add(item):  # a value marshal cannot write (a caller's bug): that one message only
-                self.dropped += 1
-            elif proc.batch_bytes >= HAND_OVER_BYTES:
-                self._send()
+            proc.add(item)
+            if len(proc.fresh) >= SEAL_ITEMS:  # a caller that logs much between two hand_over()s
+                self.dropped += proc.seal()
+                if proc.parts_bytes >= HAND_OVER_BYTES:
+                    self._send()
             return
         q = self._queue
         assert q is not None
@@ -509,15 +510,17 @@ class SessionLog:
         proc = self._proc
         if proc is None or self._closed:
             return
+        self.dropped += proc.seal()
         now = self._clock.monotonic_ns()
-        if now - proc.last_send_ns >= HAND_OVER_INTERVAL_NS:
+        if now - proc.last_send_ns >= HAND_OVER_INTERVAL_NS or proc.parts_bytes >= HAND_OVER_BYTES:
             self._send(now)
 
     def _send(self, now_ns: int | None = None) -> None:
         proc = self._proc
         assert proc is not None
         told = self._tell_drops() if proc.pending is None else 0
-        lost = proc.send(self._clock.monotonic_ns() if now_ns is None else now_ns)
+        lost, bad = proc.send(self._clock.monotonic_ns() if now_ns is None else now_ns)
+        self.dropped += bad  # (values marshal cannot write, a caller's bug: those messages only)
         if told and lost:  # the event went with the batch that did not fit: told with a later one
             lost -= 1
             self._dropped_logged -= told
@@ -700,6 +703,8 @@ _WRITE, _ENCODED, _BUILD, _EVENT, _RECORD, _FLUSH, _STOP, _BUILD_MANY = range(8)
 HAND_OVER_INTERVAL_NS = 250_000_000
 #: a batch this large (bytes) is handed over at once, without waiting for the interval
 HAND_OVER_BYTES = 256 * 1024
+#: messages collected without a hand_over() that are marshalled together (a caller logging outside a loop)
+SEAL_ITEMS = 64
 #: how long close() waits for the writer thread to write what is queued (s)
 CLOSE_WAIT_S = 30.0
 #: the writer thread looks at its queue this often (s): batches, no wake-up per message for the loop to pay
