@@ -107,8 +107,9 @@ def test_a_value_marshal_cannot_write_drops_that_message_only(tmp_path: Path) ->
         if k == 20:
             log.write("/data", {"k": k, "bad": object()}, publish_time_ns=k)
         log.hand_over()
+    log.write("/data", {"k": 50, "bad": object()}, publish_time_ns=50)  # sealed by close()
     log.close()
-    assert log.error is None and log.dropped == 1
+    assert log.error is None and log.dropped == 2
     assert load_topics(path, {"/data": None}).topic("/data")["k"].tolist() == list(range(50))
 
 

@@ -563,6 +563,7 @@ class SessionLog:
         After a write error: cut the file back to the last complete flush and end it with a footer."""
         if self._proc is not None:
             if not self._closed:
+                self.dropped += self._proc.seal()  # (counted before the drops are told)
                 self._tell_drops()  # close() writes the rest blocking (bounded): it fits
             self._closed = True
             self._proc.close()
