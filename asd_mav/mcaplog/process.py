@@ -193,11 +193,10 @@ class WriterProcess:
         self.parts_bytes = 0
         self.parts_items = 0
 
-    def send(self, now_ns: int) -> tuple[int, int]:
-        """Seal, then write the parts to the pipe as one frame, never blocking. Returns (items dropped with
-        the frame: the pipe still held part of an earlier frame, or took none of this one; items marshal
-        could not write, from :meth:`seal`). ``now_ns``: monotonic, the time of this hand-over."""
-        bad = self.seal()
+    def send(self, now_ns: int) -> int:
+        """Write the sealed parts to the pipe as one frame, never blocking; returns the number of items
+        dropped (the pipe still held part of an earlier frame, or took none of this one). ``now_ns``:
+        monotonic, the time of this hand-over."""
         self._sends += 1
         self.last_send_ns = now_ns
         if self._sends % STATUS_EVERY == 0:
@@ -205,15 +204,15 @@ class WriterProcess:
         n = self.parts_items
         if self.dead:
             self._clear()
-            return 0, bad
+            return 0
         if self.pending is not None and not self._write(self.pending):
             self._clear()
-            return n, bad
+            return n
         if not self.parts:
-            return 0, bad
+            return 0
         if not self._write(self._frame()) and self.pending is None:
-            return n, bad  # nothing of it went: dropped whole
-        return 0, bad
+            return n  # nothing of it went: dropped whole
+        return 0
 
     def _write(self, data: memoryview) -> bool:
         """Write ``data`` without blocking; False if some is left (kept in ``pending`` if part went)."""

@@ -519,8 +519,8 @@ class SessionLog:
         proc = self._proc
         assert proc is not None
         told = self._tell_drops() if proc.pending is None else 0
-        lost, bad = proc.send(self._clock.monotonic_ns() if now_ns is None else now_ns)
-        self.dropped += bad  # (values marshal cannot write, a caller's bug: those messages only)
+        self.dropped += proc.seal()  # (the drop event with the rest)
+        lost = proc.send(self._clock.monotonic_ns() if now_ns is None else now_ns)
         if told and lost:  # the event went with the batch that did not fit: told with a later one
             lost -= 1
             self._dropped_logged -= told
