@@ -1,7 +1,7 @@
 """The flight outlives the companion's own failures: the real ``asd-mav`` process flies the real SITL.
 
 - a log write error mid-flight (a file-size limit on the process, or a full 1.5 MB tmpfs): reported once, the
-  vehicle lands and disarms, exit 3, and ``mcap``'s own readers read the file up to the error;
+  vehicle lands and disarms, exit 3, and ``mcap``'s own readers read the file up to its last whole chunk;
 - a closed stderr (the reader of ``asd-mav 2>&1 | head`` gone): the flight completes, exit 0;
 - SIGHUP (an SSH session dropping): lands and disarms like SIGTERM, exit 0, the MCAP has its footer;
 - a second companion on the same port: fails at once with "address in use", the first flight completes.
@@ -92,7 +92,9 @@ def test_a_log_write_error_mid_flight_is_said_once_the_vehicle_lands_and_the_log
     assert final.startswith("asd-mav: completed:") and "the log is incomplete" in final, final
     top, last = landed_and_disarmed(f.sitl_log)
     assert top > 0.85 and last < 0.1  # it flew, then it landed
-    assert size < (400_000 if how == "file-size-limit" else 1_536_000)
+    limit = 400_000 if how == "file-size-limit" else 1_536_000
+    # cut back to the last whole chunk (64 KiB before compression), however long since the last flush
+    assert limit - 80_000 < size < limit
     assert seeking == linear > 1000  # both of mcap's readers read what was written before the error
 
 

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -213,3 +216,67 @@ def test_a_cut_right_after_one_of_a_chunks_message_indexes_still_reads_the_whole
     assert got_k == want_k
     n_esc = len(data.topic("/mavlink/in/ESC_TELEMETRY_1_TO_4").get("rpm", []))
     assert n_esc == sum(1 for _, m in want if "rpm" in m) > 0
+
+
+_WRITE_UNTIL_CLOSED = """
+import os, resource, sys
+from asd_mav.mcaplog import SessionLog
+from asd_mav.timebase import ManualClock
+limit = int(os.environ["LIMIT_BYTES"])
+if limit:
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+clock = ManualClock()  # the monotonic clock never moves on: no flush by time
+mode = os.environ["MODE"]
+log = SessionLog(
+    os.environ["LOG_PATH"], metadata={}, clock=clock, chunk_size_bytes=16 * 1024,
+    flush_interval_ns=10**18, background=mode == "thread", process=mode == "process",
+)
+for k in range(6000):
+    log.write("/controller", {"k": k, "u": [1e-3 * k, (k * 7919) % 1013 / 1013.0]}, publish_time_ns=k)
+    log.hand_over()
+log.close()
+print(log.error or "")
+"""
+
+
+def _chunk_ends(raw: bytes) -> list[int]:
+    """The offset after each chunk's last message index in a complete file's data section."""
+    ends, pos = [], 8
+    while pos + 9 <= len(raw):
+        op, length = raw[pos], int.from_bytes(raw[pos + 1 : pos + 9], "little")
+        if op == 0x0F:  # DataEnd
+            break
+        if op == 0x07 and (pos + 9 + length >= len(raw) or raw[pos + 9 + length] != 0x07):
+            ends.append(pos + 9 + length)
+        pos += 9 + length
+    return ends
+
+
+@pytest.mark.parametrize("mode", ["inline", "thread", "process"])
+def test_a_write_error_long_after_the_last_flush_loses_only_the_open_chunk(tmp_path: Path, mode: str) -> None:
+    """A file-size limit hit with no flush since the start (a clock that never reaches the flush interval):
+    the file is cut back to the end of the last whole chunk, not to the last flush, and both of mcap's
+    readers read exactly the messages of the chunks that fitted."""
+
+    def run(name: str, limit: int) -> tuple[Path, str]:
+        env = {**os.environ, "LOG_PATH": str(tmp_path / name), "LIMIT_BYTES": str(limit), "MODE": mode}
+        done = subprocess.run(
+            [sys.executable, "-c", _WRITE_UNTIL_CLOSED], env=env, capture_output=True, text=True, timeout=60
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        return tmp_path / name, done.stdout.strip()
+
+    ref, err = run("ref.mcap", 0)
+    assert err == ""
+    full = ref.read_bytes()
+    ends = _chunk_ends(full)
+    assert len(ends) >= 8
+    limit = ends[5] + 100  # the 7th chunk does not fit; the footer after the 6th does
+    cut, err = run("cut.mcap", limit)
+    assert "write failed" in err and "EFBIG" in err, err
+    want = [m["k"] for _, m in _mcap_lib_prefix(full[: ends[5]])]
+    assert want == list(range(len(want))) and len(want) > 500
+    with open(cut, "rb") as f:
+        seeking = [json.loads(m.data)["k"] for _s, _c, m in make_reader(f).iter_messages()]
+    assert seeking == [m["k"] for _, m in _mcap_lib_prefix(cut.read_bytes())] == want
+    assert cut.stat().st_size <= limit

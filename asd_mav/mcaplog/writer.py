@@ -17,8 +17,9 @@ flight record adds ``design``, ``autopilot`` and ``outcome`` records (:meth:`Ses
 :meth:`SessionLog.record_outcome`).
 
 Chunks are closed and the file flushed at least every ``flush_interval_ns`` (default 0.5 s), so a
-SIGKILL loses at most the last second. Chunks are small (64 KiB): a 64 KiB zstd chunk costs ≈ 0.6 ms to
-close where a 256 KiB one costs ≈ 3 ms (measured here).
+SIGKILL loses at most the last second; a write error (a full disk) loses only the open chunk. Chunks are
+small (64 KiB): a 64 KiB zstd chunk costs ≈ 0.6 ms to close where a 256 KiB one costs ≈ 3 ms (measured
+here).
 
 With ``process=True`` (the companion's log) the caller's thread only stamps each message (log time from the
 vehicle clock, wall clock) and collects it as plain data; :meth:`SessionLog.hand_over` (called once per loop
@@ -200,7 +201,7 @@ class SessionLog:
         self._on_error = on_error
         self.error: str | None = None
         self._raw: _UnbufferedFile | None = None
-        self._good_offset = 0  # the file's length after the last complete flush
+        self._good_offset = 0  # the file's length after the last complete record
         self._vehicle_clock: Callable[[], int] | None = None
         self._vehicle_unit_ns = 1
         self._latest_pub_ns = 0
@@ -431,6 +432,9 @@ class SessionLog:
         except OSError as exc:  # a chunk filled up and its write failed
             self._failed(exc)
             return
+        # the Writer writes whole records (a full chunk with its message indexes), so after a call that did
+        # not fail the file ends on a record boundary: a later write error cuts back to here, not further
+        self._good_offset = self._file.tell()
         self.counts[topic] += 1
         if self._queue is None:
             mono = self._clock.monotonic_ns()
@@ -455,6 +459,8 @@ class SessionLog:
             self._file.flush()
         except OSError as exc:
             self._failed(exc)
+            return
+        self._good_offset = self._file.tell()
 
     def record_outcome(self, kind: str, text: str, *, exit_code: int, phase: str, sim_time_s: float) -> None:
         """The flight's outcome: one ``/outcome`` message and the ``outcome`` metadata record."""
@@ -560,7 +566,8 @@ class SessionLog:
     def close(self) -> None:
         """Write the summary and close the file; safe to call more than once.
 
-        After a write error: cut the file back to the last complete flush and end it with a footer."""
+        After a write error: cut the file back to the end of the last complete record (a chunk or a metadata
+        record) and end it with a footer; what is lost is the open chunk (≤ ``chunk_size_bytes``)."""
         if self._proc is not None:
             if not self._closed:
                 self.dropped += self._proc.seal()  # (counted before the drops are told)
