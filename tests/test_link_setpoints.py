@@ -1,4 +1,5 @@
-"""Setpoint encoding (real pymavlink pack/parse round trips), setpoint checks, sensor plausibility checks."""
+"""Setpoint encoding (real pymavlink pack/parse round trips; the framed payload byte for byte as pymavlink's),
+setpoint checks, sensor plausibility checks."""
 
 from __future__ import annotations
 
@@ -19,8 +20,10 @@ from asd_mav.link import (
     decode_setpoint,
     encode_setpoint,
 )
+from asd_mav.link.fastpath import pack_frame
 from asd_mav.link.sensors import AttitudeMeasurement, ImuSample, RotorMeasurement
-from asd_mav.link.transport import parse_host_port
+from asd_mav.link.setpoints import setpoint_payload
+from asd_mav.link.transport import UdpTransport, parse_host_port
 from asd_mav.mav import mavlink
 
 RATE_MAX = (3.0, 3.0, 2.0)
@@ -133,3 +136,66 @@ def test_ports_are_checked() -> None:
     assert parse_host_port("127.0.0.1:14551", "0.0.0.0") == ("127.0.0.1", 14551)
     with pytest.raises(AsdMavError, match="bad UDP port 'x'"):
         parse_host_port("host:x", "0.0.0.0")
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    kind=st.sampled_from(list(SetpointKind)),
+    t=st.integers(0, 2**32 * 1000 - 1),
+    axes=st.tuples(unit, unit, unit),
+    thrust=st.floats(0.0, 1.0, allow_nan=False),
+    target=st.tuples(st.integers(0, 255), st.integers(0, 255)),
+    source=st.tuples(st.integers(1, 255), st.integers(0, 255)),
+    seq=st.integers(0, 255),
+)
+def test_a_setpoint_framed_from_its_payload_is_the_frame_pymavlink_packs(
+    kind: SetpointKind,
+    t: int,
+    axes: tuple[float, float, float],
+    thrust: float,
+    target: tuple[int, int],
+    source: tuple[int, int],
+    seq: int,
+) -> None:
+    """Byte for byte, with any source, sequence and target (a target component 0 ends the payload in zero
+    bytes, which MAVLink 2 cuts) and unrounded doubles (float32 rounding as pymavlink's)."""
+    sp = Setpoint(kind, t, axes, thrust)
+    mav = mavlink.MAVLink(None, *source)
+    mav.seq = seq
+    want = encode_setpoint(mav, sp, target, RATE_MAX).pack(mav)
+    got = pack_frame(seq, *source, *setpoint_payload(sp, target, RATE_MAX))
+    assert got == want
+
+
+def test_a_bad_setpoint_is_refused_before_its_payload_is_packed() -> None:
+    with pytest.raises(UnsafeSetpointError, match=r"actuator roll nan outside \[-1, 1\]"):
+        setpoint_payload(Setpoint(SetpointKind.ACTUATOR, 1000, (math.nan, 0.0, 0.0), 0.3), (1, 1), RATE_MAX)
+
+
+def test_send_payload_sends_what_send_would_and_keeps_the_sequence() -> None:
+    """Over real UDP: the framed setpoint and pymavlink's, alternating, parse to the same message with the
+    sequence counting up across both; a signed link refuses the shortcut."""
+    rx = UdpTransport(listen=("127.0.0.1", 0))
+    tx = UdpTransport(connect=rx.local_address, source_system=255, source_component=190)
+    try:
+        sp = Setpoint(SetpointKind.ACTUATOR, 123_456, (0.25, -0.5, 0.125), 0.5)
+        sent = [
+            tx.send_payload(*setpoint_payload(sp, (1, 1), RATE_MAX)),
+            tx.send(encode_setpoint(mavlink.MAVLink(None, 255, 190), sp, (1, 1), RATE_MAX)),
+            tx.send_payload(*setpoint_payload(sp, (1, 1), RATE_MAX)),
+        ]
+        got = []
+        for _ in sent:
+            raw = rx.receive_raw(2.0)
+            assert raw is not None
+            got.append(raw.data)
+        assert got == sent
+        msgs = [m for d in got for m in mavlink.MAVLink(None, 1, 1).parse_buffer(d) or []]
+        assert [m.get_seq() for m in msgs] == [0, 1, 2]
+        assert all(decode_setpoint(m) == sp for m in msgs)
+        tx.signed = True  # (what enable_signing sets)
+        with pytest.raises(AsdMavError, match="cannot sign"):
+            tx.send_payload(*setpoint_payload(sp, (1, 1), RATE_MAX))
+    finally:
+        tx.close()
+        rx.close()

@@ -1,5 +1,6 @@
 """A fast decoder for the datagram on the latency path: the autopilot's HIGHRES_IMU and the sensor frames
-sent with it (ATTITUDE, LOCAL_POSITION_NED, ESC_TELEMETRY_1_TO_4), unsigned MAVLink 2.
+sent with it (ATTITUDE, LOCAL_POSITION_NED, ESC_TELEMETRY_1_TO_4), unsigned MAVLink 2; and the framing of
+the answer (:func:`pack_frame`: the bytes pymavlink's ``pack`` gives, without its message object).
 
 pymavlink's parser costs tens of µs a frame; the companion answers each HIGHRES_IMU with a setpoint, so it
 reads that datagram here first (framing, ids, CRC with each message's CRC_EXTRA, MAVLink 2's truncated
@@ -43,6 +44,8 @@ _ATT_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
 _POS_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 _ESC_ID = mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4
 _HEAD = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid[3]
+_HEADER = struct.Struct("<BBBBBBBHB")  # (msgid as its low 16 bits and its high 8)
+_CRC = struct.Struct("<H")
 _IMU = struct.Struct("<Qffffff")  # time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro: the first 32 bytes
 _STAMPED6 = struct.Struct("<Iffffff")  # ATTITUDE and LOCAL_POSITION_NED: time_boot_ms and six floats
 _RPM = struct.Struct("<24x4H")  # ESC_TELEMETRY_1_TO_4: voltage, current, totalcurrent (uint16[4] each), rpm
@@ -158,3 +161,11 @@ def peek_datagram(data: bytes, source: tuple[int, int]) -> FastDatagram | None:
         before.append(s)
     imu = FastImu(t, (gx, gy, gz), (ax, ay, az))
     return FastDatagram(imu, tuple(before), last + 1, last + 1 == len(frames))
+
+
+def pack_frame(seq: int, sysid: int, compid: int, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
+    """An unsigned MAVLink 2 frame of ``payload`` (trailing zero bytes cut, at least one kept, as pymavlink
+    packs it): byte for byte what pymavlink's ``pack`` sends for the same message, sequence and source."""
+    body = payload.rstrip(b"\0") or payload[:1]
+    frame = _HEADER.pack(0xFD, len(body), 0, 0, seq, sysid, compid, msg_id & 0xFFFF, msg_id >> 16) + body
+    return frame + _CRC.pack(_x25(frame[1:] + bytes((crc_extra,))))

@@ -63,8 +63,8 @@ from asd_mav.link.requests import (
     set_message_interval,
 )
 from asd_mav.link.sensors import AttitudeMeasurement, ImuSample, PositionMeasurement, decode_sensor
-from asd_mav.link.setpoints import Setpoint, SetpointKind, encode_setpoint
-from asd_mav.link.transport import LinkClosedError, RawDatagram, Received, Transport
+from asd_mav.link.setpoints import Setpoint, SetpointKind, encode_setpoint, setpoint_payload
+from asd_mav.link.transport import LinkClosedError, RawDatagram, Received, Transport, UdpTransport
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.flight import autopilot_record, streams_record
 from asd_mav.mcaplog.mavlink import log_mavlink, log_mavlink_datagram, log_mavlink_messages, set_verdict
@@ -534,16 +534,26 @@ class LinkSession:
 
     # ------------------------------------------------------------------ outgoing
 
-    def send_setpoint(self, sp: Setpoint) -> mavlink.MAVLink_message:
-        """Check, encode and send one setpoint to the target (raises UnsafeSetpointError if bad)."""
+    def send_setpoint(self, sp: Setpoint) -> None:
+        """Check, encode and send one setpoint to the target (raises UnsafeSetpointError if bad). On an
+        unsigned UDP link the payload is framed directly (the same bytes, without pymavlink's message
+        object: ≈ 20 µs less on the latency path)."""
         if self.target is None:
             raise AsdMavError("no autopilot yet")
-        msg = encode_setpoint(self._mav, sp, self.target, self._rate_max)
-        self._send(msg)
+        transport = self.transport
+        if isinstance(transport, UdpTransport) and not transport.signed:
+            try:
+                sent = transport.send_payload(*setpoint_payload(sp, self.target, self._rate_max))
+            except LinkClosedError as exc:
+                self._fail(LinkFault.LINK_CLOSED, str(exc))
+                return
+            if sent:  # (b"": dropped by a full socket buffer, never on the wire)
+                self._out_log.append((sent, self._clock.wall_ns()))
+        else:
+            self._send(encode_setpoint(self._mav, sp, self.target, self._rate_max))
         if self._first_sp_time_us is None:
             self._first_sp_time_us = sp.time_usec
         self._last_sp_time_us = max(self._last_sp_time_us, sp.time_usec)
-        return msg
 
     def send_last_setpoint(self, sp: Setpoint) -> None:
         """After a failure: one last (neutral) setpoint, best effort, never raising."""

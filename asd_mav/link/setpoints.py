@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import math
+import struct
 from dataclasses import dataclass
 
 from asd_mav.errors import AsdMavError
@@ -79,6 +80,31 @@ def encode_setpoint(
     return mav.set_attitude_target_encode(
         sp.time_usec // 1000, target[0], target[1], RATES_TYPE_MASK, _IDENTITY_Q, r, p, y, sp.thrust_norm
     )
+
+
+_ACTUATOR_MSG = mavlink.MAVLink_set_actuator_control_target_message
+_RATES_MSG = mavlink.MAVLink_set_attitude_target_message
+_ACTUATOR_PAYLOAD: struct.Struct = _ACTUATOR_MSG.unpacker  # time_usec, controls[8], group, target sys, comp
+_RATES_PAYLOAD: struct.Struct = _RATES_MSG.unpacker  # time_boot_ms, q[4], rates[3], thrust, sys, comp, mask
+
+
+def setpoint_payload(
+    sp: Setpoint, target: tuple[int, int], rate_max_rad_s: tuple[float, float, float]
+) -> tuple[int, int, bytes]:
+    """(message id, CRC_EXTRA, payload) of :func:`encode_setpoint`'s message, packed without building it
+    (checked first; raises UnsafeSetpointError)."""
+    check_setpoint(sp, rate_max_rad_s)
+    r, p, y = sp.axes
+    if sp.kind is SetpointKind.ACTUATOR:
+        data = _ACTUATOR_PAYLOAD.pack(
+            sp.time_usec, r, p, y, sp.thrust_norm, 0.0, 0.0, 0.0, 0.0, ACTUATOR_GROUP, target[0], target[1]
+        )
+        return _ACTUATOR_MSG.id, _ACTUATOR_MSG.crc_extra, data
+    q0, q1, q2, q3 = _IDENTITY_Q
+    data = _RATES_PAYLOAD.pack(
+        sp.time_usec // 1000, q0, q1, q2, q3, r, p, y, sp.thrust_norm, target[0], target[1], RATES_TYPE_MASK
+    )
+    return _RATES_MSG.id, _RATES_MSG.crc_extra, data
 
 
 def decode_setpoint(msg: mavlink.MAVLink_message) -> Setpoint:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from asd_mav.errors import AsdMavError
+from asd_mav.link.fastpath import pack_frame
 from asd_mav.mav import mavlink, mavutil
 from asd_mav.signing import SigningGuard
 from asd_mav.timebase import Clock, SystemClock
@@ -249,6 +250,19 @@ class UdpTransport:
         """Pack and send one message to the peer; returns the bytes (empty when there is no peer yet)."""
         buf: bytes = msg.pack(self._packer)
         self._packer.seq = (self._packer.seq + 1) % 256
+        return self._write(buf)
+
+    def send_payload(self, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
+        """Frame and send one message's packed payload, as :meth:`send` would send that message (the same
+        sequence and source); returns the bytes. Unsigned links only: a signed one needs :meth:`send`."""
+        if self.signed:
+            raise AsdMavError("send_payload cannot sign: use send")
+        packer = self._packer
+        seq = packer.seq
+        packer.seq = (seq + 1) % 256
+        return self._write(pack_frame(seq, packer.srcSystem, packer.srcComponent, msg_id, crc_extra, payload))
+
+    def _write(self, buf: bytes) -> bytes:
         try:
             if self._connected:
                 self._sock.send(buf)
