@@ -17,6 +17,10 @@ conflated into a newer one, stale: ``bench/loop_latency.py``); the outcome. The 
 the companion does not check it: on a starved machine the real-time SITL falls behind the wall clock and the
 hover can diverge while the companion still reports "completed" (see docs/hardening.md); ``--rt-priority``
 helps.
+
+Beside the flight a probe on each core (``bench/stall_probe.py``) records the machine's own stalls; the
+answers slower than 2 ms are matched to them (``slow_answers``: how many overlap one; the 10 slowest, each
+with the longest stall it overlaps): a stall the probes saw too is the machine's, not the companion's.
 """
 
 from __future__ import annotations
@@ -41,7 +45,8 @@ from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.reader import list_topics, load_topics
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from loop_latency import answer_counts  # (a sibling bench script)
+import stall_probe  # (sibling bench scripts)
+from loop_latency import answer_counts
 
 
 def rss_mb(pid: int | str) -> float | None:
@@ -71,6 +76,40 @@ def sitl_pid_of(comp: Companion, what: str = "sitl_plant") -> int | None:
             except (OSError, ValueError, IndexError):
                 continue
     return None
+
+
+def stall_summary(stalls: list[stall_probe.Stall], cpus: list[int]) -> dict[str, Any]:
+    """Per core: the probe's stalls over 2 and 5 ms and the longest (ms; 0: none over the probe's 1 ms)."""
+    out: dict[str, Any] = {}
+    for cpu in cpus:
+        ms = [s.ms for s in stalls if s.cpu == cpu]
+        out[str(cpu)] = {
+            "over_2ms": sum(m > 2 for m in ms),
+            "over_5ms": sum(m > 5 for m in ms),
+            "max_ms": round(max(ms, default=0.0), 2),
+        }
+    return out
+
+
+def slow_answers(
+    latency_us: np.ndarray, wall_ns: np.ndarray, stalls: list[stall_probe.Stall], over_ms: float = 2.0
+) -> dict[str, Any]:
+    """The answers slower than ``over_ms`` and how many of them overlap a stall a probe saw on some core
+    (the answer's span: its latency before its record's wall time, ± 1 ms for the stamping); the 10 slowest
+    with the longest stall each overlaps (ms, None: none)."""
+    slack = 1_000_000
+    idx = np.argsort(latency_us)[::-1]
+    slow = [int(i) for i in idx if latency_us[i] > over_ms * 1000]
+    worst = []
+    coinciding = 0
+    for rank, i in enumerate(slow if len(slow) >= 10 else [int(j) for j in idx[:10]]):
+        lo, hi = int(wall_ns[i] - latency_us[i] * 1000) - slack, int(wall_ns[i]) + slack
+        hit = [s.ms for s in stalls if s.start_wall_ns < hi and s.end_wall_ns > lo]
+        if latency_us[i] > over_ms * 1000 and hit:
+            coinciding += 1
+        if rank < 10:
+            worst.append((round(float(latency_us[i]) / 1000, 2), round(max(hit), 2) if hit else None))
+    return {f"over_{over_ms:g}ms": len(slow), "overlapping_a_machine_stall": coinciding, "slowest_ms": worst}
 
 
 def main() -> int:
@@ -116,9 +155,13 @@ def main() -> int:
     def on_companion(comp: Companion) -> None:
         threading.Thread(target=sampler, args=(comp,), daemon=True).start()
 
-    res = run_sim(
-        plan, SimOptions(out, lockstep=False, max_wall_s=duration + 120.0), on_companion=on_companion
-    )
+    probes = stall_probe.start(out)
+    try:
+        res = run_sim(
+            plan, SimOptions(out, lockstep=False, max_wall_s=duration + 120.0), on_companion=on_companion
+        )
+    finally:
+        stalls = stall_probe.stop(probes)
     stop.set()
     c = res.companion
 
@@ -143,7 +186,9 @@ def main() -> int:
             else (b - a) / ((t_end - 60) / 60),
         }
     # deadline misses per wall second from the companion's /controller records (columnar reader: fast)
-    ctl = load_topics(res.companion_log, {T.CONTROLLER: ["deadline_miss", "_wall_ns"]}).topic(T.CONTROLLER)
+    ctl = load_topics(res.companion_log, {T.CONTROLLER: ["deadline_miss", "latency_us", "_wall_ns"]}).topic(
+        T.CONTROLLER
+    )
     secs = (ctl["_wall_ns"].astype(np.int64) // 1_000_000_000).astype(np.int64)
     miss = ctl["deadline_miss"].astype(bool)
     per_s = np.bincount(secs - secs.min(), weights=miss) if len(secs) else np.zeros(1)
@@ -185,6 +230,8 @@ def main() -> int:
         "max_tilt_deg": tilt_deg,
         "first_tilt_over_5deg_sim_s": first_over_5,
         "fraction_of_time_tilt_over_5deg": float(len(over) / max(1, len(tilt))),
+        "machine_stalls": stall_summary(stalls, [cpu for cpu, _p, _f in probes]),
+        "slow_answers": slow_answers(ctl["latency_us"], ctl["_wall_ns"].astype(np.int64), stalls),
         "late_samples": c.late_samples,
         "conflated": c.conflated,
         "samples": answer_counts(res.sitl_log, args.rate_hz),
