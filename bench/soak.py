@@ -161,7 +161,7 @@ def main() -> int:
             plan, SimOptions(out, lockstep=False, max_wall_s=duration + 120.0), on_companion=on_companion
         )
     finally:
-        stalls = stall_probe.stop(probes)
+        stalls, probe_fifo = stall_probe.stop(probes)
     stop.set()
     c = res.companion
 
@@ -231,6 +231,7 @@ def main() -> int:
         "first_tilt_over_5deg_sim_s": first_over_5,
         "fraction_of_time_tilt_over_5deg": float(len(over) / max(1, len(tilt))),
         "machine_stalls": stall_summary(stalls, [cpu for cpu, _p, _f in probes]),
+        "stall_probe_fifo": probe_fifo,
         "slow_answers": slow_answers(ctl["latency_us"], ctl["_wall_ns"].astype(np.int64), stalls),
         "late_samples": c.late_samples,
         "conflated": c.conflated,

@@ -1,9 +1,11 @@
 """The machine's own stalls: a process pinned to each core that sleeps 1 ms at a time and reports every
 wake-up that came late by more than ``--late-ms``, as ``wall_ns late_ns`` lines on stdout.
 
-A task woken from sleep on that core waits as long as the probe did: a stall the probe sees is the machine's
-(the hypervisor, the kernel, another process on the core), not the code a benchmark measures beside it.
-``bench/soak.py`` runs one per core beside its flight and matches the companion's slowest answers to them.
+The probe runs under SCHED_FIFO where it may (root or CAP_SYS_NICE: ``fifo`` in the report), so no
+normal process keeps it waiting: a stall it sees is the machine's (the hypervisor, the kernel's own work),
+not the code a benchmark measures beside it. Without that it waits behind every process on its core too,
+the measured ones included. ``bench/soak.py`` runs one per core beside its flight and matches the
+companion's slowest answers to them.
 
     .venv/bin/python bench/stall_probe.py --cpu 0 [--late-ms 1]
 """
@@ -20,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 SLEEP_NS = 1_000_000
+#: above the companion's ``--rt-priority`` examples (50): the probe runs ahead of everything measured
+FIFO_PRIORITY = 60
 
 
 @dataclass(frozen=True)
@@ -38,6 +42,11 @@ class Stall:
 def probe(cpu: int, late_ns: int) -> None:
     """Sleep 1 ms at a time on ``cpu`` until SIGTERM; print each wake-up later than ``late_ns``."""
     os.sched_setaffinity(0, {cpu})
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY))
+        print("fifo", flush=True)
+    except PermissionError:
+        print("normal", flush=True)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     t = time.monotonic_ns()
     while True:
@@ -60,17 +69,20 @@ def start(out_dir: Path, late_ms: float = 1.0) -> list[tuple[int, subprocess.Pop
     return probes
 
 
-def stop(probes: list[tuple[int, subprocess.Popen[bytes], Path]]) -> list[Stall]:
-    """End the probes; every stall they saw, in time order."""
+def stop(probes: list[tuple[int, subprocess.Popen[bytes], Path]]) -> tuple[list[Stall], bool]:
+    """End the probes; every stall they saw, in time order, and whether all ran under SCHED_FIFO."""
     stalls: list[Stall] = []
+    fifo = True
     for cpu, p, path in probes:
         p.terminate()
         p.wait(5)
         for line in path.read_text().split("\n"):
-            if line.strip():
+            if line in ("fifo", "normal"):
+                fifo = fifo and line == "fifo"
+            elif line.strip():
                 wall, late = (int(v) for v in line.split())
                 stalls.append(Stall(cpu, wall - late, wall))
-    return sorted(stalls, key=lambda s: s.end_wall_ns)
+    return sorted(stalls, key=lambda s: s.end_wall_ns), fifo
 
 
 def main() -> int:
