@@ -12,12 +12,19 @@ Latency is measured the same way for both: from the monotonic clock read right a
 HIGHRES_IMU left the socket, to right after the answering ``sendto``. A deadline miss is a latency above one
 loop period. Goal: companion p99 within 1.3× the echo's p99.
 
-    .venv/bin/python bench/loop_latency.py [--rates 250 500 1000] [--duration-s 5] [--cpu-load N] [--json]
+    .venv/bin/python bench/loop_latency.py [--rates 250 500 1000] [--duration-s 5] [--cpu-load N] [--pin]
+        [--json]
 
 ``--cpu-load N`` runs N busy processes (pure Python loops, normal scheduling) for the whole measurement, as a
 companion computer busy with other work. For the companion the SITL's log also says how every sample fared:
 answered (a setpoint carries its stamp), conflated (skipped for a newer one: no setpoint carries its stamp)
 and stale (answered although two newer samples had already been sent: a queue the companion did not drain).
+
+``--pin`` keeps the SITL on the last CPU and the echo and the companion on the others. On a vehicle the
+autopilot has a processor of its own. Unpinned, the SITL is woken by each setpoint (and by its own 2 kHz
+ticks), and it often takes the responder's core in the middle of its answer: measured in a 500 Hz flight,
+the sendto's own p99 was ≈ 315 µs unpinned and 61 µs pinned. Both responders are measured the same way
+either way.
 
 The highest rate each keeps up with: ``bench/max_rate.py`` (uses :func:`echo_run` and :func:`companion_run`).
 """
@@ -113,10 +120,17 @@ def answer_counts(sitl_log: Path, rate_hz: float) -> dict[str, int]:
     return {"answered": n, "conflated": int(len(t_w) - n), "stale": stale}
 
 
-def echo_run(rate_hz: float, duration_s: float, out: Path, sitl_args: Sequence[str] = ()) -> LoopRun:
+def echo_run(
+    rate_hz: float,
+    duration_s: float,
+    out: Path,
+    sitl_args: Sequence[str] = (),
+    sitl_cpus: frozenset[int] | None = None,
+) -> LoopRun:
     """The bare pymavlink echo against a real-time SITL with the companion's streams and the SITL's log.
 
-    ``sitl_args``: extra SITL options (e.g. ``--physics-hz``), as for the companion's run.
+    ``sitl_args``: extra SITL options (e.g. ``--physics-hz``), as for the companion's run; ``sitl_cpus``: the
+    CPUs the SITL may run on (None: any).
     """
     log = out / f"echo-{rate_hz:g}.mcap"
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -136,6 +150,8 @@ def echo_run(rate_hz: float, duration_s: float, out: Path, sitl_args: Sequence[s
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
+    if sitl_cpus is not None:
+        os.sched_setaffinity(proc.pid, sitl_cpus)
     mav = mavlink.MAVLink(None, 1, 191)
     parser = mavlink.MAVLink(None, 1, 191)
     lat: list[int] = []
@@ -175,12 +191,20 @@ def companion_run(
     sitl_args: Sequence[str] = (),
     spin_wait_us: float = 0.0,
     log_writer: str = "auto",
+    sitl_cpus: frozenset[int] | None = None,
 ) -> LoopRun:
     """The companion's hover flight (``duration_s`` simulated) against a real-time SITL at ``rate_hz``;
-    ``spin_wait_us``, ``log_writer``: the companion's settings of those names."""
+    ``spin_wait_us``, ``log_writer``: the companion's settings of those names; ``sitl_cpus``: as for
+    :func:`echo_run`."""
     plan = make_plan(scenario="hover", duration_s=duration_s, loop_rate_hz=rate_hz)
     plan = replace(plan, config=replace(plan.config, spin_wait_us=spin_wait_us, log_writer=log_writer))
-    opts = SimOptions(out, lockstep=False, max_wall_s=60.0 + duration_s, sitl_args=tuple(sitl_args))
+    opts = SimOptions(
+        out,
+        lockstep=False,
+        max_wall_s=60.0 + duration_s,
+        sitl_args=tuple(sitl_args),
+        sitl_cpus=sitl_cpus,
+    )
     res = run_sim(plan, opts)
     return LoopRun(rate_hz, res.companion.latency, res.sitl_log, res.companion.outcome.value)
 
@@ -209,17 +233,36 @@ def main() -> int:
     p.add_argument(
         "--log-writer", choices=("auto", "inline", "process"), default="auto", help="companion log_writer"
     )
+    p.add_argument(
+        "--pin",
+        action="store_true",
+        help="the SITL on the last CPU, the echo and the companion on the others (a vehicle's autopilot "
+        "has a processor of its own; --cpu-load's processes run on every CPU)",
+    )
     args = p.parse_args()
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
+    sitl_cpus = None
+    if args.pin:
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) < 2:
+            p.error("--pin needs at least 2 CPUs")
+        sitl_cpus = frozenset(cpus[-1:])
     rows = []
     load_procs = start_cpu_load(args.cpu_load, len(args.rates) * (2 * args.duration_s + 90.0))
+    if sitl_cpus is not None:
+        os.sched_setaffinity(0, set(os.sched_getaffinity(0)) - sitl_cpus)  # (after the busy processes start)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out) if args.out else Path(tmp)
         for rate in args.rates:
-            echo = echo_run(rate, args.duration_s, out).as_dict()
+            echo = echo_run(rate, args.duration_s, out, sitl_cpus=sitl_cpus).as_dict()
             run = companion_run(
-                rate, args.duration_s, out, spin_wait_us=args.spin_wait_us, log_writer=args.log_writer
+                rate,
+                args.duration_s,
+                out,
+                spin_wait_us=args.spin_wait_us,
+                log_writer=args.log_writer,
+                sitl_cpus=sitl_cpus,
             )
             comp = {**run.as_dict(), **answer_counts(run.sitl_log, rate)}
             rows.append(
@@ -238,6 +281,7 @@ def main() -> int:
     prio += f", {args.cpu_load} busy processes" if args.cpu_load else ""
     prio += f", companion spin_wait_us = {args.spin_wait_us:g}" if args.spin_wait_us else ""
     prio += f", log_writer = {args.log_writer}"
+    prio += f", SITL on CPU {min(sitl_cpus)}, the rest on the others" if sitl_cpus else ""
     if args.json:
         print(json.dumps({"rows": rows, "load_average": load, "scheduling": prio}))
         return 0

@@ -18,7 +18,7 @@ import pytest
 from asd_mav.cli import main
 from asd_mav.companion.app import Companion, Outcome
 from asd_mav.companion.setup import StopOnSignal, make_plan
-from asd_mav.companion.sim import SimOptions, SimResult, run_sim, sitl_command, stop_process
+from asd_mav.companion.sim import SimOptions, SimResult, run_sim, sitl_command, stop_process, with_duration
 from asd_mav.link import LinkFault
 from asd_mav.link.transport import UdpTransport
 from asd_mav.mcaplog.reader import load_topics
@@ -175,3 +175,32 @@ def test_sigterm_in_flight_lands_disarms_and_exits_cleanly(tmp_path: Path) -> No
     assert res.sitl_returncode == 0
     armed = load_topics(res.sitl_log, {"/sitl/truth": ["armed"]}).topic("/sitl/truth")["armed"]
     assert bool(armed[-1]) is False
+
+
+def _children_running(what: str) -> list[int]:
+    """This process's children whose command line holds ``what``."""
+    me, found = os.getpid(), []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                ppid = int((p / "stat").read_text().rsplit(")", 1)[1].split()[1])
+                if ppid == me and what in (p / "cmdline").read_text():
+                    found.append(int(p.name))
+            except (OSError, ValueError, IndexError):
+                continue
+    return found
+
+
+def test_sitl_cpus_keeps_the_sitl_on_those_cpus(tmp_path: Path) -> None:
+    cpus = sorted(os.sched_getaffinity(0))
+    only = frozenset(cpus[-1:])
+    seen: list[set[int]] = []
+
+    def look(_comp: Companion) -> None:
+        seen.extend(os.sched_getaffinity(pid) for pid in _children_running("sitl_plant"))
+
+    plan = with_duration(make_plan(scenario="hover"), 1.0)
+    res = run_sim(plan, SimOptions(tmp_path, max_wall_s=90.0, sitl_cpus=only), on_companion=look)
+    assert res.companion.outcome is Outcome.COMPLETED
+    assert seen == [set(only)]
+    assert os.sched_getaffinity(0) == set(cpus)  # this process is left as it was

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -62,6 +63,9 @@ class SimOptions:
     signing_key: Path | None = None  # MAVLink 2 signing key file for both sides (32 raw bytes or 64 hex)
     #: given the companion's UDP port, the port the SITL is to send to (a link impairment proxy between them)
     link_proxy: Callable[[int], int] | None = None
+    #: the CPUs the SITL process may run on (None: any); e.g. a core of its own, as an autopilot has its own
+    #: processor on a vehicle (benchmarks)
+    sitl_cpus: frozenset[int] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,6 +212,8 @@ def run_sim(
             except OSError as exc:
                 transport.close()
                 raise AsdMavError(f"cannot start the SITL ({cmd[0]}): {exc}") from None
+            if opts.sitl_cpus is not None:
+                os.sched_setaffinity(proc.pid, opts.sitl_cpus)
             try:
                 if on_companion is not None:
                     on_companion(comp)
