@@ -10,7 +10,7 @@ logs, per step, its estimate of the sample's age plus its hold and the link's on
 The prediction is tick · ⌊(estimate + still to do + offset) / tick⌋, with the still-to-do part taken as its
 exact logged value or as its median, over offsets of −200 … +200 µs. Printed: how many setpoints get the
 right tick, and the σ of the error against the σ of the effect times themselves (what a constant advance
-leaves).
+leaves); first, the share of setpoints that took effect at the sample's own tick, one tick later, later.
 """
 
 from __future__ import annotations
@@ -43,7 +43,10 @@ def main() -> int:
     have = actual >= 0
     est, actual = est[known][have], actual[have]
     to_do = (c["latency_us"].astype(float) - c["hold_us"].astype(float))[known][have]
-    print(f"{len(actual)} setpoints; effect σ {actual.std():.0f} µs; tick {args.tick_us:g} µs")
+    ticks = np.round(actual / args.tick_us)
+    share = ", ".join(f"{k} ticks {np.mean(ticks == k):.1%}" for k in (0, 1))
+    share += f", later {np.mean(ticks > 1):.1%}"
+    print(f"{len(actual)} setpoints; effect σ {actual.std():.0f} µs; tick {args.tick_us:g} µs; {share}")
     for name, a in (("still to do exact", est + to_do), ("still to do median", est + np.median(to_do))):
         for off in range(-200, 201, 50):
             pred = np.floor((a + off) / args.tick_us) * args.tick_us
