@@ -21,7 +21,11 @@ Lockstep:
    arrives; then gating resumes.
 
 Real time: physics is paced by the monotonic clock in batches of ``realtime_batch_us``; messages are read
-between batches and take effect when they arrive. All message time fields are simulated time in both modes.
+between batches and take effect when they arrive. A sample goes out at the end of the batch that measured it:
+with batches of two physics periods it leaves up to a period late, and its answer takes effect at the
+sample's own tick or one later depending on the batch's phase (about half and half), much as an autopilot's
+telemetry thread and control loop run on clocks of their own. All message time fields are simulated time in
+both modes.
 """
 
 from __future__ import annotations
