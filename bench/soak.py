@@ -43,6 +43,7 @@ from asd_mav.companion.setup import make_plan, set_realtime_priority
 from asd_mav.companion.sim import SimOptions, run_sim, with_duration
 from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.reader import list_topics, load_topics
+from asd_mav.testing.procs import children_running
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import stall_probe  # (sibling bench scripts)
@@ -61,21 +62,8 @@ def rss_mb(pid: int | str) -> float | None:
 def sitl_pid_of(comp: Companion, what: str = "sitl_plant") -> int | None:
     """The child of this process whose command line holds ``what`` (run_sim starts exactly one SITL, the
     log one writer: ``writer_process_main``)."""
-    import os
-
-    me = os.getpid()
-    for p in Path("/proc").iterdir():
-        if p.name.isdigit():
-            try:
-                stat = (p / "stat").read_text()
-                if (
-                    int(stat.rsplit(")", 1)[1].split()[1]) == me
-                    and what in (p / "cmdline").read_text()
-                ):
-                    return int(p.name)
-            except (OSError, ValueError, IndexError):
-                continue
-    return None
+    found = children_running(what)
+    return found[0] if found else None
 
 
 def stall_summary(stalls: list[stall_probe.Stall], cpus: list[int]) -> dict[str, Any]:

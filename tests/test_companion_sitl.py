@@ -22,6 +22,7 @@ from asd_mav.companion.sim import SimOptions, SimResult, run_sim, sitl_command, 
 from asd_mav.link import LinkFault
 from asd_mav.link.transport import UdpTransport
 from asd_mav.mcaplog.reader import load_topics
+from asd_mav.testing.procs import children_running
 
 pytestmark = pytest.mark.slow
 
@@ -177,27 +178,13 @@ def test_sigterm_in_flight_lands_disarms_and_exits_cleanly(tmp_path: Path) -> No
     assert bool(armed[-1]) is False
 
 
-def _children_running(what: str) -> list[int]:
-    """This process's children whose command line holds ``what``."""
-    me, found = os.getpid(), []
-    for p in Path("/proc").iterdir():
-        if p.name.isdigit():
-            try:
-                ppid = int((p / "stat").read_text().rsplit(")", 1)[1].split()[1])
-                if ppid == me and what in (p / "cmdline").read_text():
-                    found.append(int(p.name))
-            except (OSError, ValueError, IndexError):
-                continue
-    return found
-
-
 def test_sitl_cpus_keeps_the_sitl_on_those_cpus(tmp_path: Path) -> None:
     cpus = sorted(os.sched_getaffinity(0))
     only = frozenset(cpus[-1:])
     seen: list[set[int]] = []
 
     def look(_comp: Companion) -> None:
-        seen.extend(os.sched_getaffinity(pid) for pid in _children_running("sitl_plant"))
+        seen.extend(os.sched_getaffinity(pid) for pid in children_running("sitl_plant"))
 
     plan = with_duration(make_plan(scenario="hover"), 1.0)
     res = run_sim(plan, SimOptions(tmp_path, max_wall_s=90.0, sitl_cpus=only), on_companion=look)
