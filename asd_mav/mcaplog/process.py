@@ -2,14 +2,15 @@
 
 ``SessionLog(path, process=True)`` (the companion's log) starts :func:`serve` in a new Python process with a
 pipe on its stdin. The caller's thread stamps each message (log time, wall clock), collects it as plain data
-(a tuple: a MAVLink message as its field values or its bytes), marshals each loop iteration's messages
-together (:meth:`WriterProcess.seal`: one marshal call a step, where one a message cost the loop 5–10 µs each
-on its cold caches) and hands the batch over every ``HAND_OVER_INTERVAL_NS`` (0.25 s): one non-blocking
-``write``. The process builds the JSON, writes the MCAP file with an inline
-:class:`~asd_mav.mcaplog.writer.SessionLog` (so every behaviour of the inline writer holds: chunk flushes
-every ``flush_interval_ns``, cut back to the last good chunk and a footer after a write error) and reports a
-write error as one line on its stdout. It ends the file (summary and footer) when its pipe closes, whether the
-caller closed the log or died (SIGKILL): what is lost is what was not yet handed over, ≤ 0.25 s.
+(a tuple: a loop iteration's datagrams as their bytes, the ``/controller`` record as its row of values),
+marshals each loop iteration's items together (:meth:`WriterProcess.seal`: one marshal call a step, where one
+a message cost the loop 5–10 µs each on its cold caches) and hands the batch over every
+``HAND_OVER_INTERVAL_NS`` (0.25 s): one non-blocking ``write``. The process builds the JSON, writes the MCAP
+file with an inline :class:`~asd_mav.mcaplog.writer.SessionLog` (so every behaviour of the inline writer
+holds: chunk flushes every ``flush_interval_ns``, cut back to the last good chunk and a footer after a write
+error) and reports a write error as one line on its stdout. It ends the file (summary and footer) when its
+pipe closes, whether the caller closed the log or died (SIGKILL): what is lost is what was not yet handed
+over, ≤ 0.25 s.
 
 It ignores SIGINT/SIGTERM/SIGHUP and runs in its own session (a Ctrl-C or a kill of the caller's process group
 must not end the file before the caller lands). It never competes with the control loop for a core when the
@@ -57,6 +58,9 @@ ENTRY = "import sys; from asd_mav.mcaplog.writer import writer_process_main; sys
 START_WAIT_S = 30.0  # how long the caller waits for the writer to start the file (imports, git, metadata)
 CLOSE_WAIT_S = 30.0  # how long close() waits for the writer to write what it was handed and end the file
 STATUS_EVERY = 16  # hand-overs between two looks at the writer's status line (one syscall each)
+#: marshal's format on the pipe: 2 has no references between objects, so no table of them is built per
+#: call (a step's items marshal in ≈ 25 % less time, and the tail is shorter; ≈ 20 % more bytes)
+MARSHAL_VERSION = 2
 
 
 def header_frame(header: tuple[Any, ...]) -> bytes:
@@ -77,7 +81,7 @@ def frame_items(data: bytes) -> list[Any]:
 def _marshals(item: Any) -> bool:
     """Whether marshal can write ``item`` (a caller's bug if not: a type it does not know)."""
     try:
-        marshal.dumps(item)
+        marshal.dumps(item, MARSHAL_VERSION)
     except ValueError:
         return False
     return True
@@ -172,11 +176,11 @@ class WriterProcess:
         self.fresh = []
         bad = 0
         try:
-            data = marshal.dumps(fresh)
+            data = marshal.dumps(fresh, MARSHAL_VERSION)
         except ValueError:
             good = [item for item in fresh if _marshals(item)]
             bad = len(fresh) - len(good)
-            data = marshal.dumps(good)
+            data = marshal.dumps(good, MARSHAL_VERSION)
         self.parts.append(data)
         self.parts_bytes += len(data)
         self.parts_items += len(fresh) - bad
