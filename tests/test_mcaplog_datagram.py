@@ -1,7 +1,8 @@
 """A received datagram logged from its bytes (``log_mavlink_datagram``, decoded where the log writes), or its
 parsed messages logged together from their frames' bytes (``log_mavlink_messages``), gives the same MCAP
 messages as its parsed messages logged one by one (``log_mavlink``): topics, log and publish times, fields,
-source ids, verdicts, wall clock. Inline, with a writer thread and with a writer process."""
+source ids, verdicts, wall clock. So does a loop iteration's traffic in and out logged as one work item
+(``log_mavlink_datagrams``). Inline, with a writer thread and with a writer process."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from asd_mav.mcaplog.mavlink import (
     datagram_records,
     log_mavlink,
     log_mavlink_datagram,
+    log_mavlink_datagrams,
     log_mavlink_messages,
     set_verdict,
 )
@@ -102,6 +104,45 @@ def test_a_datagram_logged_from_its_bytes_equals_its_messages_logged_one_by_one(
     }
     assert got == want
     assert b'"_verdict":"conflated"' in got[3][3] and b'"_verdict":"out_of_range"' in got[2][3]
+
+
+def _log_iterations(path: Path, mode: str, batched: bool) -> None:
+    """Log 40 loop iterations' traffic: a received datagram, the setpoint sent 0.3 ms later and, every
+    fourth, a second one received; ``batched``: each iteration's datagrams as one work item, else one call
+    a datagram."""
+    kw: dict[str, Any] = {"background": mode == "thread", "process": mode == "process"}
+    log = SessionLog(path, metadata={}, clock=ManualClock(), **kw)
+    vehicle_us = [0]
+    log.use_vehicle_clock(lambda: vehicle_us[0], unit_ns=1000)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    for k in range(40):
+        vehicle_us[0] = (1000 + 2 * k) * 1000
+        wall = 1_700_000_000_000_000_000 + k * 2_000_000
+        out = mav.set_actuator_control_target_encode(1000 + k, 0, 1, 1, [0.01 * k, 0, 0, 0.5, 0, 0, 0, 0])
+        grams: list[tuple[Any, bytes, tuple[str | None, ...], int]] = [("in", _datagram(k), VERDICTS, wall)]
+        if k % 4 == 0:
+            grams.append(("in", b"".join(_frames(_datagram(k + 100))[2:]), VERDICTS[2:], wall + 100_000))
+        grams.append(("out", out.pack(mav), (None,), wall + 300_000))
+        if batched:
+            log_mavlink_datagrams(log, tuple(grams))
+        else:
+            for gram in grams:
+                log_mavlink_datagram(log, *gram)
+        log.hand_over()
+    log.close()
+
+
+@pytest.mark.parametrize("mode", ["inline", "thread", "process"])
+def test_an_iterations_datagrams_logged_as_one_item_keep_their_order_and_each_its_wall_time(
+    tmp_path: Path, mode: str
+) -> None:
+    _log_iterations(tmp_path / "each.mcap", mode, batched=False)
+    _log_iterations(tmp_path / "batched.mcap", mode, batched=True)
+    want, got = _messages(tmp_path / "each.mcap"), _messages(tmp_path / "batched.mcap")
+    assert len(want) == 40 * 5 + 10 * 2
+    assert got == want
+    walls = [json.loads(m[3])["_wall_ns"] for m in got if m[0] == "/mavlink/out/SET_ACTUATOR_CONTROL_TARGET"]
+    assert walls == [1_700_000_000_000_000_000 + k * 2_000_000 + 300_000 for k in range(40)]
 
 
 def test_a_datagram_with_a_verdict_count_that_does_not_match_its_frames_is_refused() -> None:

@@ -67,7 +67,14 @@ from asd_mav.link.setpoints import Setpoint, SetpointKind, encode_setpoint, setp
 from asd_mav.link.transport import LinkClosedError, RawDatagram, Received, Transport, UdpTransport
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.flight import autopilot_record, streams_record
-from asd_mav.mcaplog.mavlink import log_mavlink, log_mavlink_datagram, log_mavlink_messages, set_verdict
+from asd_mav.mcaplog.mavlink import (
+    Datagram,
+    datagram_of_messages,
+    log_mavlink,
+    log_mavlink_datagrams,
+    log_mavlink_messages,
+    set_verdict,
+)
 from asd_mav.mcaplog.topics import ACCEPTED
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
@@ -795,20 +802,30 @@ class LinkSession:
         return bool(self._queue)
 
     def flush_log(self) -> None:
-        """Write the deferred in/out messages to the session log (after the time-critical send)."""
-        if self._log is not None:
+        """Write the deferred in/out messages to the session log (after the time-critical send), in order:
+        the datagrams between two messages logged on their fields as one work item."""
+        log = self._log
+        if log is not None:
+            grams: list[Datagram] = []
             for rx in self._in_log:
                 if isinstance(rx, Received):
                     if rx.messages:
-                        log_mavlink_messages(self._log, "in", rx.messages, rx.recv_wall_ns)
+                        gram = datagram_of_messages("in", rx.messages, rx.recv_wall_ns)
+                        if gram is not None:
+                            grams.append(gram)
+                        else:
+                            _log_datagrams(log, grams)
+                            log_mavlink_messages(log, "in", rx.messages, rx.recv_wall_ns)
                 else:
                     raw, verdicts = rx
-                    log_mavlink_datagram(self._log, "in", raw.data, verdicts, raw.recv_wall_ns)
+                    grams.append(("in", raw.data, verdicts, raw.recv_wall_ns))
             for m, t in self._out_log:
                 if isinstance(m, bytes):
-                    log_mavlink_datagram(self._log, "out", m, (None,), t)
+                    grams.append(("out", m, (None,), t))
                 else:
-                    log_mavlink(self._log, "out", m, wall_ns=t)
+                    _log_datagrams(log, grams)
+                    log_mavlink(log, "out", m, wall_ns=t)
+            _log_datagrams(log, grams)
         self._in_log.clear()
         self._out_log.clear()
 
@@ -847,3 +864,9 @@ class LinkSession:
         if self._notify is not None:
             self._notify(kind, text)
 
+
+def _log_datagrams(log: SessionLog, grams: list[Datagram]) -> None:
+    """Log ``grams`` as one work item and empty the list (nothing when it is empty)."""
+    if grams:
+        log_mavlink_datagrams(log, tuple(grams))
+        grams.clear()

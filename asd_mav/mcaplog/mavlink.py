@@ -87,25 +87,47 @@ def log_mavlink(
     )
 
 
+#: one datagram to log: its direction, bytes (whole, valid MAVLink frames), one verdict per frame (None: no
+#: verdict, as for what is sent) and when it was received or sent (wall ns)
+Datagram = tuple[Direction, bytes, tuple[str | None, ...], int]
+
+
 def log_mavlink_datagram(
     log: SessionLog, direction: Direction, data: bytes, verdicts: tuple[str | None, ...], wall_ns: int
 ) -> None:
     """Log the messages of one datagram of whole, valid MAVLink frames as :func:`log_mavlink` logs each
     (``verdicts``: one per frame, in order; None: no verdict, as for what is sent), decoded from ``data``
     where the log writes: the loop that read or packed the datagram never pays pymavlink for its log."""
-    log.write_built_many(datagram_records, (direction, data, verdicts), wall_ns=wall_ns)
+    log_mavlink_datagrams(log, ((direction, data, verdicts, wall_ns),))
+
+
+def log_mavlink_datagrams(log: SessionLog, datagrams: tuple[Datagram, ...]) -> None:
+    """Log the messages of each of ``datagrams`` in order, as :func:`log_mavlink_datagram` does, as one work
+    item: a loop iteration's traffic in and out costs the loop one hand-over, not one a datagram."""
+    log.write_built_many(datagrams_records, datagrams)
+
+
+def datagram_of_messages(
+    direction: Direction, msgs: tuple[mavlink.MAVLink_message, ...], wall_ns: int
+) -> Datagram | None:
+    """The parsed messages of one datagram as a :data:`Datagram` of their frames' own bytes (``get_msgbuf``)
+    and verdicts, so they are logged as one; None if one of them has no bytes (log each on its fields)."""
+    bufs = [m.get_msgbuf() for m in msgs]
+    if not all(isinstance(b, bytes | bytearray) and b for b in bufs):
+        return None
+    return direction, b"".join(bufs), tuple(getattr(m, _VERDICT_ATTR, None) for m in msgs), wall_ns
 
 
 def log_mavlink_messages(
     log: SessionLog, direction: Direction, msgs: tuple[mavlink.MAVLink_message, ...], wall_ns: int
 ) -> None:
     """Log the parsed messages of one datagram as :func:`log_mavlink` logs each, from the frames' own bytes
-    (``get_msgbuf``) and verdicts as :func:`log_mavlink_datagram` does: one work item for the datagram, not
-    one field-value copy per message on the loop. A message without its bytes is logged on its fields."""
-    bufs = [m.get_msgbuf() for m in msgs]
-    if all(isinstance(b, bytes | bytearray) and b for b in bufs):
-        verdicts = tuple(getattr(m, _VERDICT_ATTR, None) for m in msgs)
-        log_mavlink_datagram(log, direction, b"".join(bufs), verdicts, wall_ns)
+    and verdicts as :func:`log_mavlink_datagram` does (:func:`datagram_of_messages`): one work item for the
+    datagram, not one field-value copy per message on the loop. A message without its bytes is logged on
+    its fields."""
+    gram = datagram_of_messages(direction, msgs, wall_ns)
+    if gram is not None:
+        log_mavlink_datagrams(log, (gram,))
         return
     for m in msgs:
         log_mavlink(log, direction, m, wall_ns=wall_ns)
@@ -135,6 +157,18 @@ def datagram_records(
             set_verdict(msg, verdict)
         out.append((T.mavlink_topic(direction, msg.get_type()), message_payload(msg), message_time_ns(msg)))
     return out
+
+
+def datagrams_records(
+    datagrams: tuple[Datagram, ...],
+) -> list[tuple[str, dict[str, object], int | None, int]]:
+    """``(topic, payload, publish_time_ns, wall_ns)`` of each message of :func:`log_mavlink_datagrams`'s
+    datagrams, in order."""
+    return [
+        (topic, payload, pub_ns, wall_ns)
+        for direction, data, verdicts, wall_ns in datagrams
+        for topic, payload, pub_ns in datagram_records((direction, data, verdicts))
+    ]
 
 
 #: a message as plain data (cheap to pickle): its class's name (:func:`class_name`), field values, source

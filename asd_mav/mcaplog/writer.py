@@ -70,6 +70,10 @@ TIME_CONVENTION = T.TIME_CONVENTION
 #: them, and plot paths such as ``/events.fields.reason`` work), not as an opaque string.
 EVENTS_SCHEMA: dict[str, Any] = T.DECLARED_SCHEMAS[T.EVENTS]
 
+#: what a :meth:`SessionLog.write_built_many` builder gives per message: ``(topic, payload,
+#: publish_time_ns)``, or with the message's own wall time (ns) as a fourth element
+BuiltRecord = tuple[str, Mapping[str, Any], int | None] | tuple[str, Mapping[str, Any], int | None, int]
+
 
 @functools.cache
 def git_commit() -> str:
@@ -335,14 +339,15 @@ class SessionLog:
 
     def write_built_many(
         self,
-        build: Callable[[Any], Iterable[tuple[str, Mapping[str, Any], int | None]]],
+        build: Callable[[Any], Iterable[BuiltRecord]],
         source: Any,
         *,
         wall_ns: int | None = None,
     ) -> None:
-        """Log every ``(topic, payload, publish_time_ns)`` of ``build(source)``, built where the log writes
-        (as :meth:`write_built`; ``build`` a module-level function): one received datagram's messages, decoded
-        there from its bytes. All of them get the log time of now (the vehicle clock's) and ``wall_ns``."""
+        """Log every ``(topic, payload, publish_time_ns[, wall_ns])`` of ``build(source)``, built where the
+        log writes (as :meth:`write_built`; ``build`` a module-level function): a loop iteration's datagrams,
+        decoded there from their bytes. All of them get the log time of now (the vehicle clock's), and their
+        own wall time or else ``wall_ns`` (default: now)."""
         if self._closed:
             return
         log_ns, wall = self.vehicle_time_ns(), self._clock.wall_ns() if wall_ns is None else wall_ns
@@ -353,13 +358,12 @@ class SessionLog:
         else:
             self._write_many(build(source), log_ns, wall)
 
-    def _write_many(
-        self, records: Iterable[tuple[str, Mapping[str, Any], int | None]], log_ns: int, wall: int
-    ) -> None:
-        for topic, payload, pub_ns in records:
+    def _write_many(self, records: Iterable[BuiltRecord], log_ns: int, wall: int) -> None:
+        for rec in records:
+            pub_ns = rec[2]
             if pub_ns is not None and pub_ns > self._latest_pub_ns:
                 self._latest_pub_ns = pub_ns
-            self._write_payload(topic, payload, pub_ns, log_ns, wall)
+            self._write_payload(rec[0], rec[1], pub_ns, log_ns, rec[3] if len(rec) > 3 else wall)
 
     def _stamp(self, publish_time_ns: int | None, wall_ns: int | None) -> tuple[int, int]:
         """A message's log time (vehicle clock, ns) and wall time, read when it is logged."""
