@@ -12,9 +12,10 @@ per simulated second (``RUSAGE_CHILDREN``). Two configurations, interleaved ``--
 - **logs off**: neither writes a log.
 
 The on/off ratios are the cost of logging. With logs on it also times, on the loop thread, each iteration's
-log work: building the step's ``/controller`` record (``controller_record``, after the setpoint is out) and
-its hand-over (``Companion._flush_logs``: the bytes of what came in and went out, the record, one marshal a
-step and, every 0.25 s, one non-blocking write to the log's writer process, as ``asd-mav`` logs):
+log work: keeping the step's ``/controller`` row (``controller_row``, after the setpoint is out) and its
+hand-over (``Companion._flush_logs``: the bytes of what came in and went out, the row, one marshal a step
+and, every 0.25 s, one non-blocking write to the log's writer process, which builds the record, as
+``asd-mav`` logs):
 p50/p99/max µs per iteration that stepped the controller (goal: p99 ≤ 20 µs), wall (``log_loop_*``, which
 includes being preempted) and the thread's CPU time (``log_loop_cpu_*``, the cost itself). The companion's CPU
 figure is this process only; the writer process's CPU is ``writer_cpu_s_per_sim_s``. Related figures live
@@ -68,10 +69,10 @@ def fly(duration_s: float, logs: bool, out: Path, k: int) -> dict[str, Any]:
     log_ns: list[int] = []
     log_cpu_ns: list[int] = []
     flush = comp._flush_logs
-    build = app.controller_record
-    pending = [0, 0]  # this iteration's /controller record building so far: wall ns, CPU ns
+    build = app.controller_row
+    pending = [0, 0]  # this iteration's /controller row keeping so far: wall ns, CPU ns
 
-    def timed_build(*a: Any, **k: Any) -> dict[str, Any]:  # building the record is logging too
+    def timed_build(*a: Any, **k: Any) -> tuple[Any, ...]:  # keeping the row is logging too
         c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
         rec = build(*a, **k)
         pending[0] += time.perf_counter_ns() - t0
@@ -89,12 +90,12 @@ def fly(duration_s: float, logs: bool, out: Path, k: int) -> dict[str, Any]:
         timed_flush.last = steps  # type: ignore[attr-defined]
 
     comp._flush_logs = timed_flush  # type: ignore[method-assign]
-    app.controller_record = timed_build  # type: ignore[assignment]
+    app.controller_row = timed_build  # type: ignore[assignment]
     cpu0, wall0 = time.process_time(), time.monotonic()
     try:
         res = comp.run(max_wall_s=30 + 20 * duration_s)
     finally:
-        app.controller_record = build  # type: ignore[assignment]
+        app.controller_row = build  # type: ignore[assignment]
         wall = time.monotonic() - wall0
         cpu = time.process_time() - cpu0
         transport.close()

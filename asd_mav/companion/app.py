@@ -19,13 +19,12 @@ import enum
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 from asd_mav.companion.config import CompanionConfig, Scenario
 from asd_mav.companion.events import Events, Notify
 from asd_mav.companion.hold import AltitudePositionHold
 from asd_mav.companion.latency import LatencyHistogram, LatencyStats
-from asd_mav.companion.record import ControlStep, controller_record
+from asd_mav.companion.record import ControlStep, controller_row
 from asd_mav.companion.sequence import FlightSequence, Outcome, Phase, Touchdown, wrap_pi
 from asd_mav.control import AttitudeCommand, AttitudeController, AttitudeSample, OutputMode
 from asd_mav.control.supervisor import REASONS
@@ -55,6 +54,7 @@ from asd_mav.link.sensors import Sensed, SensorSource, check_imu, is_imu_from, s
 from asd_mav.link.timesync import TimesyncEstimator, timesync_answer
 from asd_mav.link.transport import DatagramTransport, RawDatagram
 from asd_mav.mav import mavlink
+from asd_mav.mcaplog.controller import ControllerRow, controller_payload
 from asd_mav.mcaplog.mavlink import set_verdict
 from asd_mav.mcaplog.topics import ACCEPTED, CONTROLLER, TIMESYNC
 from asd_mav.mcaplog.writer import SessionLog
@@ -213,7 +213,7 @@ class Companion:
         self._timesync_next_ns = 0
         self._window: tuple[int, int, int] | None = None  # (start stamp, steps, skipped) of the rate window
         self._lat = LatencyHistogram(self._period_ns)  # bounded: a long flight does not grow memory
-        self._records: list[tuple[int, dict[str, Any]]] = []
+        self._records: list[tuple[int, ControllerRow]] = []
         self._imu_verdict = ACCEPTED  # what the last HIGHRES_IMU answered was judged (logged with it)
 
     def _use_loop_rate(self, rate_hz: float) -> None:
@@ -644,16 +644,16 @@ class Companion:
         self._last_sp = sp
         self._lat.add(lat)
         if step is not None and self._log is not None:  # built after the send: off the latency path
-            record = controller_record(
+            row = controller_row(
                 step,
                 mode=self.phase.value,
                 altitude_m=self.sequence.altitude_m(self._pos),
                 altitude_ref_m=self.sequence.alt_target_m,
+                thrust_norm=sp.thrust_norm,
+                latency_ns=lat,
+                period_ns=self._period_ns,
             )
-            record["thrust_norm"] = sp.thrust_norm
-            record["latency_us"] = lat / 1000.0
-            record["deadline_miss"] = lat > self._period_ns
-            self._records.append((t_us * 1000, record))
+            self._records.append((t_us * 1000, row))
 
     def _log_outliers(self) -> None:
         """Log (and count) the stamps the vehicle clock found to be outliers."""
@@ -905,8 +905,8 @@ class Companion:
     def _flush_logs(self) -> None:
         self.link.flush_log()
         if self._log is not None:
-            for t_ns, rec in self._records:
-                self._log.write(CONTROLLER, rec, publish_time_ns=t_ns)
+            for t_ns, row in self._records:
+                self._log.write_built(CONTROLLER, controller_payload, row, publish_time_ns=t_ns)
             self._log.hand_over()  # to the writer process, if the log has one
         self._records.clear()
 

@@ -1,13 +1,19 @@
-"""The ``/controller`` record of one controller step (fields: ``mcaplog.topics.CONTROLLER_FIELDS``)."""
+"""What one controller step saw and did, and the row of it the loop keeps for its ``/controller`` record.
+
+The loop keeps only references to what the step already made, in a plain tuple
+(:data:`asd_mav.mcaplog.controller.ControllerRow`); the record is built from it where the log writes
+(:func:`asd_mav.mcaplog.controller.controller_payload`), so the loop pays neither for the record's dict and
+lists nor for marshalling its keys.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 from asd_mav.companion.sequence import References
-from asd_mav.control import AXES, AttitudeCommand
+from asd_mav.control import AttitudeCommand
 from asd_mav.link import ImuSample
+from asd_mav.mcaplog.controller import ControllerRow
 
 
 @dataclass(frozen=True, slots=True)
@@ -22,40 +28,45 @@ class ControlStep:
     ref: References
     rotor_speed_rad_s: float | None
     skipped: int = 0  # HIGHRES_IMU samples conflated into this one (the controller stepped over them)
-    hold_ns: int = 0  # the sample's receipt → this step (companion monotonic clock), ns
+    hold_ns: int = 0  # the sample's receipt → this step's command computed (companion monotonic clock), ns
     delay_s: float | None = None  # the step's AttitudeSample.delay_s (None: unknown)
 
 
-def controller_record(
-    step: ControlStep, *, mode: str, altitude_m: float, altitude_ref_m: float
-) -> dict[str, Any]:
-    """The step's ``/controller`` record, without the fields known only after the send (thrust, latency)."""
-    i = step.cmd.internals
+def controller_row(
+    step: ControlStep,
+    *,
+    mode: str,
+    altitude_m: float,
+    altitude_ref_m: float,
+    thrust_norm: float,
+    latency_ns: int,
+    period_ns: int,
+) -> ControllerRow:
+    """The step's record as a :data:`ControllerRow` (``thrust_norm``: the setpoint sent; ``latency_ns``:
+    the sample's receipt → the setpoint sent; ``period_ns``: the loop period, a deadline miss beyond it)."""
     cmd = step.cmd
-    rec: dict[str, Any] = {
-        "t_ns": step.t_us * 1000,
-        "dt_s": step.dt_s,
-        "mode": mode,
-        "angle_error_rad": list(step.angle_error_rad),
-        "rate_rad_s": list(step.imu.rate_rad_s),
-        "y": [i.get(f"y_{a}", 0.0) for a in AXES],
-        "d_l": [i.get(f"d_l_{a}", 0.0) for a in AXES],
-        "u": [i.get(f"u_{a}", 0.0) for a in AXES],
-        "u_sat": [i.get(f"u_sat_{a}", 0.0) for a in AXES],
-        "saturated": list(cmd.saturated),
-        "omega0_rad_s": i.get("omega0_rad_s", 0.0),
-        "harmonic_gain": i.get("harmonic_gain"),
-        "rotor_speed_rad_s": step.rotor_speed_rad_s if step.rotor_speed_rad_s is not None else 0.0,
-    }
-    if cmd.torque_nm is not None:
-        rec["torque_cmd_nm"] = list(cmd.torque_nm)
-    if cmd.rate_cmd_rad_s is not None:
-        rec["rate_cmd_rad_s"] = list(cmd.rate_cmd_rad_s)
+    internals = cmd.internals
+    if type(internals) is not dict:  # a Mapping marshal cannot write
+        internals = dict(internals)
     r = step.ref
-    rec["ref_rad"] = [r.roll_rad, r.pitch_rad, r.yaw_rad]
-    rec["altitude_m"] = altitude_m
-    rec["altitude_ref_m"] = altitude_ref_m
-    rec["skipped"] = step.skipped
-    rec["hold_us"] = step.hold_ns / 1000.0
-    rec["delay_est_us"] = step.delay_s * 1e6 if step.delay_s is not None else None
-    return rec
+    return (
+        step.t_us,
+        step.dt_s,
+        mode,
+        step.angle_error_rad,
+        step.imu.rate_rad_s,
+        internals,
+        cmd.saturated,
+        step.rotor_speed_rad_s,
+        cmd.torque_nm,
+        cmd.rate_cmd_rad_s,
+        (r.roll_rad, r.pitch_rad, r.yaw_rad),
+        altitude_m,
+        altitude_ref_m,
+        step.skipped,
+        step.hold_ns,
+        step.delay_s,
+        thrust_norm,
+        latency_ns,
+        period_ns,
+    )
