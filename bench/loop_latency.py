@@ -13,7 +13,7 @@ HIGHRES_IMU left the socket, to right after the answering ``sendto``. A deadline
 loop period. Goal: companion p99 within 1.3× the echo's p99.
 
     .venv/bin/python bench/loop_latency.py [--rates 250 500 1000] [--duration-s 5] [--cpu-load N] [--pin]
-        [--json]
+        [--echo-late-us D] [--json]
 
 ``--cpu-load N`` runs N busy processes (pure Python loops, normal scheduling) for the whole measurement, as a
 companion computer busy with other work. For the companion the SITL's log also says how every sample fared:
@@ -25,6 +25,12 @@ autopilot has a processor of its own. Unpinned, the SITL is woken by each setpoi
 ticks), and it often takes the responder's core in the middle of its answer: measured in a 500 Hz flight,
 the sendto's own p99 was ≈ 315 µs unpinned and 61 µs pinned. Both responders are measured the same way
 either way.
+
+``--echo-late-us D`` also runs the echo answering D µs after each receipt (a spin): an echo as late as the
+companion, which computes. On a machine where the SITL shares the cores, when the answer comes matters: a
+setpoint that reaches a SITL process that has gone idle since its sample pays for waking it in its own
+``sendto`` (measured on a 2-vCPU box at 500 Hz: the echo's ``sendto`` p90 22 µs answering at once, 224–233 µs
+answering 130 µs later; at 1000 Hz 24 and 28 µs).
 
 The highest rate each keeps up with: ``bench/max_rate.py`` (uses :func:`echo_run` and :func:`companion_run`).
 """
@@ -126,13 +132,16 @@ def echo_run(
     out: Path,
     sitl_args: Sequence[str] = (),
     sitl_cpus: frozenset[int] | None = None,
+    late_us: float = 0.0,
 ) -> LoopRun:
     """The bare pymavlink echo against a real-time SITL with the companion's streams and the SITL's log.
 
     ``sitl_args``: extra SITL options (e.g. ``--physics-hz``), as for the companion's run; ``sitl_cpus``: the
-    CPUs the SITL may run on (None: any).
+    CPUs the SITL may run on (None: any); ``late_us``: spin this long after the receipt before answering (an
+    echo as late as a responder that computes).
     """
-    log = out / f"echo-{rate_hz:g}.mcap"
+    log = out / f"echo-{rate_hz:g}-{late_us:g}.mcap"
+    late_ns = round(late_us * 1000)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
@@ -174,6 +183,8 @@ def echo_run(
                 if m.get_type() == "HIGHRES_IMU":
                     if not started:
                         started, end = True, time.monotonic() + duration_s
+                    while time.monotonic_ns() - t0 < late_ns:
+                        pass
                     sp = mav.set_actuator_control_target_encode(m.time_usec, 0, 1, 1, zero)
                     sock.sendto(sp.pack(mav), peer)
                     mav.seq = (mav.seq + 1) % 256
@@ -239,6 +250,14 @@ def main() -> int:
         help="the SITL on the last CPU, the echo and the companion on the others (a vehicle's autopilot "
         "has a processor of its own; --cpu-load's processes run on every CPU)",
     )
+    p.add_argument(
+        "--echo-late-us",
+        type=float,
+        default=0.0,
+        metavar="D",
+        help="also run the echo answering D µs after each receipt (e.g. the companion's p50): what a "
+        "responder that late pays on this machine, beside the bare echo the goal is measured against",
+    )
     args = p.parse_args()
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
@@ -256,6 +275,11 @@ def main() -> int:
         out = Path(args.out) if args.out else Path(tmp)
         for rate in args.rates:
             echo = echo_run(rate, args.duration_s, out, sitl_cpus=sitl_cpus).as_dict()
+            late = None
+            if args.echo_late_us > 0:
+                late = echo_run(
+                    rate, args.duration_s, out, sitl_cpus=sitl_cpus, late_us=args.echo_late_us
+                ).as_dict()
             run = companion_run(
                 rate,
                 args.duration_s,
@@ -265,14 +289,12 @@ def main() -> int:
                 sitl_cpus=sitl_cpus,
             )
             comp = {**run.as_dict(), **answer_counts(run.sitl_log, rate)}
-            rows.append(
-                {
-                    "rate_hz": rate,
-                    "echo": echo,
-                    "companion": comp,
-                    "p99_ratio": comp["p99_us"] / echo["p99_us"],
-                }
-            )
+            ratio = comp["p99_us"] / echo["p99_us"]
+            row: dict[str, Any] = {"rate_hz": rate, "echo": echo, "companion": comp, "p99_ratio": ratio}
+            if late is not None:
+                row["late_echo"] = late
+                row["p99_ratio_late_echo"] = comp["p99_us"] / late["p99_us"]
+            rows.append(row)
     for lp in load_procs:
         lp.terminate()
         lp.join(5)
@@ -282,20 +304,26 @@ def main() -> int:
     prio += f", companion spin_wait_us = {args.spin_wait_us:g}" if args.spin_wait_us else ""
     prio += f", log_writer = {args.log_writer}"
     prio += f", SITL on CPU {min(sitl_cpus)}, the rest on the others" if sitl_cpus else ""
+    prio += f", late echo +{args.echo_late_us:g} µs" if args.echo_late_us > 0 else ""
     if args.json:
         print(json.dumps({"rows": rows, "load_average": load, "scheduling": prio}))
         return 0
     print(f"real-time SITL, {args.duration_s:g} s per run, {prio}, load {load:.1f} on {os.cpu_count()} CPUs")
     print(f"{'rate':>6}  {'who':<9} {'n':>6} {'p50 µs':>8} {'p99 µs':>8} {'max µs':>8} {'misses':>6}")
     for r in rows:
-        for who in ("echo", "companion"):
+        for who in ("echo", "late_echo", "companion"):
+            if who not in r:
+                continue
             x = r[who]
+            name = f"echo+{args.echo_late_us:g}" if who == "late_echo" else who
             print(
-                f"{r['rate_hz']:>6.0f}  {who:<9} {x['n']:>6} {x['p50_us']:>8.0f} {x['p99_us']:>8.0f} "
+                f"{r['rate_hz']:>6.0f}  {name:<9} {x['n']:>6} {x['p50_us']:>8.0f} {x['p99_us']:>8.0f} "
                 f"{x['max_us']:>8.0f} {x['misses']:>6}"
             )
         ok = "meets" if r["p99_ratio"] <= 1.3 else "misses"
         print(f"{'':>6}  p99 companion / echo = {r['p99_ratio']:.2f} ({ok} the 1.3× goal)")
+        if "late_echo" in r:
+            print(f"{'':>6}  p99 companion / echo+{args.echo_late_us:g} = {r['p99_ratio_late_echo']:.2f}")
         c = r["companion"]
         print(f"{'':>6}  samples: {c['answered']} answered, {c['conflated']} conflated, {c['stale']} stale")
     return 0
