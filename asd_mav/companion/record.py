@@ -28,7 +28,7 @@ class ControlStep:
     ref: References
     rotor_speed_rad_s: float | None
     skipped: int = 0  # HIGHRES_IMU samples conflated into this one (the controller stepped over them)
-    hold_ns: int = 0  # the sample's receipt → this step's command computed (companion monotonic clock), ns
+    hold_ns: int = 0  # the sample's receipt → this step (companion monotonic clock), ns
     delay_s: float | None = None  # the step's AttitudeSample.delay_s (None: unknown)
 
 
