@@ -72,7 +72,6 @@ from asd_mav.mcaplog.mavlink import (
     datagram_of_messages,
     log_mavlink,
     log_mavlink_datagrams,
-    log_mavlink_messages,
     set_verdict,
 )
 from asd_mav.mcaplog.topics import ACCEPTED
@@ -813,9 +812,10 @@ class LinkSession:
                         gram = datagram_of_messages("in", rx.messages, rx.recv_wall_ns)
                         if gram is not None:
                             grams.append(gram)
-                        else:
+                        else:  # (a message without its bytes: logged on its fields)
                             _log_datagrams(log, grams)
-                            log_mavlink_messages(log, "in", rx.messages, rx.recv_wall_ns)
+                            for m in rx.messages:
+                                log_mavlink(log, "in", m, wall_ns=rx.recv_wall_ns)
                 else:
                     raw, verdicts = rx
                     grams.append(("in", raw.data, verdicts, raw.recv_wall_ns))
