@@ -51,7 +51,7 @@ READY = b"ready\n"
 ERROR = b"error "  # + one line of text
 NICE = 5  # the writer's niceness: below the control loop, which it must not preempt
 POLL_S = 0.01  # the writer looks at its pipe this often (s): ≈ 5 of the loop's hand-overs at 500 Hz
-PIPE_SIZE_BYTES = 1 << 20  # asked of the kernel for the pipe: ≈ 3 s of the companion's log at 500 Hz
+PIPE_SIZE_BYTES = 1 << 20  # asked of the kernel for the pipe: ≈ 2 s of the companion's log at 500 Hz
 F_SETPIPE_SZ = 1031  # fcntl command (Linux)
 #: the writer process's program: an inline SessionLog fed by :func:`serve`
 ENTRY = "import sys; from asd_mav.mcaplog.writer import writer_process_main; sys.exit(writer_process_main())"
