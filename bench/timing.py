@@ -1,6 +1,6 @@
 """End-to-end timing: lockstep speed of the full companion + SITL, with MCAP logging on and off.
 
-    .venv/bin/python bench/timing.py [--duration-s 10] [--repeats 2] [--json]
+    .venv/bin/python bench/timing.py [--duration-s 10] [--repeats 2] [--realtime] [--json]
 
 Each run flies the hover scenario in lockstep (the SITL process + the companion in this process over UDP,
 exactly ``asd-mav sim``'s path) and measures: wall time of the flight, simulated time flown, their ratio
@@ -23,6 +23,9 @@ elsewhere, not repeated here: per-message logging cost in ``bench/analyze_speed.
 bare-responder lockstep speed in ``bench/sim_speed.py``; real-time loop latency against a bare echo in
 ``bench/loop_latency.py``.
 On a shared machine the wall figures include waiting for a core; the CPU figures are the steadier ones.
+``--realtime`` flies against the SITL in real time instead (the companion as ``asd-mav`` flies a real-time
+vehicle, TIMESYNC included): the speeds are then ≈ 1, but the loop's logging figures are those of a loop that
+sleeps between samples, on colder caches than in lockstep.
 """
 
 from __future__ import annotations
@@ -51,12 +54,12 @@ def children_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def fly(duration_s: float, logs: bool, out: Path, k: int) -> dict[str, Any]:
+def fly(duration_s: float, logs: bool, out: Path, k: int, realtime: bool = False) -> dict[str, Any]:
     plan = with_duration(make_plan(scenario="hover"), duration_s)
     transport = UdpTransport(listen=("127.0.0.1", 0))
     port = transport.local_address[1]
     sitl_log = out / f"sitl-{k}.mcap"
-    cmd = sitl_command(port, plan, SimOptions(out), sitl_log)
+    cmd = sitl_command(port, plan, SimOptions(out, lockstep=not realtime), sitl_log)
     if not logs:
         i = cmd.index("--log")
         del cmd[i : i + 2]
@@ -65,7 +68,8 @@ def fly(duration_s: float, logs: bool, out: Path, k: int) -> dict[str, Any]:
     )
     cpu_child0 = children_cpu_s()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    comp = Companion(transport, plan.config, plan.build_controller(), plan.output, plan.scenario, log=log)
+    ctrl = plan.build_controller()
+    comp = Companion(transport, plan.config, ctrl, plan.output, plan.scenario, log=log, realtime=realtime)
     log_ns: list[int] = []
     log_cpu_ns: list[int] = []
     flush = comp._flush_logs
@@ -134,13 +138,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration-s", type=float, default=10.0, help="hover scenario length, simulated s (10)")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--realtime", action="store_true", help="the SITL in real time (default: lockstep)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="timing-"))
     runs: list[dict[str, Any]] = []
     for _ in range(args.repeats):
         for logs in (True, False):
-            runs.append(fly(args.duration_s, logs, out, len(runs)))
+            runs.append(fly(args.duration_s, logs, out, len(runs), args.realtime))
             if not args.json:
                 print(json.dumps(runs[-1]), flush=True)
 
