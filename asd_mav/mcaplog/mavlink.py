@@ -77,7 +77,10 @@ def log_mavlink(
     """Log ``msg`` on ``/mavlink/<direction>/<NAME>`` with its fields, source ids and (when one was noted)
     its verdict as JSON; ``wall_ns``: when it was received or sent (default: now). The caller's thread only
     takes the field values (:func:`message_values`); the payload is built where the log writes (its writer
-    thread or process, if it has one)."""
+    thread or process, if it has one). A log that keeps no traffic (``logs_traffic``) notes its time only."""
+    if not log.logs_traffic:
+        log.note_publish_time(message_time_ns(msg))
+        return
     log.write_built(
         T.mavlink_topic(direction, msg.get_type()),
         payload_of_values,

@@ -209,6 +209,9 @@ class SessionLog:
         self._vehicle_clock: Callable[[], int] | None = None
         self._vehicle_unit_ns = 1
         self._latest_pub_ns = 0
+        #: whether MAVLink traffic is written (False: a log that keeps only its publish times, so the logging
+        #: of a message takes nothing of it but its time: ``mcaplog.mavlink.log_mavlink``)
+        self.logs_traffic = True
         #: messages dropped because the writer's queue (thread) or pipe (process) was full
         self.dropped = 0
         self._dropped_logged = 0
@@ -367,9 +370,13 @@ class SessionLog:
 
     def _stamp(self, publish_time_ns: int | None, wall_ns: int | None) -> tuple[int, int]:
         """A message's log time (vehicle clock, ns) and wall time, read when it is logged."""
+        self.note_publish_time(publish_time_ns)
+        return self.vehicle_time_ns(), self._clock.wall_ns() if wall_ns is None else wall_ns
+
+    def note_publish_time(self, publish_time_ns: int | None) -> None:
+        """A message's publish time (ns since boot), the log time without a vehicle clock once it is later."""
         if publish_time_ns is not None and publish_time_ns > self._latest_pub_ns:
             self._latest_pub_ns = publish_time_ns
-        return self.vehicle_time_ns(), self._clock.wall_ns() if wall_ns is None else wall_ns
 
     def _put(self, item: tuple[Any, ...]) -> None:
         proc = self._proc

@@ -179,6 +179,7 @@ class FlightLog(SessionLog):
     def __init__(self, path: Path | None, *, metadata: Mapping[str, Any], clock: LoopClock) -> None:
         super().__init__(path if path is not None else io.BytesIO(), metadata=metadata, clock=clock)
         self._keep = path is not None
+        self.logs_traffic = self._keep  # the metrics never read the MAVLink traffic
         self.controller: dict[str, list[Any]] = {k: [] for k in CONTROLLER_COLUMNS}
         self.controller_t_ns: list[int] = []
 
