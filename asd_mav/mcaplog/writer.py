@@ -363,10 +363,8 @@ class SessionLog:
 
     def _write_many(self, records: Iterable[BuiltRecord], log_ns: int, wall: int) -> None:
         for rec in records:
-            pub_ns = rec[2]
-            if pub_ns is not None and pub_ns > self._latest_pub_ns:
-                self._latest_pub_ns = pub_ns
-            self._write_payload(rec[0], rec[1], pub_ns, log_ns, rec[3] if len(rec) > 3 else wall)
+            self.note_publish_time(rec[2])
+            self._write_payload(rec[0], rec[1], rec[2], log_ns, rec[3] if len(rec) > 3 else wall)
 
     def _stamp(self, publish_time_ns: int | None, wall_ns: int | None) -> tuple[int, int]:
         """A message's log time (vehicle clock, ns) and wall time, read when it is logged."""

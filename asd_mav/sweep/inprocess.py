@@ -211,15 +211,12 @@ class FlightLog(SessionLog):
         publish_time_ns: int | None = None,
         wall_ns: int | None = None,
     ) -> None:
-        """``/controller``: built and kept as :meth:`write` keeps it. The MAVLink traffic: built and
-        written only when the logs are kept (the metrics never read it); otherwise only its publish time is
-        noted, as a written message's would be."""
+        """``/controller``: built and kept as :meth:`write` keeps it. The MAVLink traffic comes only when the
+        logs are kept (``logs_traffic``; otherwise ``log_mavlink`` notes its publish time only)."""
         if topic == CONTROLLER:
             self.write(topic, build(source), publish_time_ns=publish_time_ns, wall_ns=wall_ns)
-        elif self._keep:
-            super().write_built(topic, build, source, publish_time_ns=publish_time_ns, wall_ns=wall_ns)
         else:
-            self._stamp(publish_time_ns, wall_ns)
+            super().write_built(topic, build, source, publish_time_ns=publish_time_ns, wall_ns=wall_ns)
 
     def columns(self) -> dict[str, np.ndarray]:
         """The ``/controller`` columns as ``load_topics`` gives them (a field no record had is left out)."""
