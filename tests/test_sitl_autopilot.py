@@ -397,6 +397,19 @@ def test_gauss_markov_noise_runs_every_step_and_matches_the_recursion() -> None:
     assert_allclose(sparse, [rows[k] for k in (0, 5, 40, 63)], rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.parametrize("block_steps", [1, 5, 64, 2048])
+def test_the_noise_block_size_changes_no_value(block_steps: int) -> None:
+    """Blocks only set how much is drawn at once: white and Gauss–Markov rows are equal, bit for bit, to
+    those of one 4096-step block, also read sparsely across block ends."""
+    steps = (0, 1, 63, 64, 65, 700, 2047, 2048, 2049, 3001, 4095)
+    for make in (
+        lambda b: StepNoise(np.random.default_rng(11), 6, block_steps=b),
+        lambda b: GaussMarkovNoise(np.random.default_rng(12), 3, 0.01, 200.0, white=3, block_steps=b),
+    ):
+        ref, noise = make(4096), make(block_steps)
+        assert [noise.at(k) for k in steps] == [ref.at(k) for k in steps]
+
+
 def test_a_sample_does_not_depend_on_which_samples_came_before() -> None:
     """Extra ATTITUDE/IMU/ESC samples (a rate change, a REQUEST_MESSAGE) leave later values as they were."""
 

@@ -4,6 +4,10 @@ A noise source is one table of standard normals, ``width`` per physics step, dra
 blocks of ``block_steps`` rows (the same table as one large ``standard_normal((n, width))`` draw). A sample
 taken at step k reads row k, so how many samples were taken before, and when, never shifts a draw: a stream
 whose rate changes, a message requested once, or an extra resend leaves every other value as it was.
+
+The block size does not change a value (every block continues its Generator's stream and the Gauss–Markov
+recursion); it sets how long one draw holds the physics loop. A 2048-step block took ≈ 2 ms at 2 kHz for the
+attitude error's recursion and the IMU's draw together: a real-time SITL late by that much every 1.024 s.
 """
 
 from __future__ import annotations
@@ -12,7 +16,8 @@ import math
 
 import numpy as np
 
-BLOCK_STEPS = 2048
+#: rows per draw (32 ms at 2 kHz; ≈ 0.1 ms of drawing for the largest source, at every block's start)
+BLOCK_STEPS = 64
 
 
 class StepNoise:
