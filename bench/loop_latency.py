@@ -18,7 +18,10 @@ loop period. Goal: companion p99 within 1.3× the echo's p99.
 ``--cpu-load N`` runs N busy processes (pure Python loops, normal scheduling) for the whole measurement, as a
 companion computer busy with other work. For the companion the SITL's log also says how every sample fared:
 answered (a setpoint carries its stamp), conflated (skipped for a newer one: no setpoint carries its stamp)
-and stale (answered although two newer samples had already been sent: a queue the companion did not drain).
+and stale (the SITL read the answer after it had sent two newer samples). The companion's log says whose
+doing a stale answer was: read by the companion after the two newer samples had left the SITL (a queue it did
+not drain), answered after they had left (two more came while it computed), or neither (answered in time and
+read late by the SITL, busy stepping or descheduled).
 
 ``--pin`` keeps the SITL on the last CPU and the echo and the companion on the others. On a vehicle the
 autopilot has a processor of its own. Unpinned, the SITL is woken by each setpoint (and by its own 2 kHz
@@ -70,6 +73,7 @@ class LoopRun:
     latency: LatencyStats
     sitl_log: Path
     outcome: str | None = None  # the companion's flight outcome; None for the echo
+    companion_log: Path | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """n, p50_us, p99_us, max_us, misses (and the companion's outcome)."""
@@ -102,28 +106,73 @@ def start_cpu_load(n: int, seconds: float) -> list[multiprocessing.Process]:
     return procs
 
 
-def answer_counts(sitl_log: Path, rate_hz: float) -> dict[str, int]:
-    """answered / conflated / stale samples over the answered window of the SITL's log (module docstring)."""
+def answer_counts(sitl_log: Path, rate_hz: float, companion_log: Path | None = None) -> dict[str, int]:
+    """answered / conflated / stale samples over the answered window of the SITL's log (module docstring).
+
+    With ``companion_log``, two more counts of answered samples, on both logs' walls (this machine's clock):
+    ``stale_read``, read by the companion after two newer samples had left the SITL (a queue it did not
+    drain), and ``stale_answered``, whose answer left the companion after two newer had left the SITL (read
+    in time, but two more came while it computed). The rest of ``stale`` was answered in time and read late
+    by the SITL (busy stepping, or descheduled)."""
     d = load_topics(sitl_log, {IMU: ["time_usec", WALL], SETPOINT: ["time_usec", WALL]}).topics
     imu, sp = d.get(IMU, {}), d.get(SETPOINT, {})
+    out = {"answered": 0, "conflated": 0, "stale": 0}
+    if companion_log is not None:
+        out |= {"stale_read": 0, "stale_answered": 0}
     if "time_usec" not in imu or "time_usec" not in sp:
-        return {"answered": 0, "conflated": 0, "stale": 0}
+        return out
     t_imu, w_imu = imu["time_usec"].astype(np.int64), imu[WALL].astype(np.int64)
     stamps, first = np.unique(sp["time_usec"].astype(np.int64), return_index=True)
     w_sp = sp[WALL].astype(np.int64)[first]
     answered = np.isin(t_imu, stamps)
     idx = np.flatnonzero(answered)
     if idx.size == 0:
-        return {"answered": 0, "conflated": 0, "stale": 0}
+        return out
     window = slice(idx[0], idx[-1] + 1)
     t_w, w_w = t_imu[window], w_imu[window]
     pos = np.searchsorted(t_w, stamps)  # each answered sample's index among those sent
     ok = (pos < len(t_w)) & (t_w[np.minimum(pos, len(t_w) - 1)] == stamps)
     pos, w_ans = pos[ok], w_sp[ok]
-    two_newer = np.minimum(pos + 2, len(t_w) - 1)
-    stale = int(np.sum((pos + 2 < len(t_w)) & (w_w[two_newer] < w_ans)))
+    has_two = pos + 2 < len(t_w)
+    two_newer_sent = w_w[np.minimum(pos + 2, len(t_w) - 1)]
     n = int(answered[window].sum())
-    return {"answered": n, "conflated": int(len(t_w) - n), "stale": stale}
+    out |= {
+        "answered": n,
+        "conflated": int(len(t_w) - n),
+        "stale": int(np.sum(has_two & (two_newer_sent < w_ans))),
+    }
+    if companion_log is not None:
+        read, sent = _companion_walls(companion_log)
+        s_read = s_answered = 0
+        for t, newer in zip(stamps[ok][has_two].tolist(), two_newer_sent[has_two].tolist(), strict=True):
+            s_read += t in read and read[t] > newer
+            s_answered += t in sent and sent[t] > newer
+        out |= {"stale_read": s_read, "stale_answered": s_answered}
+    return out
+
+
+def _companion_walls(companion_log: Path) -> tuple[dict[int, int], dict[int, int]]:
+    """From the companion's log: the wall (ns) at which it read each HIGHRES_IMU stamp (µs, its first
+    receipt), and at which the answer of each stepped one left (that receipt plus the step's latency)."""
+    rx_topic = T.mavlink_topic("in", "HIGHRES_IMU")
+    c = load_topics(companion_log, {rx_topic: ["time_usec", WALL], CONTROLLER: ["t_ns", "latency_us"]}).topics
+    rx, ctl = c.get(rx_topic, {}), c.get(CONTROLLER, {})
+    if "time_usec" not in rx:
+        return {}, {}
+    read: dict[int, int] = {}
+    for t, w in zip(
+        rx["time_usec"].astype(np.int64).tolist(), rx[WALL].astype(np.int64).tolist(), strict=True
+    ):
+        read.setdefault(t, w)
+    sent: dict[int, int] = {}
+    if "t_ns" in ctl:
+        for t_ns, lat_us in zip(
+            ctl["t_ns"].astype(np.int64).tolist(), ctl["latency_us"].tolist(), strict=True
+        ):
+            t = t_ns // 1000
+            if t in read:
+                sent[t] = read[t] + int(lat_us * 1000)
+    return read, sent
 
 
 def echo_run(
@@ -217,11 +266,14 @@ def companion_run(
         sitl_cpus=sitl_cpus,
     )
     res = run_sim(plan, opts)
-    return LoopRun(rate_hz, res.companion.latency, res.sitl_log, res.companion.outcome.value)
+    return LoopRun(
+        rate_hz, res.companion.latency, res.sitl_log, res.companion.outcome.value, res.companion_log
+    )
 
 
 IMU = T.mavlink_topic("out", "HIGHRES_IMU")
 SETPOINT = T.mavlink_topic("in", "SET_ACTUATOR_CONTROL_TARGET")
+CONTROLLER = T.CONTROLLER
 WALL = "_wall_ns"
 
 
@@ -238,9 +290,7 @@ def main() -> int:
         help="SCHED_FIFO priority for both runs (root)",
     )
     p.add_argument("--cpu-load", type=int, default=0, metavar="N", help="N busy processes during the runs")
-    p.add_argument(
-        "--spin-wait-us", type=float, default=0.0, help="the companion's spin_wait_us (0: sleep)"
-    )
+    p.add_argument("--spin-wait-us", type=float, default=0.0, help="the companion's spin_wait_us (0: sleep)")
     p.add_argument(
         "--log-writer", choices=("auto", "inline", "process"), default="auto", help="companion log_writer"
     )
@@ -288,7 +338,7 @@ def main() -> int:
                 log_writer=args.log_writer,
                 sitl_cpus=sitl_cpus,
             )
-            comp = {**run.as_dict(), **answer_counts(run.sitl_log, rate)}
+            comp = {**run.as_dict(), **answer_counts(run.sitl_log, rate, run.companion_log)}
             ratio = comp["p99_us"] / echo["p99_us"]
             row: dict[str, Any] = {"rate_hz": rate, "echo": echo, "companion": comp, "p99_ratio": ratio}
             if late is not None:
@@ -325,7 +375,10 @@ def main() -> int:
         if "late_echo" in r:
             print(f"{'':>6}  p99 companion / echo+{args.echo_late_us:g} = {r['p99_ratio_late_echo']:.2f}")
         c = r["companion"]
-        print(f"{'':>6}  samples: {c['answered']} answered, {c['conflated']} conflated, {c['stale']} stale")
+        print(
+            f"{'':>6}  samples: {c['answered']} answered, {c['conflated']} conflated, {c['stale']} stale "
+            f"(after two newer had left the SITL: {c['stale_read']} read, {c['stale_answered']} answered)"
+        )
     return 0
 
 

@@ -223,7 +223,7 @@ def main() -> int:
         "slow_answers": slow_answers(ctl["latency_us"], ctl["_wall_ns"].astype(np.int64), stalls),
         "late_samples": c.late_samples,
         "conflated": c.conflated,
-        "samples": answer_counts(res.sitl_log, args.rate_hz),
+        "samples": answer_counts(res.sitl_log, args.rate_hz, res.companion_log),
         "rejected": c.rejected,
         "sitl_stats": sitl_stats,
         "companion_log_counts": {
