@@ -13,7 +13,7 @@ HIGHRES_IMU left the socket, to right after the answering ``sendto``. A deadline
 loop period. Goal: companion p99 within 1.3× the echo's p99.
 
     .venv/bin/python bench/loop_latency.py [--rates 250 500 1000] [--duration-s 5] [--cpu-load N] [--pin]
-        [--echo-late-us D] [--json]
+        [--echo-late-us D] [--rounds N] [--json]
 
 ``--cpu-load N`` runs N busy processes (pure Python loops, normal scheduling) for the whole measurement, as a
 companion computer busy with other work. For the companion the SITL's log also says how every sample fared:
@@ -284,6 +284,14 @@ def main() -> int:
     p.add_argument("--out", help="keep the companion/SITL logs here (default: a temporary folder)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        metavar="N",
+        help="measure every rate N times, alternating (1); with N > 1 also the median and range of the ratio "
+        "per rate: one run's p99 is one draw of this machine's scheduling",
+    )
+    p.add_argument(
         "--rt-priority",
         type=int,
         metavar="N",
@@ -318,12 +326,12 @@ def main() -> int:
             p.error("--pin needs at least 2 CPUs")
         sitl_cpus = frozenset(cpus[-1:])
     rows = []
-    load_procs = start_cpu_load(args.cpu_load, len(args.rates) * (2 * args.duration_s + 90.0))
+    load_procs = start_cpu_load(args.cpu_load, args.rounds * len(args.rates) * (2 * args.duration_s + 90.0))
     if sitl_cpus is not None:
         os.sched_setaffinity(0, set(os.sched_getaffinity(0)) - sitl_cpus)  # (after the busy processes start)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out) if args.out else Path(tmp)
-        for rate in args.rates:
+        for rate in [r for _ in range(args.rounds) for r in args.rates]:
             echo = echo_run(rate, args.duration_s, out, sitl_cpus=sitl_cpus).as_dict()
             late = None
             if args.echo_late_us > 0:
@@ -355,8 +363,9 @@ def main() -> int:
     prio += f", log_writer = {args.log_writer}"
     prio += f", SITL on CPU {min(sitl_cpus)}, the rest on the others" if sitl_cpus else ""
     prio += f", late echo +{args.echo_late_us:g} µs" if args.echo_late_us > 0 else ""
+    summary = ratio_summary(rows)
     if args.json:
-        print(json.dumps({"rows": rows, "load_average": load, "scheduling": prio}))
+        print(json.dumps({"rows": rows, "load_average": load, "scheduling": prio, "summary": summary}))
         return 0
     print(f"real-time SITL, {args.duration_s:g} s per run, {prio}, load {load:.1f} on {os.cpu_count()} CPUs")
     print(f"{'rate':>6}  {'who':<9} {'n':>6} {'p50 µs':>8} {'p99 µs':>8} {'max µs':>8} {'misses':>6}")
@@ -379,7 +388,33 @@ def main() -> int:
             f"{'':>6}  samples: {c['answered']} answered, {c['conflated']} conflated, {c['stale']} stale "
             f"(after two newer had left the SITL: {c['stale_read']} read, {c['stale_answered']} answered)"
         )
+    if args.rounds > 1:
+        for rate_hz, x in summary.items():
+            print(
+                f"{rate_hz:>6}  over {x['rounds']} rounds: p99 companion / echo median {x['median']:.2f} "
+                f"({x['min']:.2f} … {x['max']:.2f}), {x['within_goal']} of {x['rounds']} within 1.3×; "
+                f"stale {x['stale']} (read late by the companion {x['stale_read']})"
+            )
     return 0
+
+
+def ratio_summary(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per rate (key: the rate in Hz as text): rounds, the p99 ratio's median, min, max, how many rounds
+    were within 1.3×, and the stale answers summed over the rounds (all, and read late by the companion)."""
+    out: dict[str, dict[str, Any]] = {}
+    for rate in dict.fromkeys(r["rate_hz"] for r in rows):
+        mine = [r for r in rows if r["rate_hz"] == rate]
+        ratios = [r["p99_ratio"] for r in mine]
+        out[f"{rate:g}"] = {
+            "rounds": len(mine),
+            "median": float(np.median(ratios)),
+            "min": min(ratios),
+            "max": max(ratios),
+            "within_goal": sum(x <= 1.3 for x in ratios),
+            "stale": sum(r["companion"]["stale"] for r in mine),
+            "stale_read": sum(r["companion"]["stale_read"] for r in mine),
+        }
+    return out
 
 
 if __name__ == "__main__":
