@@ -19,11 +19,14 @@ from mcap.reader import make_reader
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog import SessionLog
 from asd_mav.mcaplog.mavlink import (
+    _frames_messages,
     datagram_records,
     log_mavlink,
     log_mavlink_datagram,
     log_mavlink_datagrams,
     log_mavlink_messages,
+    message_payload,
+    message_time_ns,
     set_verdict,
 )
 from asd_mav.timebase import ManualClock
@@ -225,3 +228,67 @@ def _frames(data: bytes) -> list[bytes]:
         out.append(data[i:end])
         i = end
     return out
+
+
+def _pymavlink_records(direction: str, data: bytes, verdicts: tuple[str | None, ...]) -> list[Any]:
+    """What logging a datagram gives through pymavlink's own parser (the reference)."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    msgs = [m for m in parser.parse_buffer(data) or () if not isinstance(m, mavlink.MAVLink_bad_data)]
+    assert len(msgs) == len(verdicts)
+    out = []
+    for m, v in zip(msgs, verdicts, strict=True):
+        if v is not None:
+            set_verdict(m, v)
+        out.append((f"/mavlink/{direction}/{m.get_type()}", message_payload(m), message_time_ns(m)))
+    return out
+
+
+def _frame(msg_id: int, payload: bytes, seq: int, crc_extra: int, incompat: int = 0) -> bytes:
+    """One MAVLink 2 frame of ``payload`` (its trailing zeros cut, as MAVLink 2 sends it)."""
+    body = payload.rstrip(b"\0") or payload[:1]
+    head = bytes([0xFD, len(body), incompat, 0, seq, 7, 9, msg_id & 0xFF, msg_id >> 8 & 0xFF, msg_id >> 16])
+    crc = mavlink.x25crc(head[1:] + body + bytes([crc_extra])).crc
+    return head + body + bytes([crc & 0xFF, crc >> 8])
+
+
+def test_every_dialect_message_logged_from_its_bytes_as_pymavlink_decodes_it() -> None:
+    """Each message of the dialect, random field bytes (NULs inside strings, truncated trailing zeros), one
+    to three frames a datagram, decoded by the log itself: the records equal, payload and publish time,
+    those pymavlink's parser gives."""
+    rng = np.random.default_rng(17)
+    n = 0
+    for msg_id, cls in sorted(mavlink.mavlink_map.items()):
+        for trial in range(4):
+            size = cls.unpacker.size
+            raw = rng.integers(0, 256, size, dtype=np.uint8) * (rng.random(size) < 0.7)
+            frame = _frame(msg_id, raw.astype(np.uint8).tobytes(), trial, cls.crc_extra)
+            k = 1 + trial % 3
+            verdicts = tuple(("accepted", None, "conflated")[(trial + i) % 3] for i in range(k))
+            want = _pymavlink_records("in", frame * k, verdicts)
+            assert _frames_messages(frame * k) is not None  # (not left to pymavlink)
+            got = datagram_records(("in", frame * k, verdicts))
+            assert json.dumps(got, default=repr) == json.dumps(want, default=repr), cls.msgname
+            n += 1
+    assert n == 4 * len(mavlink.mavlink_map) > 1000
+
+
+def test_a_frame_the_log_does_not_decode_itself_is_left_to_pymavlink() -> None:
+    """A signed frame, a MAVLink 1 frame, or an unknown id beside a known one: logged as pymavlink decodes
+    them; a bad CRC drops the frame as pymavlink does, so its verdict count no longer matches."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    att = mav.attitude_encode(1000, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(mav)
+    mav1 = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav1.WIRE_PROTOCOL_VERSION = "1.0"
+    v1 = mav1.heartbeat_encode(2, 12, 0, 0, 4).pack(mav1, force_mavlink1=True)
+    signer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key = bytes(range(32))
+    signer.signing.sign_outgoing = True
+    signed = signer.attitude_encode(2000, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(signer)
+    for data, k in ((v1 + att, 2), (att + signed, 2), (att + _frame(0xFFFFFE, b"\x01", 0, 0), 2)):
+        assert _frames_messages(data) is None
+        verdicts = ("accepted",) * k
+        assert datagram_records(("in", data, verdicts)) == _pymavlink_records("in", data, verdicts)
+    bad = att[:-1] + bytes([att[-1] ^ 0xFF])
+    with pytest.raises(ValueError, match="1 messages logged with 2 verdicts"):
+        datagram_records(("in", att + bad, ("accepted", "accepted")))

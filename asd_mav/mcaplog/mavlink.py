@@ -136,6 +136,74 @@ def log_mavlink_messages(
         log_mavlink(log, direction, m, wall_ns=wall_ns)
 
 
+try:
+    from fastcrc import crc16 as _crc16
+
+    def _x25(data: bytes) -> int:
+        crc: int = _crc16.mcrf4xx(data)
+        return crc
+except ImportError:  # pragma: no cover - fastcrc is a dependency
+
+    def _x25(data: bytes) -> int:
+        return int(mavlink.x25crc(data).crc)
+
+
+_V2_HEAD = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid[3]
+
+
+@functools.cache
+def _decoder(msg_id: int) -> tuple[type, Callable[[bytes], Any], int, int] | None:
+    """How pymavlink's ``decode`` makes a message of id ``msg_id`` from its payload: (class, a function of
+    the zero-padded payload giving the message, as ``decode`` builds it, the unpacked size, CRC_EXTRA);
+    None for an id the dialect does not know."""
+    cls: Any = mavlink.mavlink_map.get(msg_id)
+    if cls is None:
+        return None
+    unpack = cls.unpacker.unpack
+    order, lengths = tuple(cls.orders), tuple(cls.lengths)
+    if sum(lengths) == len(lengths):  # no arrays: one struct element a field, in wire order
+        wire = [(o, 1) for o in order]
+    else:
+        wire = [(sum(lengths[:o]), lengths[o]) for o in order]
+    has_bytes = any(c in cls.unpacker.format for c in "sc")
+
+    def message(payload: bytes) -> Any:
+        t = unpack(payload)
+        args = [t[tip] if n == 1 or isinstance(t[tip], bytes) else list(t[tip : tip + n]) for tip, n in wire]
+        if has_bytes:  # strings end at their trailing NULs, as ``decode`` ends them
+            args = [v.rstrip(b"\x00") if isinstance(v, bytes) else v for v in args]
+        return cls(*args)  # (the class's own __init__: char[] fields become str as pymavlink makes them)
+
+    return cls, message, cls.unpacker.size, cls.crc_extra
+
+
+def _frames_messages(data: bytes) -> list[tuple[Any, int, int]] | None:
+    """(message, source system, source component) of each frame of ``data``, as pymavlink's ``decode``
+    builds them, without its parser: for a datagram of whole unsigned MAVLink 2 frames of known ids, each
+    with a good CRC; None for anything else (pymavlink decides)."""
+    out = []
+    i, n = 0, len(data)
+    while i < n:
+        if data[i] != 0xFD or i + _V2_HEAD + 2 > n:
+            return None
+        length, incompat = data[i + 1], data[i + 2]
+        end = i + _V2_HEAD + length + 2
+        if incompat != 0 or end > n:  # (a signed frame, or any flag this decoder does not know)
+            return None
+        dec = _decoder(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+        if dec is None:
+            return None
+        _cls, message, size, crc_extra = dec
+        if _x25(data[i + 1 : end - 2] + bytes((crc_extra,))) != data[end - 2] | data[end - 1] << 8:
+            return None
+        payload = data[i + _V2_HEAD : end - 2]
+        if len(payload) < size:
+            payload += bytes(size - len(payload))
+        out.append((message(payload[:size]), data[i + 5], data[i + 6]))
+        i = end
+    return out
+
+
 #: the parsers of :func:`datagram_records`, one per thread (flights in threads of one process log inline,
 #: each from its own loop thread); each only ever holds one datagram
 _PARSERS = threading.local()
@@ -144,8 +212,21 @@ _PARSERS = threading.local()
 def datagram_records(
     source: tuple[Direction, bytes, tuple[str | None, ...]],
 ) -> list[tuple[str, dict[str, object], int | None]]:
-    """``(topic, payload, publish_time_ns)`` of each message of a :func:`log_mavlink_datagram` datagram."""
+    """``(topic, payload, publish_time_ns)`` of each message of a :func:`log_mavlink_datagram` datagram.
+    Frames this module decodes itself (:func:`_frames_messages`: what the SITL and the companion send) skip
+    pymavlink's parser, at the same result."""
     direction, data, verdicts = source
+    frames = _frames_messages(data)
+    if frames is not None and len(frames) == len(verdicts):
+        recs = []
+        for (msg, src, comp), verdict in zip(frames, verdicts, strict=True):
+            payload = message_fields(msg)
+            payload[T.SRC_SYSTEM_FIELD] = src
+            payload[T.SRC_COMPONENT_FIELD] = comp
+            if verdict is not None:
+                payload[T.VERDICT_FIELD] = verdict
+            recs.append((T.mavlink_topic(direction, msg.msgname), payload, message_time_ns(msg)))
+        return recs
     parser: mavlink.MAVLink | None = getattr(_PARSERS, "parser", None)
     if parser is None:
         parser = _PARSERS.parser = mavlink.MAVLink(None)
