@@ -12,6 +12,12 @@ Latency is measured the same way for both: from the monotonic clock read right a
 HIGHRES_IMU left the socket, to right after the answering ``sendto``. A deadline miss is a latency above one
 loop period. Goal: companion p99 within 1.3× the echo's p99.
 
+That clock is the responder's own: it leaves out how long a sample waited in the responder's socket, and a
+responder descheduled just after its ``sendto`` counts that time although its answer is already out. So each
+run also gives the round trip at the vehicle: from the SITL's send of a HIGHRES_IMU to its read of the first
+setpoint stamped with it, both on the SITL's wall clock (what the vehicle waits; the SITL's own delay in
+reading is in both responders' figures).
+
     .venv/bin/python bench/loop_latency.py [--rates 250 500 1000] [--duration-s 5] [--cpu-load N] [--pin]
         [--echo-late-us D] [--rounds N] [--json]
 
@@ -42,6 +48,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing
 import os
 import socket
@@ -149,6 +156,27 @@ def answer_counts(sitl_log: Path, rate_hz: float, companion_log: Path | None = N
             s_answered += t in sent and sent[t] > newer
         out |= {"stale_read": s_read, "stale_answered": s_answered}
     return out
+
+
+def vehicle_round_trip(sitl_log: Path) -> dict[str, float]:
+    """p50, p99 and max (µs) over the answered samples of the time from the SITL's send of a HIGHRES_IMU to
+    its read of the first setpoint stamped with it, both on the SITL's wall clock: what the vehicle waits,
+    the queue in the responder's socket and its scheduling included, which the responder's own clock (from
+    its receipt to its ``sendto``) leaves out."""
+    d = load_topics(sitl_log, {IMU: ["time_usec", WALL], SETPOINT: ["time_usec", WALL]}).topics
+    imu, sp = d.get(IMU, {}), d.get(SETPOINT, {})
+    if "time_usec" not in imu or "time_usec" not in sp:
+        return {"n": 0, "p50_us": math.nan, "p99_us": math.nan, "max_us": math.nan}
+    t_imu, w_imu = imu["time_usec"].astype(np.int64), imu[WALL].astype(np.int64)
+    stamps, first = np.unique(sp["time_usec"].astype(np.int64), return_index=True)
+    w_sp = sp[WALL].astype(np.int64)[first]
+    pos = np.searchsorted(t_imu, stamps)
+    ok = (pos < len(t_imu)) & (t_imu[np.minimum(pos, len(t_imu) - 1)] == stamps)
+    rt = (w_sp[ok] - w_imu[pos[ok]]) / 1e3
+    if rt.size == 0:
+        return {"n": 0, "p50_us": math.nan, "p99_us": math.nan, "max_us": math.nan}
+    p50, p99 = np.percentile(rt, [50, 99])
+    return {"n": int(rt.size), "p50_us": float(p50), "p99_us": float(p99), "max_us": float(rt.max())}
 
 
 def _companion_walls(companion_log: Path) -> tuple[dict[int, int], dict[int, int]]:
@@ -332,7 +360,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out) if args.out else Path(tmp)
         for rate in [r for _ in range(args.rounds) for r in args.rates]:
-            echo = echo_run(rate, args.duration_s, out, sitl_cpus=sitl_cpus).as_dict()
+            echo_run_ = echo_run(rate, args.duration_s, out, sitl_cpus=sitl_cpus)
+            echo = {**echo_run_.as_dict(), "round_trip": vehicle_round_trip(echo_run_.sitl_log)}
             late = None
             if args.echo_late_us > 0:
                 late = echo_run(
@@ -347,8 +376,16 @@ def main() -> int:
                 sitl_cpus=sitl_cpus,
             )
             comp = {**run.as_dict(), **answer_counts(run.sitl_log, rate, run.companion_log)}
+            comp["round_trip"] = vehicle_round_trip(run.sitl_log)
             ratio = comp["p99_us"] / echo["p99_us"]
-            row: dict[str, Any] = {"rate_hz": rate, "echo": echo, "companion": comp, "p99_ratio": ratio}
+            rt_ratio = comp["round_trip"]["p99_us"] / echo["round_trip"]["p99_us"]
+            row: dict[str, Any] = {
+                "rate_hz": rate,
+                "echo": echo,
+                "companion": comp,
+                "p99_ratio": ratio,
+                "round_trip_p99_ratio": rt_ratio,
+            }
             if late is not None:
                 row["late_echo"] = late
                 row["p99_ratio_late_echo"] = comp["p99_us"] / late["p99_us"]
@@ -381,6 +418,12 @@ def main() -> int:
             )
         ok = "meets" if r["p99_ratio"] <= 1.3 else "misses"
         print(f"{'':>6}  p99 companion / echo = {r['p99_ratio']:.2f} ({ok} the 1.3× goal)")
+        ce, cc = r["echo"]["round_trip"], r["companion"]["round_trip"]
+        print(
+            f"{'':>6}  at the vehicle (sample sent → setpoint read): echo p50 {ce['p50_us']:.0f} p99 "
+            f"{ce['p99_us']:.0f} µs, companion p50 {cc['p50_us']:.0f} p99 {cc['p99_us']:.0f} µs: "
+            f"p99 ratio {r['round_trip_p99_ratio']:.2f}"
+        )
         if "late_echo" in r:
             print(f"{'':>6}  p99 companion / echo+{args.echo_late_us:g} = {r['p99_ratio_late_echo']:.2f}")
         c = r["companion"]
@@ -393,7 +436,8 @@ def main() -> int:
             print(
                 f"{rate_hz:>6}  over {x['rounds']} rounds: p99 companion / echo median {x['median']:.2f} "
                 f"({x['min']:.2f} … {x['max']:.2f}), {x['within_goal']} of {x['rounds']} within 1.3×; "
-                f"stale {x['stale']} (read late by the companion {x['stale_read']})"
+                f"stale {x['stale']} (read late by the companion {x['stale_read']}); at the vehicle: median "
+                f"{x['round_trip_median']:.2f} ({x['round_trip_min']:.2f} … {x['round_trip_max']:.2f})"
             )
     return 0
 
@@ -405,12 +449,16 @@ def ratio_summary(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     for rate in dict.fromkeys(r["rate_hz"] for r in rows):
         mine = [r for r in rows if r["rate_hz"] == rate]
         ratios = [r["p99_ratio"] for r in mine]
+        at_vehicle = [r["round_trip_p99_ratio"] for r in mine]
         out[f"{rate:g}"] = {
             "rounds": len(mine),
             "median": float(np.median(ratios)),
             "min": min(ratios),
             "max": max(ratios),
             "within_goal": sum(x <= 1.3 for x in ratios),
+            "round_trip_median": float(np.median(at_vehicle)),
+            "round_trip_min": min(at_vehicle),
+            "round_trip_max": max(at_vehicle),
             "stale": sum(r["companion"]["stale"] for r in mine),
             "stale_read": sum(r["companion"]["stale_read"] for r in mine),
         }
