@@ -227,6 +227,14 @@ def datagram_records(
                 payload[T.VERDICT_FIELD] = verdict
             recs.append((T.mavlink_topic(direction, msg.msgname), payload, message_time_ns(msg)))
         return recs
+    return parsed_datagram_records(source)
+
+
+def parsed_datagram_records(
+    source: tuple[Direction, bytes, tuple[str | None, ...]],
+) -> list[tuple[str, dict[str, object], int | None]]:
+    """:func:`datagram_records` through pymavlink's parser, whatever the frames: what it falls back on."""
+    direction, data, verdicts = source
     parser: mavlink.MAVLink | None = getattr(_PARSERS, "parser", None)
     if parser is None:
         parser = _PARSERS.parser = mavlink.MAVLink(None)
