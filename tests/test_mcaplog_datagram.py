@@ -27,6 +27,7 @@ from asd_mav.mcaplog.mavlink import (
     log_mavlink_messages,
     message_payload,
     message_time_ns,
+    payload_of_values,
     set_verdict,
 )
 from asd_mav.timebase import ManualClock
@@ -292,3 +293,37 @@ def test_a_frame_the_log_does_not_decode_itself_is_left_to_pymavlink() -> None:
     bad = att[:-1] + bytes([att[-1] ^ 0xFF])
     with pytest.raises(ValueError, match="1 messages logged with 2 verdicts"):
         datagram_records(("in", att + bad, ("accepted", "accepted")))
+
+
+@pytest.mark.parametrize("mode", ["inline", "thread", "process"])
+def test_a_record_that_cannot_be_built_is_left_out_with_an_event_and_the_log_goes_on(
+    tmp_path: Path, mode: str
+) -> None:
+    """A datagram whose verdicts do not match its frames, in a batch between two good ones, and a message
+    whose class cannot be found: each is left out with an ``/events`` record that says so; every other record
+    of the batch and of the rest of the log is written, and the log never stops."""
+    path = tmp_path / "log.mcap"
+    kw: dict[str, Any] = {"background": mode == "thread", "process": mode == "process"}
+    log = SessionLog(path, metadata={}, clock=ManualClock(), **kw)
+    wall = 1_700_000_000_000_000_000
+    for k in range(6):
+        grams: list[Any] = [("in", _datagram(k), VERDICTS, wall + k)]
+        if k == 3:
+            grams = [
+                grams[0],
+                ("in", _datagram(50), VERDICTS[:3], wall),
+                ("in", _datagram(51), VERDICTS, wall),
+            ]
+        log_mavlink_datagrams(log, tuple(grams))
+        log.hand_over()
+    log.write_built("/mavlink/in/NOSUCH", payload_of_values, ("nosuch_module:Nosuch", (), 1, 1, None))
+    log_mavlink_datagrams(log, (("in", _datagram(9), VERDICTS, wall),))
+    log.close()
+    assert log.error is None
+    msgs = _messages(path)
+    events = [json.loads(d) for t, _l, _p, d in msgs if t == "/events"]
+    kinds = [e["kind"] for e in events]
+    assert kinds.count("log_datagram_error") == 1 and "4 messages logged with 3 verdicts" in events[0]["text"]
+    assert kinds.count("log_build_error") == 1
+    assert any("payload_of_values" in e["text"] for e in events if e["kind"] == "log_build_error")
+    assert sum(t.startswith("/mavlink/in/") for t, *_ in msgs) == 4 * (6 + 1 + 1)

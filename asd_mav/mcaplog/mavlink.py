@@ -255,12 +255,18 @@ def datagrams_records(
     datagrams: tuple[Datagram, ...],
 ) -> list[tuple[str, dict[str, object], int | None, int]]:
     """``(topic, payload, publish_time_ns, wall_ns)`` of each message of :func:`log_mavlink_datagrams`'s
-    datagrams, in order."""
-    return [
-        (topic, payload, pub_ns, wall_ns)
-        for direction, data, verdicts, wall_ns in datagrams
-        for topic, payload, pub_ns in datagram_records((direction, data, verdicts))
-    ]
+    datagrams, in order; a datagram that cannot be decoded as it was described (:func:`datagram_records`'s
+    ValueError) gives an ``/events`` record saying so in its place, and the others are logged."""
+    out: list[tuple[str, dict[str, object], int | None, int]] = []
+    for direction, data, verdicts, wall_ns in datagrams:
+        try:
+            recs = datagram_records((direction, data, verdicts))
+        except ValueError as exc:
+            text = f"a datagram {direction} ({len(data)} bytes) was left out of the log: {exc}"
+            out.append((T.EVENTS, {"kind": "log_datagram_error", "text": text, "fields": {}}, None, wall_ns))
+            continue
+        out += [(topic, payload, pub_ns, wall_ns) for topic, payload, pub_ns in recs]
+    return out
 
 
 #: a message as plain data (cheap to pickle): its class's name (:func:`class_name`), field values, source

@@ -338,7 +338,24 @@ class SessionLog:
         elif self._queue is not None:
             self._put((_BUILD, topic, build, source, publish_time_ns, log_ns, wall))
         else:
-            self._write_payload(topic, build(source), publish_time_ns, log_ns, wall)
+            payload = self._built(build, source, publish_time_ns, log_ns, wall)
+            if payload is not None:
+                self._write_payload(topic, payload, publish_time_ns, log_ns, wall)
+
+    def _built(
+        self, build: Callable[[Any], Any], source: Any, pub_ns: int | None, log_ns: int, wall: int
+    ) -> Any:
+        """``build(source)``, or None after an ``/events`` record of why it failed: a builder's error loses
+        its own item, never the rest of the log (nor, inline, the caller's loop)."""
+        try:
+            return build(source)
+        except Exception as exc:
+            name = getattr(build, "__qualname__", repr(build))
+            text = f"a record built by {name} was left out: {type(exc).__name__}: {exc}"
+            self._write_payload(
+                T.EVENTS, _event("log_build_error", text, {"builder": name}), pub_ns, log_ns, wall
+            )
+            return None
 
     def write_built_many(
         self,
@@ -359,7 +376,9 @@ class SessionLog:
         elif self._queue is not None:
             self._put((_BUILD_MANY, build, source, log_ns, wall))
         else:
-            self._write_many(build(source), log_ns, wall)
+            records = self._built(build, source, None, log_ns, wall)
+            if records is not None:
+                self._write_many(records, log_ns, wall)
 
     def _write_many(self, records: Iterable[BuiltRecord], log_ns: int, wall: int) -> None:
         for rec in records:
@@ -645,12 +664,16 @@ class SessionLog:
             _, topic, build, source, pub, log_ns, wall = item
             if isinstance(build, str):
                 build = P.resolve(build)
-            self._write_payload(topic, build(source), pub, log_ns, wall)
+            payload = self._built(build, source, pub, log_ns, wall)
+            if payload is not None:
+                self._write_payload(topic, payload, pub, log_ns, wall)
         elif kind == _BUILD_MANY:
             _, build, source, log_ns, wall = item
             if isinstance(build, str):
                 build = P.resolve(build)
-            self._write_many(build(source), log_ns, wall)
+            records = self._built(build, source, None, log_ns, wall)
+            if records is not None:
+                self._write_many(records, log_ns, wall)
         elif kind == _EVENT:
             _, ekind, text, fields, pub, log_ns, wall = item
             self._write_payload(T.EVENTS, _event(ekind, text, fields), pub, log_ns, wall)
