@@ -113,47 +113,62 @@ def start_cpu_load(n: int, seconds: float) -> list[multiprocessing.Process]:
     return procs
 
 
+@dataclass(frozen=True, slots=True)
+class SitlAnswers:
+    """From a SITL log: the HIGHRES_IMU samples sent (stamps µs, send walls ns) and, for each answered one
+    (its index ``pos`` among them), the wall (ns) at which the SITL read the first setpoint stamped with
+    it."""
+
+    t_imu: np.ndarray
+    w_imu: np.ndarray
+    pos: np.ndarray
+    w_answer: np.ndarray
+
+    @classmethod
+    def load(cls, sitl_log: Path) -> SitlAnswers | None:
+        """None when the log has no samples or no setpoints."""
+        d = load_topics(sitl_log, {IMU: ["time_usec", WALL], SETPOINT: ["time_usec", WALL]}).topics
+        imu, sp = d.get(IMU, {}), d.get(SETPOINT, {})
+        if "time_usec" not in imu or "time_usec" not in sp:
+            return None
+        t_imu, w_imu = imu["time_usec"].astype(np.int64), imu[WALL].astype(np.int64)
+        stamps, first = np.unique(sp["time_usec"].astype(np.int64), return_index=True)
+        pos = np.searchsorted(t_imu, stamps)
+        ok = (pos < len(t_imu)) & (t_imu[np.minimum(pos, len(t_imu) - 1)] == stamps)
+        return cls(t_imu, w_imu, pos[ok], sp[WALL].astype(np.int64)[first][ok])
+
+
 def answer_counts(sitl_log: Path, rate_hz: float, companion_log: Path | None = None) -> dict[str, int]:
     """answered / conflated / stale samples over the answered window of the SITL's log (module docstring).
 
-    With ``companion_log``, two more counts of answered samples, on both logs' walls (this machine's clock):
-    ``stale_read``, read by the companion after two newer samples had left the SITL (a queue it did not
-    drain), and ``stale_answered``, whose answer left the companion after two newer had left the SITL (read
-    in time, but two more came while it computed). The rest of ``stale`` was answered in time and read late
-    by the SITL (busy stepping, or descheduled)."""
-    d = load_topics(sitl_log, {IMU: ["time_usec", WALL], SETPOINT: ["time_usec", WALL]}).topics
-    imu, sp = d.get(IMU, {}), d.get(SETPOINT, {})
+    With ``companion_log``, two more counts of the stale answers, on both logs' walls (this machine's clock):
+    ``stale_read``, read by the companion after the two newer samples had left the SITL (a queue it did not
+    drain), and ``stale_answered``, whose answer left the companion after they had left (read in time, but
+    two more came while it computed; its receipt plus its own latency, or the SITL's read if earlier). The
+    rest of ``stale`` was answered in time and read late by the SITL (busy stepping, or descheduled)."""
     out = {"answered": 0, "conflated": 0, "stale": 0}
     if companion_log is not None:
         out |= {"stale_read": 0, "stale_answered": 0}
-    if "time_usec" not in imu or "time_usec" not in sp:
+    a = SitlAnswers.load(sitl_log)
+    if a is None or a.pos.size == 0:
         return out
-    t_imu, w_imu = imu["time_usec"].astype(np.int64), imu[WALL].astype(np.int64)
-    stamps, first = np.unique(sp["time_usec"].astype(np.int64), return_index=True)
-    w_sp = sp[WALL].astype(np.int64)[first]
-    answered = np.isin(t_imu, stamps)
-    idx = np.flatnonzero(answered)
-    if idx.size == 0:
-        return out
-    window = slice(idx[0], idx[-1] + 1)
-    t_w, w_w = t_imu[window], w_imu[window]
-    pos = np.searchsorted(t_w, stamps)  # each answered sample's index among those sent
-    ok = (pos < len(t_w)) & (t_w[np.minimum(pos, len(t_w) - 1)] == stamps)
-    pos, w_ans = pos[ok], w_sp[ok]
-    has_two = pos + 2 < len(t_w)
-    two_newer_sent = w_w[np.minimum(pos + 2, len(t_w) - 1)]
-    n = int(answered[window].sum())
-    out |= {
-        "answered": n,
-        "conflated": int(len(t_w) - n),
-        "stale": int(np.sum(has_two & (two_newer_sent < w_ans))),
-    }
+    window = slice(int(a.pos[0]), int(a.pos[-1]) + 1)  # (pos ascending: the stamps are sorted)
+    n_sent = window.stop - window.start
+    has_two = a.pos + 2 < window.stop
+    two_newer_sent = a.w_imu[np.minimum(a.pos + 2, len(a.t_imu) - 1)]
+    stale = has_two & (two_newer_sent < a.w_answer)
+    out |= {"answered": int(a.pos.size), "conflated": n_sent - int(a.pos.size), "stale": int(stale.sum())}
     if companion_log is not None:
         read, sent = _companion_walls(companion_log)
         s_read = s_answered = 0
-        for t, newer in zip(stamps[ok][has_two].tolist(), two_newer_sent[has_two].tolist(), strict=True):
+        for t, newer, at_sitl in zip(
+            a.t_imu[a.pos[stale]].tolist(),
+            two_newer_sent[stale].tolist(),
+            a.w_answer[stale].tolist(),
+            strict=True,
+        ):
             s_read += t in read and read[t] > newer
-            s_answered += t in sent and sent[t] > newer
+            s_answered += t in sent and min(sent[t], at_sitl) > newer
         out |= {"stale_read": s_read, "stale_answered": s_answered}
     return out
 
@@ -163,18 +178,10 @@ def vehicle_round_trip(sitl_log: Path) -> dict[str, float]:
     its read of the first setpoint stamped with it, both on the SITL's wall clock: what the vehicle waits,
     the queue in the responder's socket and its scheduling included, which the responder's own clock (from
     its receipt to its ``sendto``) leaves out."""
-    d = load_topics(sitl_log, {IMU: ["time_usec", WALL], SETPOINT: ["time_usec", WALL]}).topics
-    imu, sp = d.get(IMU, {}), d.get(SETPOINT, {})
-    if "time_usec" not in imu or "time_usec" not in sp:
+    a = SitlAnswers.load(sitl_log)
+    if a is None or a.pos.size == 0:
         return {"n": 0, "p50_us": math.nan, "p99_us": math.nan, "max_us": math.nan}
-    t_imu, w_imu = imu["time_usec"].astype(np.int64), imu[WALL].astype(np.int64)
-    stamps, first = np.unique(sp["time_usec"].astype(np.int64), return_index=True)
-    w_sp = sp[WALL].astype(np.int64)[first]
-    pos = np.searchsorted(t_imu, stamps)
-    ok = (pos < len(t_imu)) & (t_imu[np.minimum(pos, len(t_imu) - 1)] == stamps)
-    rt = (w_sp[ok] - w_imu[pos[ok]]) / 1e3
-    if rt.size == 0:
-        return {"n": 0, "p50_us": math.nan, "p99_us": math.nan, "max_us": math.nan}
+    rt = (a.w_answer - a.w_imu[a.pos]) / 1e3
     p50, p99 = np.percentile(rt, [50, 99])
     return {"n": int(rt.size), "p50_us": float(p50), "p99_us": float(p99), "max_us": float(rt.max())}
 
