@@ -14,7 +14,20 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["mavlink", "mavutil", "message_to_dict"]
+__all__ = ["mavlink", "mavutil", "message_to_dict", "x25"]
+
+try:
+    from fastcrc import crc16 as _crc16
+
+    def x25(data: bytes) -> int:
+        """MAVLink's CRC (X.25, CRC-16/MCRF4XX) of ``data``: a frame's bytes after STX, then its CRC_EXTRA."""
+        crc: int = _crc16.mcrf4xx(data)
+        return crc
+except ImportError:  # pragma: no cover - fastcrc is a dependency
+
+    def x25(data: bytes) -> int:
+        """MAVLink's CRC (X.25, CRC-16/MCRF4XX) of ``data``: a frame's bytes after STX, then its CRC_EXTRA."""
+        return int(mavlink.x25crc(data).crc)
 
 
 def message_to_dict(msg: mavlink.MAVLink_message) -> dict[str, object]:

@@ -26,18 +26,7 @@ from asd_mav.link.sensors import (
     check_rotors,
 )
 from asd_mav.mav import mavlink
-
-try:
-    from fastcrc import crc16 as _crc16
-
-    def _x25(data: bytes) -> int:
-        crc: int = _crc16.mcrf4xx(data)
-        return crc
-except ImportError:  # pragma: no cover - fastcrc is a dependency
-
-    def _x25(data: bytes) -> int:
-        return int(mavlink.x25crc(data).crc)
-
+from asd_mav.mav import x25 as _x25
 
 _IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 _ATT_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from typing import Any, Literal
 
 from asd_mav.mav import mavlink
+from asd_mav.mav import x25 as _x25
 from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.writer import SessionLog
 
@@ -134,18 +135,6 @@ def log_mavlink_messages(
         return
     for m in msgs:
         log_mavlink(log, direction, m, wall_ns=wall_ns)
-
-
-try:
-    from fastcrc import crc16 as _crc16
-
-    def _x25(data: bytes) -> int:
-        crc: int = _crc16.mcrf4xx(data)
-        return crc
-except ImportError:  # pragma: no cover - fastcrc is a dependency
-
-    def _x25(data: bytes) -> int:
-        return int(mavlink.x25crc(data).crc)
 
 
 _V2_HEAD = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid[3]
