@@ -12,7 +12,7 @@ from typing import Any, Literal
 from asd_mav.mav import mavlink
 from asd_mav.mav import x25 as _x25
 from asd_mav.mcaplog import topics as T
-from asd_mav.mcaplog.writer import SessionLog
+from asd_mav.mcaplog.writer import SessionLog, event_payload
 
 Direction = Literal["in", "out"]
 _VERDICT_ATTR = "_asd_verdict"
@@ -252,7 +252,7 @@ def datagrams_records(
             recs = datagram_records((direction, data, verdicts))
         except ValueError as exc:
             text = f"a datagram {direction} ({len(data)} bytes) was left out of the log: {exc}"
-            out.append((T.EVENTS, {"kind": "log_datagram_error", "text": text, "fields": {}}, None, wall_ns))
+            out.append((T.EVENTS, event_payload("log_datagram_error", text, {}), None, wall_ns))
             continue
         out += [(topic, payload, pub_ns, wall_ns) for topic, payload, pub_ns in recs]
     return out

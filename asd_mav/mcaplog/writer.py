@@ -338,9 +338,19 @@ class SessionLog:
         elif self._queue is not None:
             self._put((_BUILD, topic, build, source, publish_time_ns, log_ns, wall))
         else:
-            payload = self._built(build, source, publish_time_ns, log_ns, wall)
-            if payload is not None:
-                self._write_payload(topic, payload, publish_time_ns, log_ns, wall)
+            self._write_built(topic, build, source, publish_time_ns, log_ns, wall)
+
+    def _write_built(
+        self, topic: str, build: Callable[[Any], Any], source: Any, pub_ns: int | None, log_ns: int, wall: int
+    ) -> None:
+        payload = self._built(build, source, pub_ns, log_ns, wall)
+        if payload is not None:
+            self._write_payload(topic, payload, pub_ns, log_ns, wall)
+
+    def _write_built_many(self, build: Callable[[Any], Any], source: Any, log_ns: int, wall: int) -> None:
+        records = self._built(build, source, None, log_ns, wall)
+        if records is not None:
+            self._write_many(records, log_ns, wall)
 
     def _built(
         self, build: Callable[[Any], Any], source: Any, pub_ns: int | None, log_ns: int, wall: int
@@ -353,7 +363,7 @@ class SessionLog:
             name = getattr(build, "__qualname__", repr(build))
             text = f"a record built by {name} was left out: {type(exc).__name__}: {exc}"
             self._write_payload(
-                T.EVENTS, _event("log_build_error", text, {"builder": name}), pub_ns, log_ns, wall
+                T.EVENTS, event_payload("log_build_error", text, {"builder": name}), pub_ns, log_ns, wall
             )
             return None
 
@@ -376,9 +386,7 @@ class SessionLog:
         elif self._queue is not None:
             self._put((_BUILD_MANY, build, source, log_ns, wall))
         else:
-            records = self._built(build, source, None, log_ns, wall)
-            if records is not None:
-                self._write_many(records, log_ns, wall)
+            self._write_built_many(build, source, log_ns, wall)
 
     def _write_many(self, records: Iterable[BuiltRecord], log_ns: int, wall: int) -> None:
         for rec in records:
@@ -501,11 +509,11 @@ class SessionLog:
         if self._closed:
             return
         if self._queue is None and self._proc is None:
-            self.write(T.EVENTS, _event(kind, text, fields), publish_time_ns=publish_time_ns)
+            self.write(T.EVENTS, event_payload(kind, text, fields), publish_time_ns=publish_time_ns)
             return
         log_ns, wall = self._stamp(publish_time_ns, None)
         if self._proc is not None:  # JSON-safe (enums, paths as text): what the pipe carries
-            self._put((_WRITE, T.EVENTS, _event(kind, text, fields), publish_time_ns, log_ns, wall))
+            self._put((_WRITE, T.EVENTS, event_payload(kind, text, fields), publish_time_ns, log_ns, wall))
             return
         self._put((_EVENT, kind, text, fields, publish_time_ns, log_ns, wall))
 
@@ -567,7 +575,7 @@ class SessionLog:
         if proc is None or n == 0:
             return 0
         self._dropped_logged = self.dropped
-        ev = _event("log_dropped", f"{n} messages dropped: the log's pipe was full", {"dropped": n})
+        ev = event_payload("log_dropped", f"{n} messages dropped: the log's pipe was full", {"dropped": n})
         proc.add((_WRITE, T.EVENTS, ev, None, self.vehicle_time_ns(), self._clock.wall_ns()))
         return n
 
@@ -648,7 +656,9 @@ class SessionLog:
                 n, self._dropped_logged = self.dropped - self._dropped_logged, self.dropped
                 self._write_payload(
                     T.EVENTS,
-                    _event("log_dropped", f"{n} messages dropped: the log's queue was full", {"dropped": n}),
+                    event_payload(
+                        "log_dropped", f"{n} messages dropped: the log's queue was full", {"dropped": n}
+                    ),
                     None,
                     self._latest_pub_ns,
                     self._clock.wall_ns(),
@@ -664,19 +674,15 @@ class SessionLog:
             _, topic, build, source, pub, log_ns, wall = item
             if isinstance(build, str):
                 build = P.resolve(build)
-            payload = self._built(build, source, pub, log_ns, wall)
-            if payload is not None:
-                self._write_payload(topic, payload, pub, log_ns, wall)
+            self._write_built(topic, build, source, pub, log_ns, wall)
         elif kind == _BUILD_MANY:
             _, build, source, log_ns, wall = item
             if isinstance(build, str):
                 build = P.resolve(build)
-            records = self._built(build, source, None, log_ns, wall)
-            if records is not None:
-                self._write_many(records, log_ns, wall)
+            self._write_built_many(build, source, log_ns, wall)
         elif kind == _EVENT:
             _, ekind, text, fields, pub, log_ns, wall = item
-            self._write_payload(T.EVENTS, _event(ekind, text, fields), pub, log_ns, wall)
+            self._write_payload(T.EVENTS, event_payload(ekind, text, fields), pub, log_ns, wall)
         elif kind == _RECORD:
             self._add_record(*item[1:])
         if kind == _FLUSH:
@@ -751,7 +757,7 @@ CLOSE_WAIT_S = 30.0
 DRAIN_SLEEP_S = 0.005
 
 
-def _event(kind: str, text: str, fields: Mapping[str, Any]) -> dict[str, Any]:
+def event_payload(kind: str, text: str, fields: Mapping[str, Any]) -> dict[str, Any]:
     """An ``/events`` payload; non-JSON field values (enums, paths, NaN) as their str()/null."""
     try:
         json.dumps(fields, allow_nan=False)
