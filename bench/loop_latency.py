@@ -138,8 +138,11 @@ class SitlAnswers:
         return cls(t_imu, w_imu, pos[ok], sp[WALL].astype(np.int64)[first][ok])
 
 
-def answer_counts(sitl_log: Path, rate_hz: float, companion_log: Path | None = None) -> dict[str, int]:
-    """answered / conflated / stale samples over the answered window of the SITL's log (module docstring).
+def answer_counts(
+    sitl_log: Path | SitlAnswers | None, rate_hz: float, companion_log: Path | None = None
+) -> dict[str, int]:
+    """answered / conflated / stale samples over the answered window of the SITL's log (a path, or its
+    :class:`SitlAnswers`; module docstring).
 
     With ``companion_log``, two more counts of the stale answers, on both logs' walls (this machine's clock):
     ``stale_read``, read by the companion after the two newer samples had left the SITL (a queue it did not
@@ -149,7 +152,7 @@ def answer_counts(sitl_log: Path, rate_hz: float, companion_log: Path | None = N
     out = {"answered": 0, "conflated": 0, "stale": 0}
     if companion_log is not None:
         out |= {"stale_read": 0, "stale_answered": 0}
-    a = SitlAnswers.load(sitl_log)
+    a = SitlAnswers.load(sitl_log) if isinstance(sitl_log, Path) else sitl_log
     if a is None or a.pos.size == 0:
         return out
     window = slice(int(a.pos[0]), int(a.pos[-1]) + 1)  # (pos ascending: the stamps are sorted)
@@ -173,12 +176,11 @@ def answer_counts(sitl_log: Path, rate_hz: float, companion_log: Path | None = N
     return out
 
 
-def vehicle_round_trip(sitl_log: Path) -> dict[str, float]:
+def vehicle_round_trip(a: SitlAnswers | None) -> dict[str, float]:
     """p50, p99 and max (µs) over the answered samples of the time from the SITL's send of a HIGHRES_IMU to
     its read of the first setpoint stamped with it, both on the SITL's wall clock: what the vehicle waits,
     the queue in the responder's socket and its scheduling included, which the responder's own clock (from
-    its receipt to its ``sendto``) leaves out."""
-    a = SitlAnswers.load(sitl_log)
+    its receipt to its ``sendto``) leaves out. ``a``: :meth:`SitlAnswers.load` of the SITL's log."""
     if a is None or a.pos.size == 0:
         return {"n": 0, "p50_us": math.nan, "p99_us": math.nan, "max_us": math.nan}
     rt = (a.w_answer - a.w_imu[a.pos]) / 1e3
@@ -367,8 +369,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out) if args.out else Path(tmp)
         for rate in [r for _ in range(args.rounds) for r in args.rates]:
-            echo_run_ = echo_run(rate, args.duration_s, out, sitl_cpus=sitl_cpus)
-            echo = {**echo_run_.as_dict(), "round_trip": vehicle_round_trip(echo_run_.sitl_log)}
+            bare = echo_run(rate, args.duration_s, out, sitl_cpus=sitl_cpus)
+            echo = {**bare.as_dict(), "round_trip": vehicle_round_trip(SitlAnswers.load(bare.sitl_log))}
             late = None
             if args.echo_late_us > 0:
                 late = echo_run(
@@ -382,8 +384,9 @@ def main() -> int:
                 log_writer=args.log_writer,
                 sitl_cpus=sitl_cpus,
             )
-            comp = {**run.as_dict(), **answer_counts(run.sitl_log, rate, run.companion_log)}
-            comp["round_trip"] = vehicle_round_trip(run.sitl_log)
+            answers = SitlAnswers.load(run.sitl_log)
+            comp = {**run.as_dict(), **answer_counts(answers, rate, run.companion_log)}
+            comp["round_trip"] = vehicle_round_trip(answers)
             ratio = comp["p99_us"] / echo["p99_us"]
             rt_ratio = comp["round_trip"]["p99_us"] / echo["round_trip"]["p99_us"]
             row: dict[str, Any] = {
