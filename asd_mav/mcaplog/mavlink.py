@@ -209,11 +209,8 @@ def datagram_records(
     if frames is not None and len(frames) == len(verdicts):
         recs = []
         for (msg, src, comp), verdict in zip(frames, verdicts, strict=True):
-            payload = message_fields(msg)
-            payload[T.SRC_SYSTEM_FIELD] = src
-            payload[T.SRC_COMPONENT_FIELD] = comp
-            if verdict is not None:
-                payload[T.VERDICT_FIELD] = verdict
+            cls = type(msg)
+            payload = _payload(cls, _plan(cls)[1](msg), src, comp, verdict)  # type: ignore[arg-type]
             recs.append((T.mavlink_topic(direction, msg.msgname), payload, message_time_ns(msg)))
         return recs
     return parsed_datagram_records(source)
@@ -292,7 +289,12 @@ def message_values(msg: mavlink.MAVLink_message) -> MessageValues:
 def payload_of_values(v: MessageValues) -> dict[str, object]:
     """The logged payload of :func:`message_values`: as :func:`message_payload` of the message."""
     name, vals, src, comp, verdict = v
-    out = _fields(_class(name), vals)
+    return _payload(_class(name), vals, src, comp, verdict)
+
+
+def _payload(cls: type, vals: Any, src: int, comp: int, verdict: str | None) -> dict[str, object]:
+    """The logged payload of a message of class ``cls`` from its getter's ``vals``, source ids and verdict."""
+    out = _fields(cls, vals)
     out[T.SRC_SYSTEM_FIELD] = src
     out[T.SRC_COMPONENT_FIELD] = comp
     if verdict is not None:
