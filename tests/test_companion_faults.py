@@ -35,6 +35,9 @@ class Recording:
         self.samples.append(sample)
         return self.inner.step(sample)
 
+    def adapt(self) -> None:
+        self.inner.adapt()
+
     def reset(self) -> None:
         self.resets += 1
         self.inner.reset()

@@ -159,6 +159,8 @@ def test_runtime_equals_frozen_lti() -> None:
     lti = design_tracked_axis(TrackedAxisParams(inertia_kg_m2=0.02, lag_s=0.01, delay_samples=1), T).lti(
         480.0
     )
+    # a first sample at rest (zero state stays zero): the retune to its rotor speed applies from the next on
+    ctl.step(AttitudeSample(-T, T, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 480.0))  # type: ignore[attr-defined]
     rng = np.random.default_rng(3)
     xs = np.zeros(lti.a.shape[0])
     for k in range(400):

@@ -43,6 +43,9 @@ class Recorder:
         self.ctl = ctl
         self.commands: list[AttitudeCommand] = []
 
+    def adapt(self) -> None:
+        self.ctl.adapt()
+
     def reset(self) -> None:
         self.ctl.reset()
 
@@ -91,11 +94,16 @@ def test_delay_s_is_validated_naming_the_field() -> None:
     for bad in (math.nan, math.inf, -1e-4, MAX_DELAY_S + 0.01):
         with pytest.raises(ValueError, match=r"^delay_s: must be finite and within"):
             periods_to_step(sample(bad), T)
-    ctl = controller_for("tracked", SETUP)
-    before = ctl.step(sample(0.001))
+    ctl, clean = controller_for("tracked", SETUP), controller_for("tracked", SETUP)
+    ctl.step(sample(0.001))
+    clean.step(sample(0.001))
     with pytest.raises(ValueError, match="delay_s"):
         ctl.step(sample(math.nan))
-    assert ctl.step(sample(0.001)).internals["delay_est_s"] == before.internals["delay_est_s"]
+    # the refused sample changed nothing: the next commands are those of a controller that never saw it
+    for _ in range(3):
+        got, want = ctl.step(sample(0.001)), clean.step(sample(0.001))
+        assert got == want
+    assert got.internals["delay_est_s"] == 0.001
 
 
 def test_the_advance_restores_the_margin_of_an_unmodelled_delay() -> None:
@@ -123,6 +131,8 @@ def test_runtime_with_a_measured_delay_is_the_advanced_lti() -> None:
     """Told a constant delay of one period, the runtime controller is exactly ``lti(ϖ, advance_s=T)``."""
     ctl = controller_for("tracked", SETUP)
     lti = SETUP_DESIGN.lti(480.0, advance_s=T)
+    # a first sample at rest (zero state stays zero): its rotor speed and delay retune and lead the next ones
+    ctl.step(AttitudeSample(-T, T, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 480.0, delay_s=T))
     rng = np.random.default_rng(5)
     xs = np.zeros(lti.a.shape[0])
     for k in range(400):

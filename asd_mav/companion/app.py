@@ -654,6 +654,8 @@ class Companion:
                 period_ns=self._period_ns,
             )
             self._records.append((t_us * 1000, row))
+        if step is not None:
+            self._ctrl.adapt()  # the controller's retune for this sample, once the setpoint is out
 
     def _log_outliers(self) -> None:
         """Log (and count) the stamps the vehicle clock found to be outliers."""

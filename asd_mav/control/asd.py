@@ -190,6 +190,9 @@ class AsdAttitudeController:
         for a in self._axes:
             a.reset()
 
+    def adapt(self) -> None:
+        """Nothing to do after the command."""
+
     def step(self, sample: AttitudeSample) -> AttitudeCommand:
         """Advance round(dt/T) periods holding ``sample``; non-finite input: ValueError, state unchanged."""
         n = periods_to_step(sample, self._period_s)

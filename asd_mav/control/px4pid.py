@@ -209,6 +209,9 @@ class Px4PidAttitudeController:
             if a.notch is not None:
                 a.notch.retune(self._tracker.centre_rad_s)
 
+    def adapt(self) -> None:
+        """Nothing to do after the command (the notch retune is a few µs: it stays in ``step``)."""
+
     def step(self, sample: AttitudeSample) -> AttitudeCommand:
         """Advance round(dt/T) ∈ {1, 2, 3} periods holding ``sample``; non-finite input: ValueError."""
         n = periods_to_step(sample, self._period_s)

@@ -268,6 +268,8 @@ class TrackedAttitudeController:
         self._supervisor = HarmonicSupervisor()
         self._low = (LowBand(), LowBand())
         self._advance_s = 0.0
+        # (rotor speed rad/s, dt s, delay s) of the last sample, not yet followed (:meth:`adapt`)
+        self._pending: tuple[float | None, float, float | None] | None = None
         self._tracker = RotorSpeedTracker(
             omega0_rad_s,
             tracked.rotor_filter_s,
@@ -303,7 +305,8 @@ class TrackedAttitudeController:
         """Zero state; the centre goes back to the nominal ω0 until telemetry arrives. What it has learnt of
         the link stays: the delay estimate and the advance, and the supervisor's verdict (a branch faded out
         for its timing or its harm stays out through a reset for a late sample;
-        ``HarmonicSupervisor.restart``)."""
+        ``HarmonicSupervisor.restart``). The last sample is followed first (:meth:`adapt`)."""
+        self.adapt()
         for a in self._axes:
             a.reset()
         self._supervisor.restart()
@@ -339,18 +342,31 @@ class TrackedAttitudeController:
             self._advance_s = lead
             self._lead()
 
+    def adapt(self) -> None:
+        """Follow the last sample's rotor speed and measured delay: retune the band-passes and re-solve the
+        lead (tens to hundreds of µs when they move). The companion calls it once the setpoint is out; a
+        ``step`` before it was called calls it first. So the command for a sample is made with the tuning of
+        the samples before it, however it is called."""
+        pending = self._pending
+        if pending is None:
+            return
+        self._pending = None
+        w, dt, delay_s = pending
+        if self._tracker.update(w, dt):
+            self._retune()
+        if delay_s is not None:
+            self._follow_delay(delay_s, dt)
+
     def step(self, sample: AttitudeSample) -> AttitudeCommand:
         """Advance round(dt/T) ∈ {1, 2, 3} periods holding ``sample``; non-finite input: ValueError, no
-        change."""
+        change. Its rotor speed and delay are followed by :meth:`adapt`, after the command."""
+        self.adapt()
         n = periods_to_step(sample, self._period_s)
         e0, e1, e2 = sample.angle_error_rad
         r0, r1, r2 = sample.rate_rad_s
-        w, dt = sample.rotor_speed_rad_s, sample.dt_s
-        if self._tracker.update(w, dt):
-            self._retune()
+        dt = sample.dt_s
         spread = None
-        if sample.delay_s is not None:
-            self._follow_delay(sample.delay_s, dt)
+        if sample.delay_s is not None and self._delay.mean_s is not None:  # (the samples' before it)
             spread = self._delay.spread_s * self._tracker.centre_rad_s
         ax, ay, az = self._axes
         g = self._supervisor.gain
@@ -376,6 +392,7 @@ class TrackedAttitudeController:
             "delay_spread_s": self._delay.spread_s,
             **axis_internals(ax, ay, az),
         }
+        self._pending = (sample.rotor_speed_rad_s, dt, sample.delay_s)
         return AttitudeCommand((o0, o1, o2), None, (s0, s1, s2), internals)
 
 

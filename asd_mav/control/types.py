@@ -55,6 +55,11 @@ class AttitudeController(Protocol):
 
     def step(self, sample: AttitudeSample) -> AttitudeCommand: ...
 
+    def adapt(self) -> None:
+        """Work on the last sample that its command does not wait for (a retune), called once the setpoint
+        is out; a controller that has some does it in its next ``step`` when this was not called."""
+        ...
+
     def reset(self) -> None: ...
 
 
