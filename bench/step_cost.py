@@ -3,12 +3,12 @@
     .venv/bin/python bench/step_cost.py [--controllers pi tracked px4pid] [--scenario vib_w500]
         [--duration-s 12] [--sample 0]
 
-Each controller flies the default spec's sample in process (``fly_inprocess``); every ``step()`` of its
-controller and every ``FlightSequence.references()`` call is timed where the companion makes it
-(``time.perf_counter_ns`` around the call: the samples, the rotor-speed telemetry, the retunes and the
-cache state are the flight's own). Printed: calls, p50, p99, max and mean µs per call. These are the two
-parts of the companion's receipt → setpoint path that the control code owns (the clock judge, the link's
-encoding and the loop are the companion's).
+Each controller flies the default spec's sample in process (``fly_inprocess``); every ``step()`` and
+``adapt()`` of its controller and every ``FlightSequence.references()`` call is timed where the companion
+makes it (``time.perf_counter_ns`` around the call: the samples, the rotor-speed telemetry, the retunes and
+the cache state are the flight's own). Printed: calls, p50, p99, max and mean µs per call. ``step`` and the
+references are the parts of the companion's receipt → setpoint path that the control code owns (the clock
+judge, the link's encoding and the loop are the companion's); ``adapt`` runs after the setpoint is out.
 """
 
 from __future__ import annotations
@@ -32,17 +32,23 @@ from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
 
 
 class TimedController:
-    """A controller whose every ``step`` is timed (ns per call in ``times_ns``)."""
+    """A controller whose every ``step`` and ``adapt`` is timed (ns per call: ``times_ns``, ``adapt_ns``)."""
 
     def __init__(self, inner: AttitudeController) -> None:
         self._inner = inner
         self.times_ns: list[int] = []
+        self.adapt_ns: list[int] = []  # after the send: off the receipt → setpoint path
 
     def step(self, sample: AttitudeSample) -> AttitudeCommand:
         t0 = time.perf_counter_ns()
         out = self._inner.step(sample)
         self.times_ns.append(time.perf_counter_ns() - t0)
         return out
+
+    def adapt(self) -> None:
+        t0 = time.perf_counter_ns()
+        self._inner.adapt()
+        self.adapt_ns.append(time.perf_counter_ns() - t0)
 
     def reset(self) -> None:
         self._inner.reset()
@@ -100,6 +106,7 @@ def main() -> None:
         print(f"{name:8s} {a.scenario} sample {a.sample}: {r.companion.outcome.value}, {r.sim_time_s:.1f} s "
               f"simulated in {cpu:.2f} CPU s ({r.sim_time_s / cpu:.1f}x real time per CPU)")  # fmt: skip
         print(f"  controller step    {summary(ctrl.times_ns)}")
+        print(f"  controller adapt   {summary(ctrl.adapt_ns)}  (after the send)")
         print(f"  sequence.references {summary(refs)}")
     print(f"load average {os.getloadavg()[0]:.1f}")
 
