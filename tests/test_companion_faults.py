@@ -173,6 +173,64 @@ def test_leaving_offboard_or_disarming_mid_flight_stops_commanding_and_fails(rig
     assert len(rig.setpoints()) == n  # nothing more sent
 
 
+def _held_heartbeat(fake: FakeAutopilot, armed: bool) -> bytes:
+    """A HEARTBEAT numbered now (the next sequence number) but not sent: what a jittery link holds back."""
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    msg = fake.mav.heartbeat_encode(
+        mavlink.MAV_TYPE_QUADROTOR, fake.autopilot, base, fake.custom_mode, mavlink.MAV_STATE_STANDBY
+    )
+    buf = msg.pack(fake.mav)
+    fake.mav.seq = (fake.mav.seq + 1) % 256
+    return bytes(buf)
+
+
+def test_a_heartbeat_the_link_delivered_after_newer_frames_does_not_end_the_flight(rig: Rig) -> None:
+    """A "disarmed" HEARTBEAT sent before the frames that came ahead of it (a reordering link) is old news:
+    the companion flies on (the heartbeat counted, logged "late", said once); a HEARTBEAT sent after them that
+    says disarmed ends the flight as before."""
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    held = _held_heartbeat(rig.fake, armed=False)
+    for _ in range(3):  # nine newer frames arrive first
+        rig.step()
+    rig.fake.sock.sendto(held, ("127.0.0.1", rig.fake.companion_port))
+    n = len(rig.setpoints())
+    for _ in range(20):
+        rig.step()
+    assert rig.comp.link.late_heartbeats == 1
+    assert rig.comp.link.fault is None and rig.comp.phase is not Phase.DONE
+    assert len(rig.setpoints()) >= n + 19  # still commanding
+    rig.fake.armed = False
+    rig.fake.heartbeat()  # news: the autopilot did disarm
+    rig.step()
+    res = rig.comp.result()
+    assert res.outcome is Outcome.FAULT and res.fault is LinkFault.DISARMED
+    rig.log.close()
+    hb = load_topics(rig.log.path, {"/mavlink/in/HEARTBEAT": ["base_mode", "_verdict"]}).topic(
+        "/mavlink/in/HEARTBEAT"
+    )
+    verdicts = hb["_verdict"].tolist()
+    assert verdicts.count("late") == 1
+    assert int(hb["base_mode"][verdicts.index("late")]) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED == 0
+    ev = load_topics(rig.log.path, {"/events": None}).topic("/events")
+    assert sum("came after newer frames" in t for t in ev["text"].tolist()) == 1
+
+
+def test_a_heartbeat_numbered_behind_after_a_silence_is_news(rig: Rig) -> None:
+    """An autopilot that went silent and came back numbering behind its last frames (it restarted): past the
+    reordering window its HEARTBEAT is taken, and "disarmed" ends the flight."""
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    for _ in range(5):
+        rig.step()
+    rig.clock.advance_ns(60_000_000)  # 60 ms without a frame
+    rig.fake.mav.seq = (rig.fake.mav.seq - 5) % 256
+    rig.fake.armed = False
+    rig.fake.heartbeat()
+    rig.step()
+    res = rig.comp.result()
+    assert rig.comp.link.late_heartbeats == 0
+    assert res.outcome is Outcome.FAULT and res.fault is LinkFault.DISARMED
+
+
 def test_no_autopilot_exits_1_with_a_clear_message(
     tmp_path: Path, udp_port: object, capsys: pytest.CaptureFixture[str]
 ) -> None:

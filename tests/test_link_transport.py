@@ -57,9 +57,13 @@ def test_several_frames_in_one_datagram_all_come_out_in_order() -> None:
     t=st.integers(0, 2**64 - 1),
     vals=st.lists(st.floats(width=32, allow_nan=True, allow_infinity=True), min_size=6, max_size=6),
     zeros=st.booleans(),
+    seq=st.integers(0, 255),
 )
-def test_fast_highres_imu_decode_agrees_with_pymavlink(t: int, vals: list[float], zeros: bool) -> None:
+def test_fast_highres_imu_decode_agrees_with_pymavlink(
+    t: int, vals: list[float], zeros: bool, seq: int
+) -> None:
     mav = mavlink.MAVLink(None, 1, 1)
+    mav.seq = seq
     if zeros:  # MAVLink 2 drops trailing zero bytes: the fast path pads them back
         vals = [*vals[:2], 0.0, 0.0, 0.0, 0.0]
     buf = mav.highres_imu_encode(t, *vals[:3], *vals[3:], 0, 0, 0, 0, 0, 0, 0, 0).pack(mav)
@@ -71,6 +75,7 @@ def test_fast_highres_imu_decode_agrees_with_pymavlink(t: int, vals: list[float]
     got = (fast.time_us, *fast.accel_m_s2, *fast.rate_rad_s)
     want = (ref.time_usec, ref.xacc, ref.yacc, ref.zacc, ref.xgyro, ref.ygyro, ref.zgyro)
     assert [repr(x) for x in got] == [repr(x) for x in want]  # bit for bit, NaN included
+    assert read.seq == ref.get_seq() == seq
 
 
 def test_fast_path_declines_what_it_is_not_sure_about() -> None:

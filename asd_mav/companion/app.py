@@ -511,7 +511,9 @@ class Companion:
             checked = check_imu(imu.time_us, imu.rate_rad_s, imu.accel_m_s2)
         if not isinstance(checked, Reject):
             stamps.append(imu.time_us)
-        self.link.handle_read(raw, stamps, imu.time_us, (ACCEPTED,) * len(fast.before) + (verdict,))
+        self.link.handle_read(
+            raw, stamps, imu.time_us, (ACCEPTED,) * len(fast.before) + (verdict,), fast.seq
+        )
 
     def _handle(
         self, rx: Received, verdict: str | None = None, *, conflate: bool = False, done: int = 0

@@ -56,12 +56,14 @@ class FastDatagram:
     """What the fast path read of a datagram: the source's (last) HIGHRES_IMU, and the accepted sensor
     samples of the frames before it, in order. ``done``: how many frames that is, the HIGHRES_IMU included
     (the messages the session's full parse finds first); ``whole``: the HIGHRES_IMU is the datagram's last
-    frame (the fast path read all of it: no parse is needed but the log's)."""
+    frame (the fast path read all of it: no parse is needed but the log's); ``seq``: the HIGHRES_IMU frame's
+    sequence number."""
 
     imu: FastImu
     before: tuple[Sensed, ...]
     done: int
     whole: bool
+    seq: int
 
 
 def split_frames(data: bytes) -> list[Frame] | None:
@@ -149,7 +151,8 @@ def peek_datagram(data: bytes, source: tuple[int, int]) -> FastDatagram | None:
             return None
         before.append(s)
     imu = FastImu(t, (gx, gy, gz), (ax, ay, az))
-    return FastDatagram(imu, tuple(before), last + 1, last + 1 == len(frames))
+    seq = data[frames[last][3] - _HEAD + 4]
+    return FastDatagram(imu, tuple(before), last + 1, last + 1 == len(frames), seq)
 
 
 def pack_frame(seq: int, sysid: int, compid: int, msg_id: int, crc_extra: int, payload: bytes) -> bytes:

@@ -53,6 +53,7 @@ from asd_mav.link.dialect import (
     dialect_for,
 )
 from asd_mav.link.negotiation import RateNegotiation
+from asd_mav.link.order import FrameOrder
 from asd_mav.link.requests import (
     CommandRequest,
     LinkRequest,
@@ -77,6 +78,9 @@ from asd_mav.mcaplog.mavlink import (
 from asd_mav.mcaplog.topics import ACCEPTED
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
+
+#: the verdict of a HEARTBEAT that came after newer frames of the target (its state is not taken)
+LATE = "late"
 
 #: Messages whose (checked) time field is the vehicle's clock; other time fields are not trusted.
 _TIME_SOURCES = frozenset({"HIGHRES_IMU", "ATTITUDE", "LOCAL_POSITION_NED"})
@@ -200,6 +204,8 @@ class LinkSession:
         self.custom_mode = 0
         self.ignored_messages = 0
         self.bad_bytes = 0
+        self._order = FrameOrder()  # the target's frames by sequence number: which came late
+        self.late_heartbeats = 0  # HEARTBEATs the link delivered after newer frames: their state not taken
         self._queue: list[Pending] = []
         now = self._clock.monotonic_ns()
         self._start_ns = now
@@ -266,8 +272,12 @@ class LinkSession:
                 sample = decode_sensor(msg)
                 if isinstance(sample, ImuSample | AttitudeMeasurement | PositionMeasurement):
                     self._note_time(sample.time_us)
+            late = self._order.late(msg.get_seq(), rx.recv_mono_ns)
             if mtype == "HEARTBEAT":
-                self._on_heartbeat(msg, rx.recv_mono_ns)
+                if late:
+                    self._late_heartbeat(msg, rx.recv_mono_ns)
+                else:
+                    self._on_heartbeat(msg, rx.recv_mono_ns)
             elif mtype in ("COMMAND_ACK", "PARAM_VALUE"):
                 self._on_reply(msg)
             elif mtype == "STATUSTEXT":
@@ -276,7 +286,7 @@ class LinkSession:
                 self._say("autopilot", self.last_statustext)
             elif mtype == "HIGHRES_IMU" and self._rates.measuring:
                 self._rates.note_imu(int(msg.time_usec))
-            elif mtype == "EXTENDED_SYS_STATE":
+            elif mtype == "EXTENDED_SYS_STATE" and not late:
                 self.landed_state = int(msg.landed_state)
             elif mtype == "SYS_STATUS":
                 present = msg.onboard_control_sensors_present & PREARM_CHECK
@@ -292,14 +302,17 @@ class LinkSession:
         stamps_us: Sequence[int],
         imu_time_us: int,
         verdicts: tuple[str, ...],
+        seq: int,
     ) -> None:
         """The session's side of :meth:`handle` for a datagram read whole on its bytes
         (:mod:`asd_mav.link.fastpath`: every frame from the target at its address, each a sensor sample the
         checks accepted, the last a HIGHRES_IMU stamped ``imu_time_us``), without pymavlink's parse: the
         vehicle time from ``stamps_us`` (the accepted stamped samples, µs, in order), the link's liveness, the
-        rate measurement, and the datagram logged from its bytes with ``verdicts`` (one per frame)."""
+        rate measurement, the frame order (``seq``: the last frame's sequence number), and the datagram
+        logged from its bytes with ``verdicts`` (one per frame)."""
         self._in_log.append((raw, verdicts))
         self._last_any_in_ns = raw.recv_mono_ns
+        self._order.late(seq, raw.recv_mono_ns)
         for t_us in stamps_us:
             self._note_time(t_us)
         if self._rates.measuring:
@@ -422,6 +435,20 @@ class LinkSession:
             except AsdMavError:  # the first guess is refused: the HEARTBEAT decides, before any setpoint
                 self._choose_output()
         self._on_heartbeat(hb, rx.recv_mono_ns)
+
+    def _late_heartbeat(self, hb: mavlink.MAVLink_message, mono_ns: int) -> None:
+        """A HEARTBEAT that came after newer frames of the target (:mod:`asd_mav.link.order`): the autopilot
+        is alive, but the state it shows is older than what is known."""
+        self._last_hb_in_ns = mono_ns
+        self.late_heartbeats += 1
+        set_verdict(hb, LATE)
+        armed = "armed" if hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED else "disarmed"
+        mode = self.dialect.mode_name(int(hb.custom_mode)) if self.dialect is not None else hb.custom_mode
+        self._say(
+            "link",
+            f"a HEARTBEAT (sequence {hb.get_seq()}, {armed}, {mode}) came after newer frames: the link "
+            f"reordered it; its state not taken ({self.late_heartbeats} so far)",
+        )
 
     def _on_heartbeat(self, hb: mavlink.MAVLink_message, mono_ns: int) -> None:
         assert self.dialect is not None

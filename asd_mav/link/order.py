@@ -1,0 +1,50 @@
+"""Which of the autopilot's frames a link delivered late, from MAVLink's 8-bit sequence number.
+
+A sender numbers every frame it sends on a link (``seq``, modulo 256). A jittery link (UDP over a radio or a
+cellular modem, a router with several paths) can reorder or duplicate datagrams, so a frame can arrive after
+newer ones. For a sensor sample the stamp says so (:mod:`asd_mav.link.clock`); a HEARTBEAT has no stamp, and
+an old one taken as news says "disarmed" or "not offboard" about a vehicle that has moved on (measured: the
+SITL's HEARTBEAT "OFFBOARD, disarmed", sent 1.3 ms before "OFFBOARD, armed", came second through a link with
+p99 5 ms of jitter, and the companion stopped commanding at the take-off).
+
+A frame is **late** when it is at most ``REORDER_SPAN - 1`` numbers behind the newest one seen (0: a
+duplicate) and that newest one came less than ``REORDER_WINDOW_NS`` ago. Anything else is news: a frame after
+a longer silence (an autopilot that restarted numbers from 0), or one far from the newest (a burst of losses
+wrapped the counter). So a frame is wrongly called late only if more than 256 − ``REORDER_SPAN`` of the
+sender's frames were lost within ``REORDER_WINDOW_NS``; at the 1100 frames/s of a 500 Hz sensor stream the
+window holds 55.
+
+Pure logic: no I/O, no clock of its own (times are the caller's monotonic ns).
+"""
+
+from __future__ import annotations
+
+__all__ = ["REORDER_SPAN", "REORDER_WINDOW_NS", "FrameOrder"]
+
+#: a frame this many sequence numbers or fewer behind the newest (exclusive) can be one the link held back
+REORDER_SPAN = 32
+#: ... if the newest came at most this long before it (ns): reordering is a matter of the link's jitter
+REORDER_WINDOW_NS = 50_000_000
+
+
+class FrameOrder:
+    """The newest sequence number of one sender's frames, and whether a frame is late against it."""
+
+    __slots__ = ("_newest", "_newest_ns")
+
+    def __init__(self) -> None:
+        self._newest: int | None = None
+        self._newest_ns = 0
+
+    def late(self, seq: int, mono_ns: int) -> bool:
+        """Whether the frame numbered ``seq`` (0…255), received at ``mono_ns``, came after newer ones (or is
+        a duplicate); if not, it is the newest from now on."""
+        newest = self._newest
+        if (
+            newest is not None
+            and mono_ns - self._newest_ns <= REORDER_WINDOW_NS
+            and (newest - seq) & 0xFF < REORDER_SPAN
+        ):
+            return True
+        self._newest, self._newest_ns = seq & 0xFF, mono_ns
+        return False

@@ -1,0 +1,37 @@
+"""Frame order from MAVLink's sequence number: what a jittery link delivered late (asd_mav.link.order)."""
+
+from __future__ import annotations
+
+from asd_mav.link.order import REORDER_SPAN, REORDER_WINDOW_NS, FrameOrder
+
+MS = 1_000_000
+
+
+def test_frames_in_order_are_news_across_the_wrap() -> None:
+    order = FrameOrder()
+    t = 0
+    for k in range(600):  # the counter wraps twice
+        t += MS // 2
+        assert not order.late(k % 256, t)
+
+
+def test_a_frame_behind_the_newest_or_a_duplicate_is_late_and_does_not_move_it() -> None:
+    order = FrameOrder()
+    assert not order.late(250, 0)
+    assert not order.late(3, MS)  # 250 → 3: nine ahead across the wrap
+    assert order.late(252, 2 * MS)  # held back by the link: 7 behind 3
+    assert order.late(3, 3 * MS)  # a duplicate
+    assert order.late(3 - REORDER_SPAN + 1 + 256, 4 * MS)  # the farthest behind still called late
+    assert not order.late(4, 5 * MS)  # the newest is still 3: 4 is news
+    assert not order.late(6, 6 * MS)
+
+
+def test_after_a_silence_or_far_from_the_newest_a_frame_is_news() -> None:
+    """An autopilot that restarted numbers from 0 after a silence longer than the window; a burst of losses
+    that wrapped the counter far past the span: both are news, never held for late."""
+    order = FrameOrder()
+    assert not order.late(10, 0)
+    assert not order.late(0, REORDER_WINDOW_NS + 1)  # 10 behind, but after the window: a restart
+    assert not order.late(1, REORDER_WINDOW_NS + 2)
+    assert not order.late(1 - REORDER_SPAN + 256, REORDER_WINDOW_NS + 3)  # 32 behind: past the span
+    assert order.late(1 - REORDER_SPAN + 256 - 1, REORDER_WINDOW_NS + 4)  # now 1 behind the new newest
