@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from asd_mav.link.order import REORDER_SPAN, REORDER_WINDOW_NS, FrameOrder
+from asd_mav.link.order import REORDER_SPAN, REORDER_WINDOW_NS, UNNUMBERED_REPEATS, FrameOrder
 
 MS = 1_000_000
 
@@ -35,3 +35,21 @@ def test_after_a_silence_or_far_from_the_newest_a_frame_is_news() -> None:
     assert not order.late(1, REORDER_WINDOW_NS + 2)
     assert not order.late(1 - REORDER_SPAN + 256, REORDER_WINDOW_NS + 3)  # 32 behind: past the span
     assert order.late(1 - REORDER_SPAN + 256 - 1, REORDER_WINDOW_NS + 4)  # now 1 behind the new newest
+
+
+def test_a_sender_that_repeats_one_number_is_not_judged_by_it() -> None:
+    """A link's duplicate is late; a sender that sends every frame with the same number is soon seen as one
+    that does not number them, and then no frame of it is late."""
+    order = FrameOrder()
+    assert not order.late(7, 0)
+    assert order.late(7, MS)  # one duplicate: late
+    assert order.late(7, 2 * MS)
+    assert order.numbered
+    assert not order.late(7, 3 * MS)  # the third repeat in a row: not numbered
+    assert not order.numbered
+    assert not order.late(7, 4 * MS) and not order.late(3, 5 * MS)
+    fresh = FrameOrder()
+    for k in range(UNNUMBERED_REPEATS * 10):  # every frame twice (a link duplicating all): still numbered
+        assert not fresh.late(k, 2 * k * MS)
+        assert fresh.late(k, (2 * k + 1) * MS)
+    assert fresh.numbered

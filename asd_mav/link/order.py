@@ -14,37 +14,54 @@ wrapped the counter). So a frame is wrongly called late only if more than 256 âˆ
 sender's frames were lost within ``REORDER_WINDOW_NS``; at the 1100 frames/s of a 500 Hz sensor stream the
 window holds 55.
 
+A sender that does not number its frames (the same ``seq`` on every one: a MAVLink implementation that packs
+without counting) would make every frame a duplicate; after ``UNNUMBERED_REPEATS`` repeats in a row (a link
+duplicates a datagram once, not three times) no frame of it is called late again.
+
 Pure logic: no I/O, no clock of its own (times are the caller's monotonic ns).
 """
 
 from __future__ import annotations
 
-__all__ = ["REORDER_SPAN", "REORDER_WINDOW_NS", "FrameOrder"]
+__all__ = ["REORDER_SPAN", "REORDER_WINDOW_NS", "UNNUMBERED_REPEATS", "FrameOrder"]
 
 #: a frame this many sequence numbers or fewer behind the newest (exclusive) can be one the link held back
 REORDER_SPAN = 32
 #: ... if the newest came at most this long before it (ns): reordering is a matter of the link's jitter
 REORDER_WINDOW_NS = 50_000_000
+#: this many repeats of one sequence number in a row: the sender does not number its frames
+UNNUMBERED_REPEATS = 3
 
 
 class FrameOrder:
     """The newest sequence number of one sender's frames, and whether a frame is late against it."""
 
-    __slots__ = ("_newest", "_newest_ns")
+    __slots__ = ("_last", "_newest", "_newest_ns", "_repeats", "numbered")
 
     def __init__(self) -> None:
         self._newest: int | None = None
         self._newest_ns = 0
+        self._last = -1  # the previous frame's number, and how many times in a row it came
+        self._repeats = 0
+        self.numbered = True  # False: the sender repeats one number (no frame is called late)
 
     def late(self, seq: int, mono_ns: int) -> bool:
         """Whether the frame numbered ``seq`` (0â€¦255), received at ``mono_ns``, came after newer ones (or is
         a duplicate); if not, it is the newest from now on."""
+        seq &= 0xFF
+        if seq == self._last:
+            self._repeats += 1
+            if self._repeats >= UNNUMBERED_REPEATS:
+                self.numbered = False
+        else:
+            self._last, self._repeats = seq, 0
         newest = self._newest
         if (
-            newest is not None
+            self.numbered
+            and newest is not None
             and mono_ns - self._newest_ns <= REORDER_WINDOW_NS
             and (newest - seq) & 0xFF < REORDER_SPAN
         ):
             return True
-        self._newest, self._newest_ns = seq & 0xFF, mono_ns
+        self._newest, self._newest_ns = seq, mono_ns
         return False
