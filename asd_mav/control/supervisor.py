@@ -13,9 +13,11 @@ cancels, so its timing matters: a timing error δ at ϖ leaves a residual ``|1 �
   a torque that matters, or — measured by comparison — it adds more low-frequency model error (the 1–40 Hz
   part of ``d_p``: a timing error of the cancelling torque shakes the body there) than the loop holds without
   it. That comparison starts when the low band is large against the tone cancelled (``SUSPECT_LOW_BAND``):
-  the branch fades out, the low band is measured off, the branch fades back in after a hold and is measured
-  on; more than ``LOW_BAND_HARM`` times the off energy sends it out again, with a hold that doubles at each
-  relapse (hysteresis). A branch running away (it commands more than half the torque limit against a
+  the branch fades out, the low band is measured off; at the end of the hold, an on energy (measured in
+  steady flight as the probe began) more than ``LOW_BAND_HARM`` times the off energy keeps it out (the harm is
+  measured: flying it again to see would only repeat it); otherwise the branch fades back in and is measured
+  on, and more than ``LOW_BAND_HARM`` times the off energy sends it out again, with a hold that doubles at
+  each relapse (hysteresis). A branch running away (it commands more than half the torque limit against a
   standing tone) is cut at once, from the first sample on: there a jump in torque is the lesser harm. Each
   change of target is one reason code (:data:`REASONS`) in the internals.
 
@@ -158,6 +160,7 @@ class HarmonicSupervisor:
         "_e_left",
         "_e_low",
         "_e_low_off",
+        "_e_low_on",
         "_e_side",
         "_e_torque",
         "_good_s",
@@ -183,6 +186,7 @@ class HarmonicSupervisor:
         self.reason = REASON_OK
         self._ramp = 1.0
         self._e_low_off = math.nan  # low-band energy measured with the branch off (none yet)
+        self._e_low_on = math.nan  # ... measured on, in steady flight, when a probe turned it off
         self.restart()
         self._hold_s = HOLD_S
         self._good_s = 0.0  # time the timing has been good while off, s
@@ -263,6 +267,10 @@ class HarmonicSupervisor:
             good = spread_rad is None or spread_rad < SPREAD_ON_RAD
             self._good_s = self._good_s + dt_s if good else 0.0
             if self._good_s >= self._hold_s and self._in_state_s >= self._hold_s:
+                if self.reason == REASON_PROBE and self._e_low_on > LOW_BAND_HARM * self._e_low_off:
+                    # the energy on, measured before the probe, shows the harm already: not flown again
+                    self._fade_out(REASON_LOW_BAND)
+                    return
                 self._set(1.0, REASON_BACK)
                 self._check_s = CHECK_S
                 self._relapse_s = 0.0
@@ -283,6 +291,7 @@ class HarmonicSupervisor:
         if self.residual > RESIDUAL_OFF:
             self._fade_out(REASON_RESIDUAL)
         elif self._check_s <= 0.0 and self.low_band_ratio > self._suspect:
+            self._e_low_on = self._e_low  # steady, on: what the off energy is compared with at the hold's end
             self._fade_out(REASON_PROBE)
 
     def _running_away(self) -> bool:
