@@ -366,7 +366,7 @@ class TrackedAttitudeController:
         r0, r1, r2 = sample.rate_rad_s
         dt = sample.dt_s
         spread = None
-        if sample.delay_s is not None and self._delay.mean_s is not None:  # (the samples' before it)
+        if sample.delay_s is not None and self._delay.mean_s is not None:  # estimated from the samples before
             spread = self._delay.spread_s * self._tracker.centre_rad_s
         ax, ay, az = self._axes
         g = self._supervisor.gain
