@@ -25,21 +25,19 @@ from asd_mav.link.sensors import (
     check_position,
     check_rotors,
 )
-from asd_mav.mav import mavlink
+from asd_mav.mav import V2_HEAD, Frame, mavlink, split_frames
+from asd_mav.mav import frame_payload as _payload
 from asd_mav.mav import x25 as _x25
 
 _IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 _ATT_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
 _POS_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 _ESC_ID = mavlink.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4
-_HEAD = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid[3]
 _HEADER = struct.Struct("<BBBBBBBHB")  # (msgid as its low 16 bits and its high 8)
 _CRC = struct.Struct("<H")
 _IMU = struct.Struct("<Qffffff")  # time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro: the first 32 bytes
 _STAMPED6 = struct.Struct("<Iffffff")  # ATTITUDE and LOCAL_POSITION_NED: time_boot_ms and six floats
 _RPM = struct.Struct("<24x4H")  # ESC_TELEMETRY_1_TO_4: voltage, current, totalcurrent (uint16[4] each), rpm
-#: (sysid, compid, msg id, payload start, payload end) of one frame
-Frame = tuple[int, int, int, int, int]
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,40 +64,10 @@ class FastDatagram:
     seq: int
 
 
-def split_frames(data: bytes) -> list[Frame] | None:
-    """The frames of a datagram made of whole unsigned MAVLink 2 frames; None for anything else."""
-    frames: list[Frame] = []
-    i, n = 0, len(data)
-    while i < n:
-        if n - i < _HEAD + 2 or data[i] != 0xFD or data[i + 2] != 0:  # v1, signed, other incompat flags
-            return None
-        end = i + _HEAD + data[i + 1]
-        if end + 2 > n:
-            return None
-        msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        frames.append((data[i + 5], data[i + 6], msg_id, i + _HEAD, end))
-        i = end + 2
-    return frames
-
-
 def may_hold_imu(data: bytes) -> bool:
     """Whether ``data`` may hold a HIGHRES_IMU (True unless it is whole MAVLink 2 frames of other ids)."""
     frames = split_frames(data)
     return frames is None or any(f[2] == _IMU_ID for f in frames)
-
-
-def _payload(data: bytes, frame: Frame, size: int) -> bytes | None:
-    """The frame's payload padded to ``size`` bytes if its CRC holds (None otherwise, or if it is longer
-    than the message's whole payload)."""
-    _, _, msg_id, start, end = frame
-    cls = mavlink.mavlink_map.get(msg_id)
-    if cls is None or end - start > cls.unpacker.size:
-        return None
-    crc = _x25(data[start - _HEAD + 1 : end] + bytes((cls.crc_extra,)))
-    if crc != data[end] | (data[end + 1] << 8):
-        return None
-    payload = data[start:end]
-    return payload + bytes(size - len(payload)) if len(payload) < size else payload
 
 
 def _sensed(data: bytes, frame: Frame, received_us: int) -> Sensed | None:
@@ -151,7 +119,7 @@ def peek_datagram(data: bytes, source: tuple[int, int]) -> FastDatagram | None:
             return None
         before.append(s)
     imu = FastImu(t, (gx, gy, gz), (ax, ay, az))
-    seq = data[frames[last][3] - _HEAD + 4]
+    seq = data[frames[last][3] - V2_HEAD + 4]
     return FastDatagram(imu, tuple(before), last + 1, last + 1 == len(frames), seq)
 
 

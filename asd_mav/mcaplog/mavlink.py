@@ -9,8 +9,7 @@ import threading
 from collections.abc import Callable
 from typing import Any, Literal
 
-from asd_mav.mav import mavlink
-from asd_mav.mav import x25 as _x25
+from asd_mav.mav import frame_payload, mavlink, split_frames
 from asd_mav.mcaplog import topics as T
 from asd_mav.mcaplog.writer import SessionLog, event_payload
 
@@ -137,14 +136,11 @@ def log_mavlink_messages(
         log_mavlink(log, direction, m, wall_ns=wall_ns)
 
 
-_V2_HEAD = 10  # STX, len, incompat, compat, seq, sysid, compid, msgid[3]
-
-
 @functools.cache
-def _decoder(msg_id: int) -> tuple[type, Callable[[bytes], Any], int, int] | None:
-    """How pymavlink's ``decode`` makes a message of id ``msg_id`` from its payload: (class, a function of
-    the zero-padded payload giving the message, as ``decode`` builds it, the unpacked size, CRC_EXTRA);
-    None for an id the dialect does not know."""
+def _decoder(msg_id: int) -> tuple[Callable[[bytes], Any], int] | None:
+    """How pymavlink's ``decode`` makes a message of id ``msg_id`` from its payload: (a function of the
+    zero-padded payload giving the message, as ``decode`` builds it; the unpacked size); None for an id the
+    dialect does not know."""
     cls: Any = mavlink.mavlink_map.get(msg_id)
     if cls is None:
         return None
@@ -163,33 +159,27 @@ def _decoder(msg_id: int) -> tuple[type, Callable[[bytes], Any], int, int] | Non
             args = [v.rstrip(b"\x00") if isinstance(v, bytes) else v for v in args]
         return cls(*args)  # (the class's own __init__: char[] fields become str as pymavlink makes them)
 
-    return cls, message, cls.unpacker.size, cls.crc_extra
+    return message, cls.unpacker.size
 
 
 def _frames_messages(data: bytes) -> list[tuple[Any, int, int]] | None:
     """(message, source system, source component) of each frame of ``data``, as pymavlink's ``decode``
     builds them, without its parser: for a datagram of whole unsigned MAVLink 2 frames of known ids, each
-    with a good CRC; None for anything else (pymavlink decides)."""
+    with a good CRC (:func:`asd_mav.mav.split_frames`, :func:`~asd_mav.mav.frame_payload`); None for anything
+    else (pymavlink decides)."""
+    frames = split_frames(data)
+    if frames is None:
+        return None
     out = []
-    i, n = 0, len(data)
-    while i < n:
-        if data[i] != 0xFD or i + _V2_HEAD + 2 > n:
-            return None
-        length, incompat = data[i + 1], data[i + 2]
-        end = i + _V2_HEAD + length + 2
-        if incompat != 0 or end > n:  # (a signed frame, or any flag this decoder does not know)
-            return None
-        dec = _decoder(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+    for f in frames:
+        dec = _decoder(f[2])
         if dec is None:
             return None
-        _cls, message, size, crc_extra = dec
-        if _x25(data[i + 1 : end - 2] + bytes((crc_extra,))) != data[end - 2] | data[end - 1] << 8:
+        message, size = dec
+        payload = frame_payload(data, f, size)
+        if payload is None:
             return None
-        payload = data[i + _V2_HEAD : end - 2]
-        if len(payload) < size:
-            payload += bytes(size - len(payload))
-        out.append((message(payload[:size]), data[i + 5], data[i + 6]))
-        i = end
+        out.append((message(payload), f[0], f[1]))
     return out
 
 
