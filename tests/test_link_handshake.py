@@ -69,6 +69,7 @@ class FakeAutopilot:
         self.mav = mavlink.MAVLink(None, self.system, 1)
         self.parser = mavlink.MAVLink(None, 255, 0)
         self.time_us = 0
+        self.sent: list[tuple[mavlink.MAVLink_message, bytes]] = []  # every frame sent, and its bytes
 
     def close(self) -> None:
         self.sock.close()
@@ -77,6 +78,7 @@ class FakeAutopilot:
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.sock.sendto(buf, ("127.0.0.1", self.companion_port))
+        self.sent.append((msg, bytes(buf)))
 
     def heartbeat(self) -> None:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -372,6 +374,37 @@ def test_disarm_request_is_acknowledged_and_finishes(clock: ManualClock) -> None
         run_until(s, [fake], clock, lambda: s.state is LinkState.DONE, max_steps=100)
         assert not fake.armed
         assert fake.commands()[-1] == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    finally:
+        fake.close()
+        s.transport.close()
+
+
+def test_the_arms_ack_delivered_again_after_the_disarm_went_out_is_not_its_answer(clock: ManualClock) -> None:
+    """A link that delivers the arm's ACCEPTED a second time just after the disarm went out (a duplicate; the
+    same command id) must not make the session call the vehicle disarmed: that ACK is numbered before the
+    frames the companion had seen when it asked. The disarm's own answer, when it comes, is taken."""
+    s = make_session(clock, retry_interval_s=0.1)
+    fake = FakeAutopilot(s.transport.local_address[1])  # type: ignore[attr-defined]
+    try:
+        run_until(s, [fake], clock, lambda: s.state is LinkState.CONFIRM)
+        arm_ack = next(
+            b for m, b in reversed(fake.sent)
+            if m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        )  # fmt: skip
+        fake.heartbeat()  # armed and in offboard
+        run_until(s, [fake], clock, lambda: s.state is LinkState.ACTIVE, max_steps=5)
+        fake.ignore_commands = True  # the disarm's answer is not on its way yet
+        s.begin_disarm()
+        step(s, [fake], clock)
+        assert fake.commands()[-1] == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        fake.sock.sendto(arm_ack, ("127.0.0.1", fake.companion_port))
+        for _ in range(5):
+            step(s, [fake], clock)
+        assert s.state is LinkState.DISARMING and fake.armed
+        assert s.stale_replies == 1
+        fake.ignore_commands = False  # the retry is answered: disarmed
+        run_until(s, [fake], clock, lambda: s.state is LinkState.DONE, max_steps=100)
+        assert not fake.armed and s.stale_replies == 1
     finally:
         fake.close()
         s.transport.close()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from asd_mav.link.order import REORDER_SPAN, REORDER_WINDOW_NS, UNNUMBERED_REPEATS, FrameOrder
+from asd_mav.link.order import REORDER_SPAN, REORDER_WINDOW_NS, UNNUMBERED_REPEATS, FrameOrder, sent_before
 
 MS = 1_000_000
 
@@ -53,3 +53,25 @@ def test_a_sender_that_repeats_one_number_is_not_judged_by_it() -> None:
         assert not fresh.late(k, 2 * k * MS)
         assert fresh.late(k, (2 * k + 1) * MS)
     assert fresh.numbered
+
+
+def test_a_frame_numbered_at_or_before_a_mark_was_sent_before_it_within_the_window() -> None:
+    """An answer is judged against the newest frame seen when its request went out: numbered at or before
+    it (a duplicate of an earlier answer), it was sent before the request arrived; after it, it may be the
+    request's answer."""
+    order = FrameOrder()
+    assert order.mark() is None and not sent_before(5, order.mark(), 0)  # nothing known: not judged
+    for k in range(250, 256 + 4):  # 250 … 255, 0 … 3
+        order.late(k % 256, k * MS)
+    mark = order.mark()
+    assert mark == (3, 259 * MS)
+    t = 260 * MS
+    assert sent_before(3, mark, t) and sent_before(252, mark, t)  # at the mark, and behind it over the wrap
+    assert sent_before((3 - REORDER_SPAN + 1) % 256, mark, t)
+    assert not sent_before((3 - REORDER_SPAN) % 256, mark, t)  # past the span: not judged
+    assert not sent_before(4, mark, t) and not sent_before(40, mark, t)  # after the mark
+    assert not sent_before(252, mark, 259 * MS + REORDER_WINDOW_NS + 1)  # after the window: not judged
+    quiet = FrameOrder()
+    for k in range(UNNUMBERED_REPEATS + 1):  # a sender that does not number its frames
+        quiet.late(9, k * MS)
+    assert quiet.mark() is None

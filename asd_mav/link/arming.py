@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from asd_mav.link.order import Mark
 from asd_mav.link.requests import CommandRequest, LinkRequest
 from asd_mav.mav import mavlink
 
@@ -30,6 +31,8 @@ class Pending:
     deadline_ns: int | None = None  # a patient request gives up after this (wall)
     waits: int = 0  # times it was refused for now
     backoff_s: float = 0.0  # the last back-off, s
+    #: the target's newest frame when it was last sent: an answer numbered at or before it is an older one's
+    mark: Mark | None = None
 
     def back_off(self, now_ns: int, retry_interval_s: float) -> None:
         """Refused for now: send it again (from its first try) after the next, doubled back-off."""

@@ -18,12 +18,17 @@ A sender that does not number its frames (the same ``seq`` on every one: a MAVLi
 without counting) would make every frame a duplicate; after ``UNNUMBERED_REPEATS`` repeats in a row (a link
 duplicates a datagram once, not three times) no frame of it is called late again.
 
+An answer (COMMAND_ACK, PARAM_VALUE) is judged against its request: a frame numbered at or before the newest
+frame the companion had from the sender when it sent the request was sent before the request reached the
+sender, so it answers an earlier request (a duplicated or reordered ACK of the same command), not this one
+(:meth:`FrameOrder.mark`, :func:`sent_before`).
+
 Pure logic: no I/O, no clock of its own (times are the caller's monotonic ns).
 """
 
 from __future__ import annotations
 
-__all__ = ["REORDER_SPAN", "REORDER_WINDOW_NS", "UNNUMBERED_REPEATS", "FrameOrder"]
+__all__ = ["REORDER_SPAN", "REORDER_WINDOW_NS", "UNNUMBERED_REPEATS", "FrameOrder", "Mark", "sent_before"]
 
 #: a frame this many sequence numbers or fewer behind the newest (exclusive) can be one the link held back
 REORDER_SPAN = 32
@@ -31,6 +36,9 @@ REORDER_SPAN = 32
 REORDER_WINDOW_NS = 50_000_000
 #: this many repeats of one sequence number in a row: the sender does not number its frames
 UNNUMBERED_REPEATS = 3
+
+#: the newest sequence number seen from a sender and when it was received (monotonic ns)
+Mark = tuple[int, int]
 
 
 class FrameOrder:
@@ -55,13 +63,24 @@ class FrameOrder:
                 self.numbered = False
         else:
             self._last, self._repeats = seq, 0
-        newest = self._newest
-        if (
-            self.numbered
-            and newest is not None
-            and mono_ns - self._newest_ns <= REORDER_WINDOW_NS
-            and (newest - seq) & 0xFF < REORDER_SPAN
-        ):
+        if sent_before(seq, self.mark(), mono_ns):
             return True
         self._newest, self._newest_ns = seq, mono_ns
         return False
+
+    def mark(self) -> Mark | None:
+        """The newest frame's number and receipt time, to judge later frames by (:func:`sent_before`); None
+        while no frame is known or when the sender does not number its frames."""
+        if self._newest is None or not self.numbered:
+            return None
+        return self._newest, self._newest_ns
+
+
+def sent_before(seq: int, mark: Mark | None, mono_ns: int) -> bool:
+    """Whether the frame numbered ``seq``, received at ``mono_ns``, was numbered at or before the frame of
+    ``mark`` (so sent before it), judged only within ``REORDER_WINDOW_NS`` of the mark's receipt (later, the
+    8-bit counter may have wrapped: not judged, False)."""
+    if mark is None:
+        return False
+    newest, newest_ns = mark
+    return mono_ns - newest_ns <= REORDER_WINDOW_NS and (newest - seq) & 0xFF < REORDER_SPAN

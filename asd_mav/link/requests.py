@@ -50,8 +50,12 @@ class CommandRequest:
     def message(self, mav: mavlink.MAVLink, target: tuple[int, int], attempt: int) -> mavlink.MAVLink_message:
         return mav.command_long_encode(target[0], target[1], self.command, min(attempt, 255), *self.params)
 
+    def answers(self, msg: mavlink.MAVLink_message) -> bool:
+        """Whether ``msg`` is an answer of this request's kind (a COMMAND_ACK of its command)."""
+        return bool(msg.get_type() == "COMMAND_ACK" and msg.command == self.command)
+
     def on_message(self, msg: mavlink.MAVLink_message) -> Reply | None:
-        if msg.get_type() != "COMMAND_ACK" or msg.command != self.command:
+        if not self.answers(msg):
             return None
         self.last_result = int(msg.result)
         if msg.result == mavlink.MAV_RESULT_ACCEPTED:
@@ -88,13 +92,17 @@ class ParamBitsRequest:
             target[0], target[1], pid, float(self.value | self.bits), mavlink.MAV_PARAM_TYPE_INT32
         )
 
-    def on_message(self, msg: mavlink.MAVLink_message) -> Reply | None:
+    def answers(self, msg: mavlink.MAVLink_message) -> bool:
+        """Whether ``msg`` is an answer of this request's kind (a PARAM_VALUE of its parameter)."""
         if msg.get_type() != "PARAM_VALUE":
-            return None
+            return False
         pid = msg.param_id
         if isinstance(pid, bytes):
             pid = pid.decode(errors="replace")
-        if pid.rstrip("\x00") != self.name:
+        return bool(pid.rstrip("\x00") == self.name)
+
+    def on_message(self, msg: mavlink.MAVLink_message) -> Reply | None:
+        if not self.answers(msg):
             return None
         got = round(float(msg.param_value))
         if got & self.bits == self.bits:

@@ -53,7 +53,7 @@ from asd_mav.link.dialect import (
     dialect_for,
 )
 from asd_mav.link.negotiation import RateNegotiation
-from asd_mav.link.order import FrameOrder
+from asd_mav.link.order import FrameOrder, sent_before
 from asd_mav.link.requests import (
     CommandRequest,
     LinkRequest,
@@ -206,6 +206,7 @@ class LinkSession:
         self.bad_bytes = 0
         self._order = FrameOrder()  # the target's frames by sequence number: which came late
         self.late_heartbeats = 0  # HEARTBEATs the link delivered after newer frames: their state not taken
+        self.stale_replies = 0  # answers sent before the pending request reached the target: not taken
         self._queue: list[Pending] = []
         now = self._clock.monotonic_ns()
         self._start_ns = now
@@ -279,7 +280,7 @@ class LinkSession:
                 else:
                     self._on_heartbeat(msg, rx.recv_mono_ns)
             elif mtype in ("COMMAND_ACK", "PARAM_VALUE"):
-                self._on_reply(msg)
+                self._on_reply(msg, rx.recv_mono_ns)
             elif mtype == "STATUSTEXT":
                 text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
                 self.last_statustext = text.rstrip("\x00")
@@ -450,6 +451,19 @@ class LinkSession:
             f"reordered it; its state not taken ({self.late_heartbeats} so far)",
         )
 
+    def _stale_reply(self, msg: mavlink.MAVLink_message, head: Pending) -> None:
+        """An answer the target sent before the pending request reached it (numbered at or before the newest
+        frame seen when the request went out): a duplicate or a reordered answer to an earlier request of
+        the same command, not this one's (:func:`asd_mav.link.order.sent_before`)."""
+        self.stale_replies += 1
+        set_verdict(msg, LATE)
+        self._say(
+            "link",
+            f"a {msg.get_type()} (sequence {msg.get_seq()}) was sent before the request to "
+            f"{head.request.description} reached the autopilot: an earlier answer the link delivered again "
+            f"or late, not taken ({self.stale_replies} so far)",
+        )
+
     def _on_heartbeat(self, hb: mavlink.MAVLink_message, mono_ns: int) -> None:
         assert self.dialect is not None
         self._last_hb_in_ns = mono_ns
@@ -486,10 +500,13 @@ class LinkSession:
                 )
                 self._fail(LinkFault.LEFT_OFFBOARD, text)
 
-    def _on_reply(self, msg: mavlink.MAVLink_message) -> None:
+    def _on_reply(self, msg: mavlink.MAVLink_message, mono_ns: int) -> None:
         if not self._queue:
             return
         head = self._queue[0]
+        if head.request.answers(msg) and sent_before(msg.get_seq(), head.mark, mono_ns):
+            self._stale_reply(msg, head)
+            return
         reply = head.request.on_message(msg)
         if reply is None:
             return
@@ -776,6 +793,7 @@ class LinkSession:
         msg = head.request.message(self._mav, self.target, head.attempts)
         head.attempts += 1
         head.sent_ns = now
+        head.mark = self._order.mark()
         self._send(msg)
 
     # ------------------------------------------------------------------ misc
