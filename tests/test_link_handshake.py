@@ -410,6 +410,33 @@ def test_the_arms_ack_delivered_again_after_the_disarm_went_out_is_not_its_answe
         s.transport.close()
 
 
+def test_an_ack_the_autopilot_addressed_to_a_ground_station_is_not_the_companions(clock: ManualClock) -> None:
+    """While the companion's disarm waits for its answer, the autopilot acknowledges a ground station's
+    arm command (the same command id; PX4 and ArduPilot name the requester in ``target_system`` /
+    ``target_component``): not the companion's answer. An ACK that names no requester (0, 0) still is."""
+    s = make_session(clock, retry_interval_s=0.1)
+    fake = FakeAutopilot(s.transport.local_address[1])  # type: ignore[attr-defined]
+    try:
+        run_until(s, [fake], clock, lambda: s.state is LinkState.ACTIVE)
+        fake.ignore_commands = True
+        s.begin_disarm()
+        step(s, [fake], clock)
+        arm, accepted = mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_ACCEPTED
+        fake._send(fake.mav.command_ack_encode(arm, accepted, 0, 0, 255, 190))  # to a ground station
+        fake._send(fake.mav.command_ack_encode(arm, accepted, 0, 0, 1, 100))  # to another onboard component
+        for _ in range(5):
+            step(s, [fake], clock)
+        assert s.state is LinkState.DISARMING
+        assert s.foreign_replies == 2
+        fake.armed = False
+        fake._send(fake.mav.command_ack_encode(arm, accepted, 0, 0, 0, 0))  # names no requester: taken
+        step(s, [fake], clock)
+        assert s.state is LinkState.DONE and s.foreign_replies == 2
+    finally:
+        fake.close()
+        s.transport.close()
+
+
 def test_ardupilot_refuses_actuator_output_clearly(clock: ManualClock) -> None:
     s = make_session(clock, kind=SetpointKind.ACTUATOR)
     fake = FakeAutopilot(s.transport.local_address[1], autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)  # type: ignore[attr-defined]

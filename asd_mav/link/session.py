@@ -65,7 +65,15 @@ from asd_mav.link.requests import (
 )
 from asd_mav.link.sensors import AttitudeMeasurement, ImuSample, PositionMeasurement, decode_sensor
 from asd_mav.link.setpoints import Setpoint, SetpointKind, encode_setpoint, setpoint_payload
-from asd_mav.link.transport import LinkClosedError, RawDatagram, Received, Transport, UdpTransport
+from asd_mav.link.transport import (
+    COMPANION_COMPONENT,
+    COMPANION_SYSTEM,
+    LinkClosedError,
+    RawDatagram,
+    Received,
+    Transport,
+    UdpTransport,
+)
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.flight import autopilot_record, streams_record
 from asd_mav.mcaplog.mavlink import (
@@ -79,8 +87,22 @@ from asd_mav.mcaplog.topics import ACCEPTED
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.timebase import Clock, SystemClock
 
-#: the verdict of a HEARTBEAT that came after newer frames of the target (its state is not taken)
+#: the verdict of a HEARTBEAT that came after newer frames of the target, or of an answer sent before its
+#: request reached the target (what they say is not taken)
 LATE = "late"
+#: the verdict of an answer the autopilot addressed to another requester (a ground station's command)
+OTHER_REQUESTER = "other_requester"
+
+
+def _addressed_to_us(msg: mavlink.MAVLink_message) -> bool:
+    """Whether an answer is addressed to the companion: a COMMAND_ACK's ``target_system`` /
+    ``target_component`` (MAVLink 2 fields; PX4 and ArduPilot name the command's sender there) are ours or
+    0 (not said: MAVLink 1, older firmware)."""
+    if msg.get_type() != "COMMAND_ACK":
+        return True
+    ts, tc = int(getattr(msg, "target_system", 0)), int(getattr(msg, "target_component", 0))
+    return ts in (0, COMPANION_SYSTEM) and tc in (0, COMPANION_COMPONENT)
+
 
 #: Messages whose (checked) time field is the vehicle's clock; other time fields are not trusted.
 _TIME_SOURCES = frozenset({"HIGHRES_IMU", "ATTITUDE", "LOCAL_POSITION_NED"})
@@ -207,6 +229,7 @@ class LinkSession:
         self._order = FrameOrder()  # the target's frames by sequence number: which came late
         self.late_heartbeats = 0  # HEARTBEATs the link delivered after newer frames: their state not taken
         self.stale_replies = 0  # answers sent before the pending request reached the target: not taken
+        self.foreign_replies = 0  # answers the target addressed to another requester: not taken
         self._queue: list[Pending] = []
         now = self._clock.monotonic_ns()
         self._start_ns = now
@@ -504,7 +527,13 @@ class LinkSession:
         if not self._queue:
             return
         head = self._queue[0]
-        if head.request.answers(msg) and sent_before(msg.get_seq(), head.mark, mono_ns):
+        if not head.request.answers(msg):
+            return
+        if not _addressed_to_us(msg):
+            self.foreign_replies += 1
+            set_verdict(msg, OTHER_REQUESTER)
+            return
+        if sent_before(msg.get_seq(), head.mark, mono_ns):
             self._stale_reply(msg, head)
             return
         reply = head.request.on_message(msg)
