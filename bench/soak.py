@@ -116,6 +116,7 @@ def main() -> int:
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
     out = args.out or Path(tempfile.mkdtemp(prefix="soak-"))
+    out.mkdir(parents=True, exist_ok=True)
     duration = args.minutes * 60.0
     # the flight: take-off and settle (~3 s), then hover for the soak duration, then land
     plan = with_duration(make_plan(scenario="hover", loop_rate_hz=args.rate_hz), duration)
