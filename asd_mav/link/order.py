@@ -63,7 +63,8 @@ class FrameOrder:
                 self.numbered = False
         else:
             self._last, self._repeats = seq, 0
-        if sent_before(seq, self.mark(), mono_ns):
+        newest = self._newest
+        if self.numbered and newest is not None and _behind(seq, newest, self._newest_ns, mono_ns):
             return True
         self._newest, self._newest_ns = seq, mono_ns
         return False
@@ -80,7 +81,10 @@ def sent_before(seq: int, mark: Mark | None, mono_ns: int) -> bool:
     """Whether the frame numbered ``seq``, received at ``mono_ns``, was numbered at or before the frame of
     ``mark`` (so sent before it), judged only within ``REORDER_WINDOW_NS`` of the mark's receipt (later, the
     8-bit counter may have wrapped: not judged, False)."""
-    if mark is None:
-        return False
-    newest, newest_ns = mark
+    return mark is not None and _behind(seq, mark[0], mark[1], mono_ns)
+
+
+def _behind(seq: int, newest: int, newest_ns: int, mono_ns: int) -> bool:
+    """``seq`` at most ``REORDER_SPAN - 1`` numbers behind ``newest`` (received at ``newest_ns``), and
+    ``mono_ns`` within ``REORDER_WINDOW_NS`` of it."""
     return mono_ns - newest_ns <= REORDER_WINDOW_NS and (newest - seq) & 0xFF < REORDER_SPAN
