@@ -1,7 +1,10 @@
 """Actuation: offboard setpoints checked and held, actuator setpoints delayed, the inner loops to the mixer.
 
 SET_ACTUATOR_CONTROL_TARGET group 0 → torques/thrust via ``ActuatorScaling`` → ``Mixer`` → rotor commands
-(held until the next setpoint, optionally applied ``actuator_delay_s`` after the sample they answer).
+(held until the next setpoint, optionally applied ``actuator_delay_s`` after the sample they answer). In real
+time an actuator setpoint takes effect when it arrives, as PX4's output drivers run on each new actuator
+setpoint: the physics period it arrives in gets the old and new rotor commands weighted by the time each
+held (the input's integral over the period is exact; the rotor lag is ≥ 20 periods).
 SET_ATTITUDE_TARGET (bit 128: body rates; else quaternion through a P loop) → ``RatePid`` at the physics rate.
 """
 
@@ -93,6 +96,8 @@ class Actuation:
         #: setpoints that took effect since the owner last drained this (for ``/sitl/applied``)
         self.applied: list[Applied] = []
         self.record_applied = False
+        #: the period a setpoint arrived in: (its end, µs; the blended commands it set), until it is over
+        self._blend: tuple[int, list[float]] | None = None
         #: an injected motor fault (SIH_FAULT_MOT/EFF): rotor 1-4 whose command is scaled; 0 = none
         self.fault_rotor = 0
         self.fault_scale = 1.0
@@ -107,9 +112,12 @@ class Actuation:
 
     # ------------------------------------------------------------------ setpoints in
 
-    def actuator_target(self, msg: Message, active: bool) -> Refused | SetpointStamp:
+    def actuator_target(
+        self, msg: Message, active: bool, arrival_ns: int | None = None
+    ) -> Refused | SetpointStamp:
         """Check a SET_ACTUATOR_CONTROL_TARGET (addressed to us) and take it; applied now when ``active``
-        (armed in OFFBOARD), or held for ``actuator_delay_s``."""
+        (armed in OFFBOARD), or held for ``actuator_delay_s``. ``arrival_ns``: the vehicle clock when it
+        arrived (ns since boot, real time; None: at the plant's tick)."""
         if msg.group_mlx != 0:
             return Refused(RejectReason.UNSUPPORTED, f"actuator group {msg.group_mlx}")
         c = msg.controls
@@ -135,21 +143,47 @@ class Actuation:
             if at > t:
                 self.delayed.append((at, stamp, cmd.rotor_speed_rad_s))
                 return SetpointStamp(stamp, 1)
-        self.apply_actuator(cmd.rotor_speed_rad_s, active, stamp)
+        self.apply_actuator(cmd.rotor_speed_rad_s, active, stamp, arrival_ns)
         return SetpointStamp(stamp, 1)
 
-    def apply_actuator(self, rotor: Rotors, active: bool, answers_us: int) -> None:
+    def apply_actuator(
+        self, rotor: Rotors, active: bool, answers_us: int, arrival_ns: int | None = None
+    ) -> None:
+        """Rotor commands from an actuator setpoint, from the plant's tick or from ``arrival_ns`` within the
+        period that follows it (ns since boot; the period is blended)."""
         self.rotor = rotor
-        if active:
-            self._command(rotor)
-            self.rotors_off = False
-            if self.record_applied:
-                self.applied.append(Applied(SetpointKind.ACTUATOR, answers_us, self.plant.t_us))
+        if not active:
+            return
+        plant = self.plant
+        at_us = plant.t_us
+        held = plant.w_cmd
+        self._command(rotor)
+        self.rotors_off = False
+        if arrival_ns is not None:
+            f = (arrival_ns - plant.t_ns) / plant.dt_ns  # share of the period the old commands held
+            if 0.0 < f < 1.0:
+                blend = [n + f * (o - n) for o, n in zip(held, plant.w_cmd, strict=True)]
+                plant.w_cmd = blend
+                self._blend = (at_us + plant.dt_us, blend)
+                at_us = arrival_ns // 1000
+        if self.record_applied:
+            self.applied.append(Applied(SetpointKind.ACTUATOR, answers_us, at_us))
+
+    def due_us(self) -> int:
+        """The next plant time (µs) at which :meth:`apply_due` has work (2⁶² when none)."""
+        due = self.delayed[0][0] if self.delayed else 1 << 62
+        return min(due, self._blend[0]) if self._blend is not None else due
 
     def apply_due(self, active: bool) -> None:
-        """Apply the delayed actuator setpoints whose time has come (call before each physics step)."""
-        delayed = self.delayed
+        """Apply the delayed actuator setpoints whose time has come, and end a blended period (call before
+        each physics step)."""
         t = self.plant.t_us
+        blend = self._blend
+        if blend is not None and blend[0] <= t:
+            self._blend = None
+            if self.plant.w_cmd is blend[1]:  # nothing else commanded the rotors since
+                self._command(self.rotor)
+        delayed = self.delayed
         while delayed and delayed[0][0] <= t:
             _, stamp, rotor = delayed.popleft()
             self.apply_actuator(rotor, active, stamp)

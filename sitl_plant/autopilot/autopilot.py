@@ -113,6 +113,9 @@ class Autopilot:
         self._warn_us = round(cfg.warning_interval_s * 1e6)
         self.rejects: dict[RejectReason, int] = {r: 0 for r in RejectReason}
         self.unhandled = 0
+        #: real time: the vehicle clock when the input being handled arrived (ns since boot, between physics
+        #: ticks); None: input is handled at the plant's tick (lockstep)
+        self.arrival_ns: int | None = None
         self._unhandled_said: set[str] = set()  # message types already reported as having no handler
         self.events: list[Event] = []
         self._pending: list[Message] = []
@@ -246,7 +249,7 @@ class Autopilot:
             return self.reject(RejectReason.WRONG_TARGET, f"{what} target {msg.target_system}")
         active = self.sup.active
         out = (
-            self.act.actuator_target(msg, active)
+            self.act.actuator_target(msg, active, self.arrival_ns)
             if what == "actuator"
             else self.act.attitude_target(msg, active)
         )
@@ -273,11 +276,12 @@ class Autopilot:
         return HandleResult((reply,)) if reply is not None else NOTHING
 
     def _timesync(self, msg: Message) -> HandleResult:
-        """TIMESYNC as PX4 answers it: a request (tc1 = 0) gets tc1 = our clock (ns since boot), ts1
-        echoed."""
+        """TIMESYNC as PX4 answers it: a request (tc1 = 0) gets tc1 = our clock (ns since boot) when it
+        arrived, ts1 echoed. In real time that clock runs between the physics ticks, as PX4's does."""
         if msg.tc1 != 0:
             return NOTHING  # an answer to a request we did not make
-        reply = mavlink.MAVLink_timesync_message(self.plant.t_ns, msg.ts1)
+        now = self.arrival_ns
+        reply = mavlink.MAVLink_timesync_message(self.plant.t_ns if now is None else now, msg.ts1)
         return HandleResult((reply,))
 
     def _ping(self, msg: Message) -> HandleResult:

@@ -207,7 +207,7 @@ class Supervisor:
     def idle_until_us(self) -> int:
         """``step()`` does nothing at any plant time ≤ this (−1: it must run every step)."""
         act = self.act
-        due = act.delayed[0][0] - 1 if act.delayed else 1 << 62  # a held setpoint is applied by step()
+        due = act.due_us() - 1  # a held setpoint is applied, a blended period ended, by step()
         if not self.armed:
             return due
         if self._land_detect_us:

@@ -20,12 +20,12 @@ Lockstep:
 3. After a timeout the plant paces in real time until a setpoint stamped with the latest HIGHRES_IMU time
    arrives; then gating resumes.
 
-Real time: physics is paced by the monotonic clock in batches of ``realtime_batch_us``; messages are read
-between batches and take effect when they arrive. A sample goes out at the end of the batch that measured it:
-with batches of two physics periods it leaves up to a period late, and its answer takes effect at the
-sample's own tick or one later depending on the batch's phase (about half and half), much as an autopilot's
-telemetry thread and control loop run on clocks of their own. All message time fields are simulated time in
-both modes.
+Real time: physics is paced by the monotonic clock in batches of ``realtime_batch_us``, and woken early by
+input. A sample goes out at the end of the batch that measured it: with batches of two physics periods it
+leaves up to a period late, much as an autopilot's telemetry thread runs on a clock of its own. Input is
+handled when it arrives: the plant is first stepped up to the wall clock, and the vehicle clock at arrival
+(``Autopilot.arrival_ns``, between two ticks) is when an actuator setpoint takes effect and what TIMESYNC
+answers. All message time fields are simulated time in both modes.
 """
 
 from __future__ import annotations
@@ -46,6 +46,9 @@ from sitl_plant.autopilot.autopilot import API_LINK, GCS_LINK, MSG_HEARTBEAT, MS
 from sitl_plant.autopilot.modes import RejectReason
 from sitl_plant.link.udp import Datagram, UdpLink
 from sitl_plant.session import Simulation
+
+#: a kernel receipt time older than this (or in the future) is not believed: the wall clock stepped
+ARRIVAL_MAX_AGE_NS = 100_000_000
 
 
 class Pacing(enum.Enum):
@@ -342,7 +345,49 @@ class Runner:
         self._anchor_sim_us = self.sim.plant.t_us
 
     def _paced_batch(self) -> None:
-        """Real time: step up to the wall clock, then sleep (woken early by input) until the next batch."""
+        """Real time: step up to the wall clock, then sleep (woken early by input) until the next batch. In
+        true real time input is handled at the instant it arrived (:meth:`_input_at_arrival`)."""
+        realtime = self.opt.pacing is Pacing.REALTIME
+        if realtime and self._wait(0.0):
+            self._input_at_arrival()  # what came while we were busy, before the plant steps past it
+        self._step_to_wall()
+        plant = self.sim.plant
+        next_us = plant.t_us + self.opt.realtime_batch_us
+        wake_ns = self._anchor_mono_ns + (next_us - self._anchor_sim_us) * 1000
+        timeout = (wake_ns - self.clock.monotonic_ns()) / 1e9
+        if self._wait(timeout):
+            if realtime:
+                self._input_at_arrival()
+            else:
+                self._drain()
+
+    def _input_at_arrival(self) -> None:
+        """Every datagram waiting, each at the vehicle clock it arrived at (the kernel's receipt time, else
+        now): the plant steps whole periods up to it, and ``Autopilot.arrival_ns`` says where in the period
+        that follows it is (an actuator setpoint takes effect there; TIMESYNC answers with it)."""
+        ap, plant = self.sim.autopilot, self.sim.plant
+        now_mono = self.clock.monotonic_ns()
+        wall_minus_mono = self.clock.wall_ns() - now_mono
+        dt = self._dt_us
+        try:
+            for item in self._receive():
+                mono = now_mono
+                stamp = item[1].arrived_wall_ns
+                if stamp is not None and now_mono - ARRIVAL_MAX_AGE_NS <= stamp - wall_minus_mono <= now_mono:
+                    mono = stamp - wall_minus_mono
+                at_ns = self._anchor_sim_us * 1000 + mono - self._anchor_mono_ns
+                while (plant.t_us + dt) * 1000 <= at_ns and not self.finished:
+                    self._advance((at_ns // 1000 - plant.t_us) // dt)
+                ap.arrival_ns = max(at_ns, plant.t_ns)
+                self._take((item,), hold=False)
+        finally:
+            ap.arrival_ns = None
+        if ap.events:
+            self._flush_events()
+        self._send_due()
+
+    def _step_to_wall(self) -> None:
+        """Step whole physics periods up to the wall clock (re-anchored after a lag beyond ``max_lag_s``)."""
         plant = self.sim.plant
         now = self.clock.monotonic_ns()
         target_us = self._anchor_sim_us + (now - self._anchor_mono_ns) // 1000
@@ -354,11 +399,6 @@ class Runner:
         dt = self._dt_us
         while plant.t_us + dt <= target_us and not self.finished:
             self._advance((target_us - plant.t_us) // dt)
-        next_us = plant.t_us + self.opt.realtime_batch_us
-        wake_ns = self._anchor_mono_ns + (next_us - self._anchor_sim_us) * 1000
-        timeout = (wake_ns - self.clock.monotonic_ns()) / 1e9
-        if self._wait(timeout):
-            self._drain()
 
     # ------------------------------------------------------------------ modes
 

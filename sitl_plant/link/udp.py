@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import select
 import socket
+import struct
+import sys
 from dataclasses import dataclass, field
 from types import TracebackType
 
@@ -15,6 +17,10 @@ from asd_mav.mav import mavlink
 
 HEADER_LEN_V1 = 6
 MAX_DATAGRAM_BYTES = 1400  # bundles stay below a typical path MTU
+#: Linux's SO_TIMESTAMPNS (the kernel's receipt time of each datagram, CLOCK_REALTIME, as a timespec);
+#: Python's socket module does not name it
+SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
 
 
 @dataclass(frozen=True, slots=True)
@@ -25,6 +31,8 @@ class Datagram:
     malformed: tuple[str, ...]
     unknown_ids: tuple[int, ...]
     sender: tuple[str, int]
+    #: when the kernel received it (CLOCK_REALTIME ns, as ``Clock.wall_ns``); None where not available
+    arrived_wall_ns: int | None = None
 
 
 @dataclass(slots=True)
@@ -36,6 +44,15 @@ class LinkCounters:
     messages_out: int = 0
     send_errors: int = 0
     extra: dict[str, int] = field(default_factory=dict)
+
+
+def _kernel_time(ancillary: list[tuple[int, int, bytes]]) -> int | None:
+    """The SO_TIMESTAMPNS receipt time (ns, CLOCK_REALTIME) in a datagram's ancillary data, if there."""
+    for level, kind, raw in ancillary:
+        if kind == SO_TIMESTAMPNS and level == socket.SOL_SOCKET and len(raw) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(raw)
+            return int(sec) * 1_000_000_000 + int(nsec)
+    return None
 
 
 class UdpLink:
@@ -53,6 +70,9 @@ class UdpLink:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(bind)
         self._sock.setblocking(False)
+        self._stamped = sys.platform == "linux"
+        if self._stamped:
+            self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self.local_address: tuple[str, int] = self._sock.getsockname()
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
@@ -104,19 +124,32 @@ class UdpLink:
         return bool(r)
 
     def receive(self) -> list[Datagram]:
-        """Every datagram waiting now, each parsed whole."""
+        """Every datagram waiting now, each parsed whole, with the kernel's receipt time where it has one."""
         out: list[Datagram] = []
+        space = socket.CMSG_SPACE(_TIMESPEC.size)
         while True:
+            arrived = None
             try:
-                data, addr = self._sock.recvfrom(65535)
+                if self._stamped:
+                    data, anc, _, addr = self._sock.recvmsg(65535, space)
+                    for level, kind, raw in anc:
+                        if (
+                            kind == SO_TIMESTAMPNS
+                            and level == socket.SOL_SOCKET
+                            and len(raw) >= _TIMESPEC.size
+                        ):
+                            sec, nsec = _TIMESPEC.unpack_from(raw)
+                            arrived = sec * 1_000_000_000 + nsec
+                else:
+                    data, addr = self._sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return out
             except ConnectionRefusedError:  # ICMP from an earlier send to a closed port
                 continue
             self.counters.datagrams_in += 1
-            out.append(self.parse(data, addr))
+            out.append(self.parse(data, addr, arrived))
 
-    def parse(self, data: bytes, sender: tuple[str, int]) -> Datagram:
+    def parse(self, data: bytes, sender: tuple[str, int], arrived_wall_ns: int | None = None) -> Datagram:
         """Decode one datagram; leftover partial bytes are reported and discarded, never carried over."""
         mav = self.mav
         msgs: list[mavlink.MAVLink_message] = []
@@ -140,7 +173,7 @@ class UdpLink:
         mav.buf_index = 0
         mav.expected_length = HEADER_LEN_V1 + 2
         self.counters.messages_in += len(msgs)
-        return Datagram(tuple(msgs), tuple(bad), tuple(unknown), sender)
+        return Datagram(tuple(msgs), tuple(bad), tuple(unknown), sender, arrived_wall_ns)
 
     def close(self) -> None:
         if not self._closed:
