@@ -19,7 +19,7 @@ from numpy.testing import assert_allclose
 
 from asd_mav.control.factory import axis_lti
 from asd_mav.control.supervisor import FADE_S, HOLD_S, REASON_RUNAWAY, REASONS, WARMUP_S
-from asd_mav.control.tracked import TrackedAttitudeController, tracked_axis_params
+from asd_mav.control.tracked import TrackedAttitudeController, _Axis, tracked_axis_params
 from asd_mav.control.types import MAX_DELAY_S, AttitudeCommand, AttitudeSample, periods_to_step
 from asd_mav.design.config import load_controller_config
 from asd_mav.design.sampled import analyse_loop, harmonic_response
@@ -75,8 +75,9 @@ def _fly(
     return run.t_s, run.angle_rad, run.rate_rad_s, rec
 
 
-def _jitter(seed: int) -> Callable[[int], int]:
-    d = np.random.default_rng(seed).integers(0, 2, size=200_000)
+def _jitter(seed: int, periods: int = 1) -> Callable[[int], int]:
+    """0 or ``periods`` periods of delay at random, per command."""
+    d = np.random.default_rng(seed).integers(0, 2, size=200_000) * periods
     return lambda k: int(d[k])
 
 
@@ -159,6 +160,31 @@ def test_a_measured_delay_is_advanced_away_in_flight() -> None:
     assert rec is not None and np.all(rec.series("harmonic_gain") == 1.0)
 
 
+@pytest.mark.parametrize("design", [VIB_DESIGN, SETUP_DESIGN], ids=["pair", "single"])
+def test_a_samples_own_deviation_rotates_the_sent_tone_as_a_lead_solved_for_it(design: object) -> None:
+    """Two axes fed the same body-rate tone at the centre: one sends with (α, β) re-solved for a lead of
+    0.4 ms, the other with no lead and each sample's deviation of 0.4 ms (the rotation by ω·0.4 ms). Once
+    the band-passes have settled the torques agree within 1 % of the branch's amplitude (the pair's two
+    centres are ±0.75 rad/s off the tone), and a deviation of 0 is the unrotated command bit for bit."""
+    w, dev = 500.0, 4e-4
+    led, rotated, plain = (_Axis(design, 1e6, w) for _ in range(3))  # type: ignore[arg-type]
+    led.lead(led.lead_gains(w, dev))
+    a, b, c = [], [], []
+    for k in range(3000):
+        r = 0.05 * math.sin(w * k * T + 0.3)
+        a.append(led.step(0.0, r, 1.0)[0])
+        b.append(rotated.step(0.0, r, 1.0, dev)[0])
+        c.append(plain.step(0.0, r, 1.0, 0.0)[0])
+        assert led.xm == rotated.xm  # the model sees the unled command in both
+    a_, b_ = np.array(a[2000:]), np.array(b[2000:])
+    amp = float(np.max(np.abs(a_)))
+    assert amp > 0.01 and float(np.max(np.abs(a_ - b_))) < 0.01 * amp
+    ref = _Axis(design, 1e6, w)  # type: ignore[arg-type]
+    assert c == [ref.step(0.0, 0.05 * math.sin(w * k * T + 0.3), 1.0)[0] for k in range(3000)]
+    shifted = np.array(c[2000:])
+    assert float(np.max(np.abs(shifted - b_))) > 0.1 * amp  # (the rotation is not nothing)
+
+
 def test_without_delay_and_with_exact_timing_nothing_changes() -> None:
     """Lockstep timing, no delay measured: the gain is exactly 1 and nothing is advanced at any sample."""
     _, _, _, rec = _fly("tracked", 500.0, 0, report=False, duration_s=8.0)
@@ -169,10 +195,11 @@ def test_without_delay_and_with_exact_timing_nothing_changes() -> None:
 
 
 def test_a_measured_timing_spread_fades_the_branch_out_smoothly_and_back() -> None:
-    """0 or 1 periods of delay at random (measured) for 8 s, then a steady delay: the branch fades out with
-    the timing reason (no jump: at most the raised cosine's steepest step per sample), tracked's tilt is pi's
-    within 10 %, and after the hold the branch comes back."""
-    jit = _jitter(2)
+    """0 or 3 periods of delay at random (measured) for 8 s, then a steady delay: each command's deviation
+    from the mean (±3 ms) is more than the per-sample rotation corrects (``DEVIATION_MAX_S``), so the branch
+    fades out with the timing reason (no jump: at most the raised cosine's steepest step per sample),
+    tracked's tilt is pi's within 10 %, and after the hold the branch comes back."""
+    jit = _jitter(2, 3)
 
     def delay(k: int) -> int:
         return jit(k) if k * T < 8.0 else 1
@@ -268,7 +295,7 @@ def test_a_reset_for_a_late_sample_keeps_the_verdict_against_the_link() -> None:
     jittery link makes them): the branch, faded out for the timing spread before them, stays out through both
     resets — no jump back to full gain — and comes back only after its hold once the delay is steady (8 s on).
     A reset forgets the controller's state, not what the supervisor learnt of the link."""
-    jit = _jitter(2)
+    jit = _jitter(2, 3)
 
     def delay(k: int) -> int:
         return jit(k) if k * T < 8.0 else 1

@@ -6,7 +6,8 @@ cancels, so its timing matters: a timing error δ at ϖ leaves a residual ``|1 �
 
 * :class:`DelayEstimate` smooths the measured sample-to-effect delay (``AttitudeSample.delay_s``, s) and
   measures its spread. A constant part beyond the designed delay is corrected exactly for the tone by
-  advancing the branch by ϖΔ; the spread cannot be corrected.
+  advancing the branch by ϖΔ, and each sample's own deviation by rotating its tone (``tracked``); what the
+  controller cannot correct (a deviation beyond its bound) is the spread the supervisor judges.
 * :class:`HarmonicSupervisor` gives the branch a gain 0…1. It fades it out (a raised-cosine ramp, no jump)
   when the cancellation does not help: the timing spread exceeds what ϖΔ tolerates (``ϖ σ > SPREAD_OFF_RAD``),
   or the body-rate tone it leaves is not well below the tone it cancels (``RESIDUAL_OFF``) while it commands
@@ -227,9 +228,9 @@ class HarmonicSupervisor:
     ) -> float:
         """One sample: ``dist_tone``/``left_tone`` the disturbance's and the body's rate at ϖ (rad/s,
         band-pass outputs), ``side_tone`` the disturbance's at SIDE_BAND·ϖ, ``low_band`` the 1–40 Hz model
-        error (rad/s), ``torque_share`` the branch's torque / the torque limit, ``spread_rad`` ϖ·σ(delay) or
-        None (no delay measured), ``angle_error_rad`` the largest roll/pitch error now, ``saturated`` whether
-        a roll/pitch torque saturated. Returns the gain for the next sample."""
+        error (rad/s), ``torque_share`` the branch's torque / the torque limit, ``spread_rad`` ϖ·σ of the
+        delay left uncorrected, or None (no delay measured), ``angle_error_rad`` the largest roll/pitch error
+        now, ``saturated`` whether a roll/pitch torque saturated. Returns the gain for the next sample."""
         a = min(1.0, dt_s / ENERGY_FILTER_S)
         b = min(1.0, dt_s / RESIDUAL_FILTER_S)
         self._e_dist += b * (dist_tone * dist_tone - self._e_dist)

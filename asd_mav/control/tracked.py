@@ -17,8 +17,11 @@ Yaw uses the same structure without band-pass (the lift fluctuation does not rea
 
 Timing (:mod:`asd_mav.control.supervisor`): with a measured sample-to-effect delay
 (``AttitudeSample.delay_s``) the band-pass branch of the torque is advanced by ϖΔ, Δ = the smoothed delay
-− the designed ``delay_samples``·T (bounded), through (α, β) re-solved with that lead, while the model M
-keeps the command it was designed for (the plant gets the advanced one Δ late: the same). The branch's
+− the designed ``delay_samples``·T (bounded), through (α, β) re-solved with that lead, and each sample's
+own deviation δ from it (the sample's age and our hold vary from sample to sample) by a further rotation of
+the branch's tone by ϖδ (bounded by ``DEVIATION_MAX_S``; exact for the tone, from the two band-pass samples
+the branch is made of). The model M keeps the command it was designed for (the plant gets the advanced one
+Δ + δ late: the same). The timing spread the supervisor judges is what the rotation leaves. The branch's
 gain g ∈ [0, 1] (in the sum above: Σ → g Σ) comes from the supervisor, which fades it out when it does
 harm. With ``delay_s`` None and a cancellation that works the gain stays 1.0 and nothing is advanced.
 Only ACTUATOR output: an 80 Hz cancellation cannot be passed through an autopilot's rate loop.
@@ -30,7 +33,14 @@ import math
 from dataclasses import dataclass, replace
 from operator import mul
 
-from asd_mav.control.supervisor import ADVANCE_MAX_S, SIDE_BAND, DelayEstimate, HarmonicSupervisor, LowBand
+from asd_mav.control.supervisor import (
+    ADVANCE_MAX_S,
+    DELAY_FILTER_S,
+    SIDE_BAND,
+    DelayEstimate,
+    HarmonicSupervisor,
+    LowBand,
+)
 from asd_mav.control.types import (
     AttitudeCommand,
     AttitudeSample,
@@ -66,6 +76,10 @@ OMEGA_MIN_RAD_S = 150.0
 OMEGA_MAX_RAD_S = 1200.0
 
 _DEFAULT_RUNTIME = TrackedConfig()
+
+#: a sample's delay further than this (s) from the smoothed one is a stall, not timing to correct: the
+#: rotation stops there and the rest counts as spread
+DEVIATION_MAX_S = 0.002
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,6 +121,7 @@ class _Axis:
         "mon_r",
         "mon_s",
         "nm",
+        "quad",
         "res",
         "tone_d",
         "tone_r",
@@ -138,6 +153,7 @@ class _Axis:
         self.res = [ResonatorState(w, des.dt_s, p.q) for w in freqs]
         self.gains = des.resonator_gains(omega0_rad_s)
         self.gains_out = self.gains
+        self.quad = self._quadrature()
         # the supervisor's view of the tone at the centre: disturbance (d_p) and what the body keeps (r)
         self.mon_d = ResonatorState(omega0_rad_s, des.dt_s, p.q) if freqs else None
         self.mon_r = ResonatorState(omega0_rad_s, des.dt_s, p.q) if freqs else None
@@ -193,9 +209,24 @@ class _Axis:
     def lead(self, gains_out: tuple[tuple[float, float], ...] | None) -> None:
         """Send the band-pass branch with ``gains_out`` (:meth:`lead_gains`; None: the unled gains)."""
         self.gains_out = self.gains if gains_out is None else gains_out
+        self.quad = self._quadrature()
 
-    def step(self, e: float, r: float, g: float) -> tuple[float, bool]:
-        """One period: torque N·m and whether it saturated; ``g`` the band-pass branch's gain (0…1)."""
+    def _quadrature(self) -> tuple[tuple[float, float], ...]:
+        """Per resonator, (a_q, b_q) with ``a_q yq + b_q yq⁻`` the sent branch's tone a quarter period on:
+        for a tone at the centre ω, α yq + β yq⁻ = Re(W) with W = Z e^{jωkT} (α + β e^{−jωT}), and this is
+        Im(W), so the tone ψ later is cos ψ · Re(W) − sin ψ · Im(W)."""
+        out = []
+        for res, (a, b) in zip(self.res, self.gains_out, strict=True):
+            wt = res.omega0_rad_s * self.des.dt_s
+            cw, sw = math.cos(wt), math.sin(wt)
+            re, im = a + b * cw, -b * sw
+            out.append((im - re * cw / sw, re / sw))
+        return tuple(out)
+
+    def step(self, e: float, r: float, g: float, dev_s: float = 0.0) -> tuple[float, bool]:
+        """One period: torque N·m and whether it saturated; ``g`` the band-pass branch's gain (0…1),
+        ``dev_s`` how much later than the lead assumes this command takes effect (s: the sent branch's tone
+        is rotated by ω·dev_s)."""
         y = self.c0 * e + self.c1 * r
         xm = self.xm
         dl = y - sum(map(mul, self.cm, xm))
@@ -205,7 +236,8 @@ class _Axis:
         self.xf = self.f1_neg_d1 * xf + dl
         prev = self.yq_prev
         gains, gains_out = self.gains, self.gains_out
-        advanced = gains_out is not gains
+        rotated = dev_s != 0.0
+        advanced = rotated or gains_out is not gains
         f_low = f
         fo = f
         for i, (res, (alpha, beta)) in enumerate(zip(self.res, gains, strict=True)):
@@ -214,7 +246,12 @@ class _Axis:
             f += g * (alpha * yq + beta * yp)
             if advanced:
                 a_out, b_out = gains_out[i]
-                fo += g * (a_out * yq + b_out * yp)
+                sent = a_out * yq + b_out * yp
+                if rotated:
+                    a_q, b_q = self.quad[i]
+                    psi = res.omega0_rad_s * dev_s
+                    sent = math.cos(psi) * sent - math.sin(psi) * (a_q * yq + b_q * yp)
+                fo += g * sent
             prev[i] = yq
         if not advanced:
             fo = f
@@ -268,6 +305,7 @@ class TrackedAttitudeController:
         self._supervisor = HarmonicSupervisor()
         self._low = (LowBand(), LowBand())
         self._advance_s = 0.0
+        self._left_var = 0.0  # the delay's deviation beyond DEVIATION_MAX_S, smoothed mean square (s²)
         # (rotor speed rad/s, dt s, delay s) of the last sample, not yet followed (:meth:`adapt`)
         self._pending: tuple[float | None, float, float | None] | None = None
         self._tracker = RotorSpeedTracker(
@@ -366,14 +404,19 @@ class TrackedAttitudeController:
         r0, r1, r2 = sample.rate_rad_s
         dt = sample.dt_s
         spread = None
+        dev = 0.0
         if sample.delay_s is not None and self._delay.mean_s is not None:  # estimated from the samples before
-            spread = self._delay.spread_s * self._tracker.centre_rad_s
+            off = sample.delay_s - self._design_delay_s - self._advance_s
+            dev = min(max(off, -DEVIATION_MAX_S), DEVIATION_MAX_S)
+            self._left_var += min(1.0, dt / DELAY_FILTER_S) * ((off - dev) ** 2 - self._left_var)
+            spread = math.sqrt(self._left_var) * self._tracker.centre_rad_s
         ax, ay, az = self._axes
         g = self._supervisor.gain
-        for _ in range(n):
-            o0, s0 = ax.step(e0, r0, g)
-            o1, s1 = ay.step(e1, r1, g)
-            o2, s2 = az.step(e2, r2, g)
+        for k in range(n):
+            d = dev if k == n - 1 else 0.0  # the held periods before the last were sent long ago
+            o0, s0 = ax.step(e0, r0, g, d)
+            o1, s1 = ay.step(e1, r1, g, d)
+            o2, s2 = az.step(e2, r2, g, d)
         share = max(abs(ax.h) * ax.j / ax.limit, abs(ay.h) * ay.j / ay.limit)
         dist = math.hypot(ax.tone_d, ay.tone_d)
         left = math.hypot(ax.tone_r, ay.tone_r)

@@ -84,9 +84,10 @@ def run_axis(
     ``rotor_speed(t)`` is what the controller is told (default: the disturbance frequency, i.e. perfect
     telemetry of the rotor speed that makes the vibration). The other axes see zero error.
     ``delay_samples``: periods from a sample to the plant applying its command, fixed or per step k
-    (``delay_samples(k)`` in 0..3: the plant holds the command of step k − d(k)). ``report_delay``: each
-    sample tells the controller its delay (``AttitudeSample.delay_s`` = d(k)·T), as a companion measuring it
-    would.
+    (``delay_samples(k)`` in 0..3: the command of step k takes effect at step k + d(k), and the plant holds
+    the newest command that has taken effect, as an autopilot takes the newest setpoint a link delivers).
+    ``report_delay``: each sample tells the controller the delay its command will have
+    (``AttitudeSample.delay_s`` = d(k)·T), as a companion measuring the sample's age and its own hold would.
     """
     ct = plant_matrices(plant)
     n = ct.a.shape[0]
@@ -98,7 +99,8 @@ def run_axis(
     x[n + 2] = disturbance.constant_rad_s2
     cache: dict[float, np.ndarray] = {}
     delay_at = delay_samples if callable(delay_samples) else (lambda _k, d=delay_samples: d)
-    history = [0.0] * 4  # the last 4 commands, newest last
+    in_flight: list[tuple[int, int, float]] = []  # commands on their way: (effect step, step, torque)
+    held_k, tau = -1, 0.0  # the command the plant holds: its step, its torque
     tel = rotor_speed if rotor_speed is not None else disturbance.omega_at
     m = steps * substeps
     out_t = np.empty(m)
@@ -130,9 +132,11 @@ def run_axis(
         cmd_t[k] = t
         cmd_tau[k] = tau_cmd
         sat[k] = cmd.saturated[axis]
-        history.append(tau_cmd)
-        history.pop(0)
-        tau = history[-1 - d_k]
+        in_flight.append((k + d_k, k, tau_cmd))
+        for item in [c for c in in_flight if c[0] <= k]:
+            in_flight.remove(item)
+            if item[1] > held_k:
+                held_k, tau = item[1], item[2]
         x[n + 3] = tau
         for j in range(substeps):
             ts = t + j * h
