@@ -10,6 +10,10 @@ from __future__ import annotations
 import time
 from typing import Protocol
 
+#: ``SystemClock.sleep_until_ns`` polls the clock for the last this many ns instead of sleeping (a sleep
+#: wakes up tens of µs late)
+SPIN_NS = 150_000
+
 
 class Clock(Protocol):
     """A source of wall and monotonic time in integer nanoseconds."""
@@ -17,6 +21,10 @@ class Clock(Protocol):
     def wall_ns(self) -> int: ...
 
     def monotonic_ns(self) -> int: ...
+
+    def sleep_until_ns(self, t_ns: int) -> None:
+        """Return once the monotonic clock reads ``t_ns`` (at once if it already does)."""
+        ...
 
 
 class SystemClock:
@@ -27,6 +35,14 @@ class SystemClock:
 
     def monotonic_ns(self) -> int:
         return time.monotonic_ns()
+
+    def sleep_until_ns(self, t_ns: int) -> None:
+        """Asleep until ``SPIN_NS`` before ``t_ns``, then polling the clock."""
+        left = t_ns - time.monotonic_ns()
+        while left > 0:
+            if left > SPIN_NS:
+                time.sleep((left - SPIN_NS) / 1e9)
+            left = t_ns - time.monotonic_ns()
 
 
 class ManualClock:
@@ -47,3 +63,7 @@ class ManualClock:
             raise ValueError("a clock cannot go backwards")
         self._wall += dt_ns
         self._mono += dt_ns
+
+    def sleep_until_ns(self, t_ns: int) -> None:
+        """The clock moves on to ``t_ns`` (if it is later)."""
+        self.advance_ns(max(0, t_ns - self._mono))

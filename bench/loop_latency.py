@@ -294,7 +294,9 @@ def companion_run(
     ``spin_wait_us``, ``log_writer``: the companion's settings of those names; ``sitl_cpus``: as for
     :func:`echo_run`."""
     plan = make_plan(scenario="hover", duration_s=duration_s, loop_rate_hz=rate_hz)
-    plan = replace(plan, config=replace(plan.config, spin_wait_us=spin_wait_us, log_writer=log_writer))
+    # the receipt → send path itself: no setpoint held for release_delay_us
+    cfg = replace(plan.config, spin_wait_us=spin_wait_us, log_writer=log_writer, release_delay_us=0.0)
+    plan = replace(plan, config=cfg)
     opts = SimOptions(
         out,
         lockstep=False,

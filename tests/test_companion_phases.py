@@ -301,3 +301,12 @@ def test_a_spin_wait_out_of_range_names_the_field(tmp_path: Path, bad: str) -> N
         load_companion_config(path)
     assert err.value.field == "companion.spin_wait_us" and bad.rstrip("0").rstrip(".") in str(err.value)
 
+
+@pytest.mark.parametrize("bad", ["-1.0", "nan", "25000.0"])
+def test_a_release_delay_out_of_range_names_the_field(tmp_path: Path, bad: str) -> None:
+    cfg = load_companion_config(CONFIGS / "companion.toml").companion
+    assert cfg.release_delay_us == 1500.0  # the shipped configuration evens out the setpoints' timing
+    path = write_config(tmp_path, {"release_delay_us = 1500.0": f"release_delay_us = {bad}"})
+    with pytest.raises(ConfigError) as err:
+        load_companion_config(path)
+    assert err.value.field == "companion.release_delay_us" and bad.rstrip("0").rstrip(".") in str(err.value)

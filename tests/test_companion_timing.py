@@ -4,6 +4,7 @@ since boot; ts1 echoed), on a manual wall clock."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import socket
@@ -48,6 +49,35 @@ def test_the_shortest_round_trip_gives_the_offset_and_queueing_does_not_bias_it(
     assert abs(e.offset_ns - offset_ns) < 250_000  # the mean queueing each way is 500 µs
     assert e.rate == pytest.approx(1.0, abs=1e-3)
     assert e.one_way_s == pytest.approx(e.rtt_ns / 2e9, rel=1e-12)
+
+
+def test_the_request_leg_says_when_a_message_sent_now_arrives_whatever_the_way_back() -> None:
+    """The vehicle stamps tc1 when our request arrives: 200 µs (σ 20) on the way there; the way back uneven
+    (a telemetry thread) and growing by 15 µs an exchange (a loop getting busier); a vehicle clock 40 ppm
+    fast. The midpoints' rate takes the growth for the clock's, and extrapolated from the shortest round
+    trip it is off by more than 60 µs; ``arrival_ns`` (the median request leg at the request legs' own rate)
+    is within 30 µs of when a message sent now arrives, and ``send_ns`` is its inverse."""
+    rng = np.random.default_rng(3)
+
+    def vehicle(t: float) -> float:
+        return 5e9 + (1.0 + 40e-6) * (t - 1e9)
+
+    est = TimesyncEstimator(window=25)
+    t = 1_000_000_000
+    for k in range(40):
+        up = 200_000 + rng.normal(0.0, 20_000.0)
+        down = 400_000 + 15_000 * k + rng.exponential(300_000.0)
+        ts1 = est.request(t)
+        assert est.answer(round(vehicle(t + up)), ts1, round(t + up + down)) is not None
+        t += 200_000_000
+    e = est.estimate
+    assert e is not None and est.realtime()
+    now = t + 100_000_000
+    truth = vehicle(now + 200_000)
+    assert abs(e.arrival_ns(now) - truth) < 30_000
+    assert abs(e.vehicle_ns(now) + e.one_way_s * 1e9 - truth) > 60_000
+    assert e.request_rate == pytest.approx(1.0 + 40e-6, abs=1.5e-5)
+    assert e.send_ns(e.arrival_ns(now)) == pytest.approx(now, abs=1.0)
 
 
 def test_a_vehicle_clock_at_another_rate_is_not_real_time_and_foreign_answers_are_ignored() -> None:
@@ -141,14 +171,16 @@ class TimesyncRig(Rig):
     its vehicle clock (ns since boot)."""
 
     answer_timesync = True
-    tc1_lead_ns = 0  #: how far the vehicle clock in the TIMESYNC answers runs ahead of the sample stamps
+    #: how far the vehicle clock in the TIMESYNC answers runs ahead of the sample stamps: the vehicle reads a
+    #: request this long (its clock) after the sample of the step it was sent in
+    tc1_lead_ns = 1_000_000
 
     def __init__(self, tmp_path: Path) -> None:
         super().__init__(tmp_path)
         plan = make_plan(scenario="hover")
         self.comp = Companion(
             self.transport,
-            plan.config,
+            dataclasses.replace(plan.config, release_delay_us=0.0),  # the delay as measured, nothing held
             self.ctrl,
             plan.output,
             plan.scenario,
@@ -179,9 +211,10 @@ def trig(tmp_path: Path) -> Iterator[TimesyncRig]:
 def test_the_delay_estimate_reaches_the_controller_once_the_vehicle_clock_is_known_to_be_real_time(
     trig: TimesyncRig, tmp_path: Path
 ) -> None:
-    """Each TIMESYNC answer arrives one 2 ms step after its request (the manual clock): round trip 2 ms, so
-    one-way 1 ms; a sample's receipt maps to 1 ms before its own stamp (clamped: age 0) and the loop holds it
-    for 0 ms of the manual clock, so delay_s = 1 ms (known from 5 answers over ≥ 0.5 s: before take-off)."""
+    """Each TIMESYNC request is read by the vehicle 1 ms after the sample of its step (its clock), and the
+    answer arrives one 2 ms step later (the manual clock: round trip 2 ms). A sample is answered in its own
+    step, so what is sent then arrives 1 ms after the sample: delay_s = 1 ms (known from 5 answers over
+    ≥ 0.5 s: before take-off)."""
     trig.until(lambda: trig.comp.phase is Phase.TAKEOFF)
     for _ in range(600):
         trig.step()
@@ -216,7 +249,7 @@ def test_a_measured_delay_beyond_max_delay_s_is_unknown_to_the_controller_and_th
         assert r.comp.timesync.realtime() and r.comp.phase is not Phase.DONE
         assert r.ctrl.samples and all(s.delay_s is None for s in r.ctrl.samples)
         n = len(r.ctrl.samples)
-        r.tc1_lead_ns = 0  # the answers agree with the stamps again; the window of 25 answers turns over
+        r.tc1_lead_ns = 1_000_000  # the answers agree with the stamps again; the window of 25 turns over
         for _ in range(3000):
             r.height_m = min(1.0, r.height_m + 0.001)
             r.step()

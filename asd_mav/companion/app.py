@@ -78,6 +78,12 @@ RATE_SAMPLES = 10  # IMU intervals in a row that decide "the stream is slow" / "
 DRAIN_MAX = 256  # datagrams taken from the socket in one iteration (bounded work per iteration)
 #: after a spinning wait lost the core (another process wants it), the loop sleeps in its waits this long (ns)
 SPIN_BACKOFF_NS = 1_000_000_000
+#: a setpoint is held for ``release_delay_us`` only when it would arrive this much sooner (s: what the step
+#: still has to do before the send)
+RELEASE_MARGIN_S = 2e-4
+#: ... and never beyond this many loop periods after the sample's receipt (the loop must be back in time for
+#: the next one): a setpoint that would be held longer goes at once
+RELEASE_MAX_PERIODS = 0.75
 CONFLATED = "conflated"  #: the verdict of a HIGHRES_IMU skipped for a newer one that queued behind it
 
 
@@ -208,6 +214,8 @@ class Companion:
         self._window_us = cfg.effective_rate_window_s * 1e6
         self._realtime = realtime
         self.timesync = TimesyncEstimator()
+        self._release_s = cfg.release_delay_us / 1e6
+        self._release_ns: int | None = None  # when this step's setpoint is to be sent (our clock, ns)
         self._delay_usable = True  # whether the last measured delay was one a controller can use
         self._timesync_ns = round(cfg.timesync_interval_s * 1e9) if realtime else 0
         self._timesync_next_ns = 0
@@ -347,16 +355,23 @@ class Companion:
         self._log.write(TIMESYNC, rec, publish_time_ns=tc1_ns)
 
     def _delay_s(self, t_us: int, recv_mono_ns: int) -> tuple[float | None, int]:
-        """``AttitudeSample.delay_s`` for a sample stamped ``t_us`` received at ``recv_mono_ns``: its age at
-        receipt (TIMESYNC offset) + our hold so far + the link's one-way delay; None unless the vehicle clock
-        runs in real time, or beyond ``MAX_DELAY_S`` (no delay a controller can use). Also the hold so far,
-        ns."""
-        hold_ns = self._clock.monotonic_ns() - recv_mono_ns
+        """``AttitudeSample.delay_s`` for a sample stamped ``t_us`` received at ``recv_mono_ns``: when what we
+        send now reaches the vehicle (TIMESYNC, ``arrival_ns``) − the sample's stamp, so its age at receipt,
+        our hold so far and the link's way there; None unless the vehicle clock runs in real time, or beyond
+        ``MAX_DELAY_S`` (no delay a controller can use). Also the hold so far, ns."""
+        now = self._clock.monotonic_ns()
+        hold_ns = now - recv_mono_ns
+        self._release_ns = None
         est = self.timesync.estimate
         if not self._realtime or est is None or not self.timesync.realtime():
             return None, hold_ns
-        age_ns = max(0.0, est.vehicle_ns(recv_mono_ns) - t_us * 1000)
-        delay_s = (age_ns + hold_ns) / 1e9 + est.one_way_s
+        delay_s = max(0.0, est.arrival_ns(now) - t_us * 1000) / 1e9
+        release_s = self._release_s
+        if delay_s + RELEASE_MARGIN_S < release_s:  # held, to arrive release_delay_us after the sample
+            at_ns = round(est.send_ns(t_us * 1000 + release_s * 1e9))
+            if at_ns - recv_mono_ns <= RELEASE_MAX_PERIODS * self._period_ns:  # the next sample is not due
+                self._release_ns = at_ns
+                delay_s = release_s
         usable = delay_s <= MAX_DELAY_S  # (a clock that stepped, a lockstep SITL paced near real time)
         if usable != self._delay_usable:
             self._delay_usable = usable
@@ -511,9 +526,7 @@ class Companion:
             checked = check_imu(imu.time_us, imu.rate_rad_s, imu.accel_m_s2)
         if not isinstance(checked, Reject):
             stamps.append(imu.time_us)
-        self.link.handle_read(
-            raw, stamps, imu.time_us, (ACCEPTED,) * len(fast.before) + (verdict,), fast.seq
-        )
+        self.link.handle_read(raw, stamps, imu.time_us, (ACCEPTED,) * len(fast.before) + (verdict,), fast.seq)
 
     def _handle(
         self, rx: Received, verdict: str | None = None, *, conflate: bool = False, done: int = 0
@@ -634,6 +647,9 @@ class Companion:
                 self._judge_rate(t_us, skipped)
         if self.link.state is LinkState.FAILED or self.link.target is None:
             return
+        if self._release_ns is not None:
+            self._clock.sleep_until_ns(self._release_ns)
+            self._release_ns = None
         try:
             self.link.send_setpoint(sp)
         except UnsafeSetpointError as exc:

@@ -155,6 +155,8 @@ LOG_WRITERS = ("auto", "process", "inline")
 PROCESS_WRITER_MIN_CPUS = 4
 #: the longest spinning wait ``spin_wait_us`` takes (µs; longer than any loop period)
 SPIN_WAIT_MAX_US = 100_000.0
+#: a release delay beyond this (µs) is a link that cannot carry the loop, not timing to even out
+RELEASE_DELAY_MAX_US = 20_000.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,6 +186,10 @@ class CompanionConfig:
     #: is answered without a sleeping thread's wake-up and on a warm core; costs up to a core while it
     #: spins, and backs off for 1 s whenever another process takes the core from it (0: always sleep)
     spin_wait_us: float = 0.0
+    #: real time, µs: a setpoint that would reach the vehicle sooner than this after the sample it answers
+    #: (TIMESYNC) is held and sent to arrive then, so every command takes effect the same time after its
+    #: sample and holds one period, however late each sample was sent (0: each is sent at once)
+    release_delay_us: float = 0.0
     link: LinkConfig = field(default_factory=LinkConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     hold: HoldConfig = field(default_factory=HoldConfig)
@@ -215,6 +221,9 @@ class CompanionConfig:
                 "effective_rate_min_hz",
                 f"must be in (0, loop_rate_hz = {self.loop_rate_hz:g}], got {self.effective_rate_min_hz}",
             )
+        if not (math.isfinite(self.release_delay_us) and 0 <= self.release_delay_us <= RELEASE_DELAY_MAX_US):
+            bound = f"[0, {RELEASE_DELAY_MAX_US:g}]"
+            raise ConfigError("release_delay_us", f"must be in {bound}, got {self.release_delay_us}")
         if not (math.isfinite(self.spin_wait_us) and 0 <= self.spin_wait_us <= SPIN_WAIT_MAX_US):
             bound = f"[0, {SPIN_WAIT_MAX_US:g}]"
             raise ConfigError("spin_wait_us", f"must be in {bound}, got {self.spin_wait_us}")

@@ -14,6 +14,12 @@ also run at our rate on average (a busy machine paces it near real time) while i
 or hundreds of ms; so every answer of the window must also lie on the fitted line within what its own round
 trip and the estimate's leave open (``FIT_SLACK_NS`` more for a vehicle clock that ticks).
 
+When what we send now reaches the vehicle (``TimesyncEstimate.arrival_ns``) is measured on the request leg
+alone: ``tc1 − ts1`` is the vehicle clock when our request arrived less our clock when we sent it, and of
+the window the median (rate-corrected) gives it: what a message typically takes to be read there. The
+answer's way back (the vehicle's telemetry thread, our own loop reading it late) is what makes round trips
+long and uneven, and the request leg does not include it; an autopilot stamps tc1 when it reads the request.
+
 Pure: our clock is passed in (monotonic ns), nothing here reads a clock or a socket.
 """
 
@@ -32,6 +38,8 @@ MIN_SPAN_NS = 500_000_000
 #: how far (ns) an answer may lie off the fitted line beyond half its and the shortest round trip: the
 #: vehicle clock's own granularity (the SITL answers with its physics tick's time, 0.5 ms at 2 kHz)
 FIT_SLACK_NS = 2_000_000
+#: answers in each half of the window before the request leg gives the rate (else it is taken as ours)
+REQUEST_HALF_MIN = 3
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +68,11 @@ class TimesyncEstimate:
     rate: float
     rtt_ns: int
     answers: int
+    #: the window's median request (by its delay): our clock when sent, the vehicle clock when it arrived
+    #: (ns), and the vehicle clock's rate vs ours on the request leg (the least delayed of each half)
+    request_sent_ns: int = 0
+    request_arrived_ns: int = 0
+    request_rate: float = 1.0
 
     @property
     def one_way_s(self) -> float:
@@ -69,6 +82,16 @@ class TimesyncEstimate:
     def vehicle_ns(self, local_ns: float) -> float:
         """Our clock (monotonic ns) → the vehicle's (ns since its boot)."""
         return local_ns + self.offset_ns + (self.rate - 1.0) * (local_ns - self.at_ns)
+
+    def arrival_ns(self, local_ns: float) -> float:
+        """The vehicle clock (ns since its boot) at which a message we send at ``local_ns`` (our monotonic
+        clock) arrives, as the window's median request did."""
+        return self.request_arrived_ns + self.request_rate * (local_ns - self.request_sent_ns)
+
+    def send_ns(self, arrival_ns: float) -> float:
+        """Our clock (monotonic ns) at which to send a message that should arrive at the vehicle's
+        ``arrival_ns`` (the inverse of :meth:`arrival_ns`)."""
+        return self.request_sent_ns + (arrival_ns - self.request_arrived_ns) / self.request_rate
 
 
 class TimesyncEstimator:
@@ -111,7 +134,28 @@ class TimesyncEstimator:
             if sxx > 0:
                 rate = sum((a.mid_ns - mx) * (a.vehicle_ns - my) for a in xs) / sxx
         best = min(xs, key=lambda a: a.rtt_ns)
-        return TimesyncEstimate(best.vehicle_ns - best.mid_ns, best.mid_ns, rate, best.rtt_ns, n)
+        legs = [a.vehicle_ns - a.sent_ns for a in xs]
+        r_rate = 1.0
+        if n >= 2 * REQUEST_HALF_MIN:
+            h = n // 2
+            i = min(range(h), key=legs.__getitem__)
+            j = min(range(h, n), key=legs.__getitem__)
+            span = xs[j].sent_ns - xs[i].sent_ns
+            if span >= MIN_SPAN_NS // 2:
+                r_rate = (xs[j].vehicle_ns - xs[i].vehicle_ns) / span
+        last = xs[-1].sent_ns
+        by_leg = sorted(xs, key=lambda a: a.vehicle_ns - r_rate * (a.sent_ns - last))
+        typical = by_leg[(len(by_leg) - 1) // 2]
+        return TimesyncEstimate(
+            best.vehicle_ns - best.mid_ns,
+            best.mid_ns,
+            rate,
+            best.rtt_ns,
+            n,
+            typical.sent_ns,
+            typical.vehicle_ns,
+            r_rate,
+        )
 
     def realtime(self) -> bool:
         """Whether the vehicle clock runs at our rate (enough answers over enough time to tell), every answer

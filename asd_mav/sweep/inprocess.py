@@ -75,6 +75,9 @@ class LoopClock:
     def wait(self, dt_ns: int) -> None:
         self._idle_ns += max(0, dt_ns)
 
+    def sleep_until_ns(self, t_ns: int) -> None:
+        self.wait(t_ns - self.monotonic_ns())
+
 
 def _stamp(msg: mavlink.MAVLink_message, system: int, component: int, seq: int) -> None:
     """Give a message object the header that packing it would (source ids, sequence)."""

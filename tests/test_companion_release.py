@@ -1,0 +1,54 @@
+"""Real time: a setpoint that would reach the vehicle sooner than ``release_delay_us`` after its sample is
+held and sent to arrive then (TIMESYNC's request leg), so the commands take effect a fixed time after their
+samples. The companion against the real SITL process in real time over loopback UDP; what the SITL logged
+as applied (``/sitl/applied``, its own clock at each setpoint's arrival) is the judge. Only what load cannot
+cause is asserted: load makes setpoints late, never early."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sitl_helpers import read_mcap
+
+from asd_mav.companion.app import Outcome
+from asd_mav.companion.setup import make_plan
+from asd_mav.companion.sim import SimOptions, run_sim
+
+pytestmark = pytest.mark.slow
+
+RELEASE_US = 1500.0
+
+
+def _fly(tmp_path: Path, release_us: float) -> tuple[np.ndarray, np.ndarray]:
+    """(SITL applied delays µs, companion delay_est_us) of a short real-time hover, for the samples the
+    companion answered knowing the delay (once TIMESYNC says the vehicle clock runs in real time)."""
+    plan = make_plan(scenario="hover", duration_s=2.0)
+    fl = dataclasses.replace(plan.config.flight, takeoff_altitude_m=0.5, settle_s=0.3)
+    cfg = dataclasses.replace(plan.config, flight=fl, release_delay_us=release_us)
+    res = run_sim(dataclasses.replace(plan, config=cfg), SimOptions(tmp_path, seed=3, lockstep=False))
+    assert res.companion.outcome is Outcome.COMPLETED, res.companion.text
+    applied = read_mcap(res.sitl_log, ["/sitl/applied"])["/sitl/applied"]
+    ctl = read_mcap(res.companion_log, ["/controller"])["/controller"]
+    known = {c["t_ns"] // 1000: c["delay_est_us"] for _, c in ctl if c.get("delay_est_us") is not None}
+    pairs = [(a["delay_us"], known[a["answers_us"]]) for _, a in applied if a["answers_us"] in known]
+    d, est = np.array(pairs, dtype=float).T
+    return d, est
+
+
+def test_held_setpoints_take_effect_no_sooner_than_the_release_delay(tmp_path: Path) -> None:
+    d, est = _fly(tmp_path / "held", RELEASE_US)
+    assert len(d) > 500
+    # the controller is told the delay it will have: the release delay for those held to it
+    assert np.mean(est == RELEASE_US) > 0.5
+    # none noticeably early: the hold is judged by TIMESYNC, and an early one would be a wrong clock
+    assert np.mean(d < RELEASE_US - 300.0) < 0.02
+    assert np.median(d) >= RELEASE_US - 150.0
+
+
+def test_without_a_release_delay_setpoints_go_at_once(tmp_path: Path) -> None:
+    d, est = _fly(tmp_path / "once", 0.0)
+    assert len(d) > 500 and not np.any(est == RELEASE_US)
+    assert np.median(d) < RELEASE_US - 150.0  # what the held flight's figures are measured against
