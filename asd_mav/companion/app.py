@@ -28,7 +28,7 @@ from asd_mav.companion.record import ControlStep, controller_row
 from asd_mav.companion.sequence import FlightSequence, Outcome, Phase, Touchdown, wrap_pi
 from asd_mav.control import AttitudeCommand, AttitudeController, AttitudeSample, OutputMode
 from asd_mav.control.supervisor import REASONS
-from asd_mav.control.types import MAX_DELAY_S
+from asd_mav.control.types import MAX_DELAY_S, Retimes
 from asd_mav.link import (
     AttitudeMeasurement,
     ImuSample,
@@ -81,6 +81,8 @@ SPIN_BACKOFF_NS = 1_000_000_000
 #: a setpoint is held for ``release_delay_us`` only when it would arrive this much sooner (s: what the step
 #: still has to do before the send)
 RELEASE_MARGIN_S = 2e-4
+#: a held setpoint sent later than this after its release instant (s) is remade for that (``Retimes``)
+RETIME_MIN_S = 5e-5
 #: ... and never beyond this many loop periods after the sample's receipt (the loop must be back in time for
 #: the next one): a setpoint that would be held longer goes at once
 RELEASE_MAX_PERIODS = 0.75
@@ -208,6 +210,7 @@ class Companion:
         self._outcome: Outcome | None = None
         self.late_samples = 0
         self.unsafe_setpoints = 0
+        self.retimed = 0  # held setpoints remade for a late release (``Retimes``)
         self.steps = 0
         self.conflated = 0  # HIGHRES_IMU samples skipped for a newer one (every other one is answered)
         self._skipped = 0  # samples conflated since the last controller step
@@ -649,7 +652,17 @@ class Companion:
             return
         if self._release_ns is not None:
             self._clock.sleep_until_ns(self._release_ns)
+            late_s = (self._clock.monotonic_ns() - self._release_ns) / 1e9
             self._release_ns = None
+            if step is not None and late_s > RETIME_MIN_S and isinstance(self._ctrl, Retimes):
+                # woken late (the core was taken): the command for when it will now take effect
+                again = self._ctrl.retime(late_s)
+                if again is not None:
+                    sp = Setpoint(self.kind, t_us, self._axes(again), sp.thrust_norm)
+                    told = step.delay_s
+                    now_s = None if told is None else told + late_s
+                    step = dataclasses.replace(step, cmd=again, delay_s=now_s)
+                    self.retimed += 1
         try:
             self.link.send_setpoint(sp)
         except UnsafeSetpointError as exc:

@@ -116,6 +116,7 @@ class _Axis:
         "j",
         "k0",
         "k1",
+        "last",
         "limit",
         "mon_d",
         "mon_r",
@@ -154,6 +155,8 @@ class _Axis:
         self.gains = des.resonator_gains(omega0_rad_s)
         self.gains_out = self.gains
         self.quad = self._quadrature()
+        #: the last step's sent command before its branch: (f_low, k0 e + k1 r, g, dev_s, (yq, yq⁻) each)
+        self.last: tuple[float, float, float, float, tuple[tuple[float, float], ...]] | None = None
         # the supervisor's view of the tone at the centre: disturbance (d_p) and what the body keeps (r)
         self.mon_d = ResonatorState(omega0_rad_s, des.dt_s, p.q) if freqs else None
         self.mon_r = ResonatorState(omega0_rad_s, des.dt_s, p.q) if freqs else None
@@ -240,9 +243,11 @@ class _Axis:
         advanced = rotated or gains_out is not gains
         f_low = f
         fo = f
+        samples = []
         for i, (res, (alpha, beta)) in enumerate(zip(self.res, gains, strict=True)):
             yq = res.step(dp)
             yp = prev[i]
+            samples.append((yq, yp))
             f += g * (alpha * yq + beta * yp)
             if advanced:
                 a_out, b_out = gains_out[i]
@@ -270,11 +275,34 @@ class _Axis:
         elif tau < -lim:
             tau, sat = -lim, True
         u_sat = tau / self.j + kx if sat else u
+        self.last = (f_low, kx, g, dev_s, tuple(samples))
         # the model sees the command it was designed for: the sent one without the lead, cut as it was cut
         u_model = -f + (u_sat - u) if advanced else u_sat
         self.xm = [sum(map(mul, row, xm)) + b * u_model for row, b in zip(self.am, self.bm, strict=True)]
         self.y, self.dl, self.dp, self.u, self.u_sat = y, dl, dp, u, u_sat
         return tau, sat
+
+
+    def retimed(self, late_s: float) -> tuple[float, bool] | None:
+        """The last step's torque (N·m) and saturation as sent ``late_s`` (s) later than its ``dev_s`` said:
+        its branch tone rotated that much further. None before a step; the state does not change."""
+        last = self.last
+        if last is None:
+            return None
+        f_low, kx, g, dev_s, samples = last
+        fo = f_low
+        dev = dev_s + late_s
+        branch = zip(self.res, self.gains_out, self.quad, samples, strict=True)
+        for res, (a_out, b_out), (a_q, b_q), (yq, yp) in branch:
+            psi = res.omega0_rad_s * dev
+            fo += g * (math.cos(psi) * (a_out * yq + b_out * yp) - math.sin(psi) * (a_q * yq + b_q * yp))
+        tau = self.j * (-fo - kx)
+        lim = self.limit
+        if tau > lim:
+            return lim, True
+        if tau < -lim:
+            return -lim, True
+        return tau, False
 
 
 class TrackedAttitudeController:
@@ -306,6 +334,7 @@ class TrackedAttitudeController:
         self._low = (LowBand(), LowBand())
         self._advance_s = 0.0
         self._left_var = 0.0  # the delay's deviation beyond DEVIATION_MAX_S, smoothed mean square (s²)
+        self._last_cmd: AttitudeCommand | None = None  # the last command made with a measured delay
         # (rotor speed rad/s, dt s, delay s) of the last sample, not yet followed (:meth:`adapt`)
         self._pending: tuple[float | None, float, float | None] | None = None
         self._tracker = RotorSpeedTracker(
@@ -380,6 +409,20 @@ class TrackedAttitudeController:
             self._advance_s = lead
             self._lead()
 
+    def retime(self, late_s: float) -> AttitudeCommand | None:
+        """The last command for taking effect ``late_s`` (s) later than its sample's delay said (a setpoint
+        held up on its way out): each branch tone rotated by ϖ·late_s more, nothing else changed. None before
+        a command, for a delay not measured, or for a lateness beyond ``DEVIATION_MAX_S``."""
+        last = self._last_cmd
+        if last is None or not 0.0 < late_s <= DEVIATION_MAX_S:
+            return None
+        out = [a.retimed(late_s) for a in self._axes]
+        if any(o is None for o in out):
+            return None
+        torque = tuple(o[0] for o in out if o is not None)
+        sat = tuple(o[1] for o in out if o is not None)
+        return replace(last, torque_nm=(torque[0], torque[1], torque[2]), saturated=(sat[0], sat[1], sat[2]))
+
     def adapt(self) -> None:
         """Follow the last sample's rotor speed and measured delay: retune the band-passes and re-solve the
         lead (tens to hundreds of µs when they move). The companion calls it once the setpoint is out; a
@@ -436,7 +479,9 @@ class TrackedAttitudeController:
             **axis_internals(ax, ay, az),
         }
         self._pending = (sample.rotor_speed_rad_s, dt, sample.delay_s)
-        return AttitudeCommand((o0, o1, o2), None, (s0, s1, s2), internals)
+        cmd = AttitudeCommand((o0, o1, o2), None, (s0, s1, s2), internals)
+        self._last_cmd = cmd if sample.delay_s is not None and self._delay.mean_s is not None else None
+        return cmd
 
 
 def build_tracked(

@@ -6,7 +6,7 @@ import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from asd_mav.errors import ConfigError
 
@@ -61,6 +61,16 @@ class AttitudeController(Protocol):
         ...
 
     def reset(self) -> None: ...
+
+
+@runtime_checkable
+class Retimes(Protocol):
+    """A controller whose last command can be remade for taking effect later than its sample said."""
+
+    def retime(self, late_s: float) -> AttitudeCommand | None:
+        """The last command as it should be if it takes effect ``late_s`` (s) later than the delay its sample
+        gave (None: it would be the same); its state is not changed."""
+        ...
 
 
 @dataclass(frozen=True, slots=True)
