@@ -185,6 +185,57 @@ def test_a_samples_own_deviation_rotates_the_sent_tone_as_a_lead_solved_for_it(d
     assert float(np.max(np.abs(shifted - b_))) > 0.1 * amp  # (the rotation is not nothing)
 
 
+def test_a_command_retimed_for_a_late_release_is_the_one_its_delay_would_have_made() -> None:
+    """Two controllers fed the same samples (delay 1 ms measured); at the last one, the twin is told 1.3 ms.
+    ``retime(0.3 ms)`` of the first gives the twin's command bit for bit and changes nothing: its next
+    command is that of a third that never retimed. No retime without a measured delay, or for a lateness
+    beyond ``DEVIATION_MAX_S``."""
+    ctls = [controller_for("tracked", SETUP) for _ in range(3)]
+    rng = np.random.default_rng(8)
+    w = 500.0
+    for k in range(600):
+        e = 2e-3 * math.sin(w * k * T) + 1e-4 * float(rng.standard_normal())
+        r = 0.05 * math.cos(w * k * T)
+        told = [0.0013 if k == 599 and i == 1 else 0.001 for i in range(3)]
+        samples = [AttitudeSample(k * T, T, (e, 0.0, 0.0), (r, 0.0, 0.0), w, d) for d in told]
+        cmds = [c.step(x) for c, x in zip(ctls, samples, strict=True)]
+    again = ctls[0].retime(3e-4)
+    assert again is not None and again.torque_nm == cmds[1].torque_nm and again.saturated == cmds[1].saturated
+    assert again.torque_nm != cmds[0].torque_nm
+    nxt = AttitudeSample(600 * T, T, (1e-3, 0.0, 0.0), (0.0, 0.0, 0.0), w, 0.001)
+    assert ctls[0].step(nxt) == ctls[2].step(nxt)
+    assert ctls[0].retime(0.0025) is None  # beyond DEVIATION_MAX_S: a stall, not a lateness to correct
+    blind = controller_for("tracked", SETUP)
+    blind.step(AttitudeSample(0.0, T, (1e-3, 0.0, 0.0), (0.0, 0.0, 0.0), w, None))
+    assert blind.retime(3e-4) is None
+
+
+def test_a_stalled_samples_command_goes_without_the_branch() -> None:
+    """A sample measured 5 ms later than the smoothed delay (a vehicle that stalled): its command is the one
+    with the band-pass branch at gain 0 (bit for bit), not a tone of unknown phase, and the supervisor's
+    gain is untouched."""
+    ctls = [controller_for("tracked", SETUP) for _ in range(3)]
+    w = 500.0
+
+    def sample(k: int, d: float) -> AttitudeSample:
+        return AttitudeSample(
+            k * T, T, (1e-4 * math.sin(w * k * T), 0.0, 0.0), (2e-3 * math.cos(w * k * T), 0.0, 0.0), w, d
+        )
+
+    for k in range(300):  # within WARMUP_S: the supervisor has judged nothing yet
+        for c in ctls:
+            c.step(sample(k, 0.001))
+    assert isinstance(ctls[2], TrackedAttitudeController)
+    ctls[2]._supervisor.gain = 0.0  # the same controller with its branch faded out
+    stalled, on_time, faded = (
+        ctls[0].step(sample(300, 0.006)),
+        ctls[1].step(sample(300, 0.001)),
+        ctls[2].step(sample(300, 0.001)),
+    )
+    assert stalled.torque_nm == faded.torque_nm != on_time.torque_nm
+    assert stalled.internals["harmonic_gain"] == 1.0
+
+
 def test_without_delay_and_with_exact_timing_nothing_changes() -> None:
     """Lockstep timing, no delay measured: the gain is exactly 1 and nothing is advanced at any sample."""
     _, _, _, rec = _fly("tracked", 500.0, 0, report=False, duration_s=8.0)

@@ -77,8 +77,9 @@ OMEGA_MAX_RAD_S = 1200.0
 
 _DEFAULT_RUNTIME = TrackedConfig()
 
-#: a sample's delay further than this (s) from the smoothed one is a stall, not timing to correct: the
-#: rotation stops there and the rest counts as spread
+#: a sample's delay further than this (s) from the smoothed one is a stall, not timing to correct: that
+#: sample's command goes without the band-pass branch (a tone of unknown phase would add to the one it is
+#: meant to cancel, at several times its size), and what is beyond counts as spread
 DEVIATION_MAX_S = 0.002
 
 
@@ -448,13 +449,15 @@ class TrackedAttitudeController:
         dt = sample.dt_s
         spread = None
         dev = 0.0
+        g = g_sup = self._supervisor.gain
         if sample.delay_s is not None and self._delay.mean_s is not None:  # estimated from the samples before
             off = sample.delay_s - self._design_delay_s - self._advance_s
             dev = min(max(off, -DEVIATION_MAX_S), DEVIATION_MAX_S)
             self._left_var += min(1.0, dt / DELAY_FILTER_S) * ((off - dev) ** 2 - self._left_var)
             spread = math.sqrt(self._left_var) * self._tracker.centre_rad_s
+            if dev != off:
+                g, dev = 0.0, 0.0  # a stalled sample: no branch (DEVIATION_MAX_S)
         ax, ay, az = self._axes
-        g = self._supervisor.gain
         for k in range(n):
             d = dev if k == n - 1 else 0.0  # the held periods before the last were sent long ago
             o0, s0 = ax.step(e0, r0, g, d)
@@ -470,7 +473,7 @@ class TrackedAttitudeController:
         est = self._delay.mean_s
         internals: dict[str, float] = {
             "omega0_rad_s": self._tracker.centre_rad_s,
-            "harmonic_gain": g,
+            "harmonic_gain": g_sup,  # (this sample's own is 0 when it stalled)
             "harmonic_reason": float(sup.reason),
             "harmonic_residual": sup.residual,
             "advance_s": self._advance_s,
