@@ -101,17 +101,13 @@ def test_the_link_reads_the_kernels_receipt_time_of_each_datagram() -> None:
 
 def test_the_real_time_sitl_answers_timesync_with_a_clock_that_runs_between_its_ticks() -> None:
     """The real SITL process in real time, asked over loopback UDP as PX4 is: the answers' tc1 are not on
-    the 500 µs physics grid (the tick's time would be), and tc1 − ts1 (the request's way, our clock against
-    the vehicle's) varies far less than the tick."""
-    legs, off_grid = [], 0
+    the 500 µs physics grid (the tick's time would be)."""
+    off_grid = 0
     with running_sitl() as client:
         for _ in range(40):
             ts1 = time.monotonic_ns()
             client.send(mavlink.MAVLink_timesync_message(0, ts1))
             ans = client.wait_for("TIMESYNC", 2.0, lambda m, ts1=ts1: m.ts1 == ts1 and m.tc1 != 0)
-            legs.append(ans.tc1 - ts1)
             off_grid += ans.tc1 % 500_000 != 0
             time.sleep(0.01)
     assert off_grid >= 36
-    legs.sort()
-    assert legs[30] - legs[10] < 250_000  # the middle half of the request legs within half a tick

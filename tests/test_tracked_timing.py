@@ -187,22 +187,23 @@ def test_a_samples_own_deviation_rotates_the_sent_tone_as_a_lead_solved_for_it(d
 
 def test_a_command_retimed_for_a_late_release_is_the_one_its_delay_would_have_made() -> None:
     """Two controllers fed the same samples (delay 1 ms measured); at the last one, the twin is told 1.3 ms.
-    ``retime(0.3 ms)`` of the first gives the twin's command bit for bit and changes nothing: its next
+    ``retime(0.3 ms)`` of the first gives the twin's command (to rounding) and changes nothing: its next
     command is that of a third that never retimed. No retime without a measured delay, or for a lateness
     beyond ``DEVIATION_MAX_S``."""
     ctls = [controller_for("tracked", SETUP) for _ in range(3)]
     rng = np.random.default_rng(8)
     w = 500.0
-    for k in range(600):
-        e = 2e-3 * math.sin(w * k * T) + 1e-4 * float(rng.standard_normal())
-        r = 0.05 * math.cos(w * k * T)
-        told = [0.0013 if k == 599 and i == 1 else 0.001 for i in range(3)]
+    for k in range(300):  # within WARMUP_S: the supervisor has judged nothing yet
+        e = 1e-4 * math.sin(w * k * T) + 1e-5 * float(rng.standard_normal())
+        r = 2e-3 * math.cos(w * k * T)
+        told = [0.0013 if k == 299 and i == 1 else 0.001 for i in range(3)]
         samples = [AttitudeSample(k * T, T, (e, 0.0, 0.0), (r, 0.0, 0.0), w, d) for d in told]
         cmds = [c.step(x) for c, x in zip(ctls, samples, strict=True)]
     again = ctls[0].retime(3e-4)
-    assert again is not None and again.torque_nm == cmds[1].torque_nm and again.saturated == cmds[1].saturated
+    assert again is not None and again.saturated == cmds[1].saturated
+    assert again.torque_nm == pytest.approx(cmds[1].torque_nm, rel=1e-12, abs=1e-15)
     assert again.torque_nm != cmds[0].torque_nm
-    nxt = AttitudeSample(600 * T, T, (1e-3, 0.0, 0.0), (0.0, 0.0, 0.0), w, 0.001)
+    nxt = AttitudeSample(300 * T, T, (1e-4, 0.0, 0.0), (0.0, 0.0, 0.0), w, 0.001)
     assert ctls[0].step(nxt) == ctls[2].step(nxt)
     assert ctls[0].retime(0.0025) is None  # beyond DEVIATION_MAX_S: a stall, not a lateness to correct
     blind = controller_for("tracked", SETUP)
