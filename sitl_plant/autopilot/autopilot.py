@@ -280,8 +280,8 @@ class Autopilot:
         arrived, ts1 echoed. In real time that clock runs between the physics ticks, as PX4's does."""
         if msg.tc1 != 0:
             return NOTHING  # an answer to a request we did not make
-        now = self.arrival_ns
-        reply = mavlink.MAVLink_timesync_message(self.plant.t_ns if now is None else now, msg.ts1)
+        now = self.plant.t_ns if self.arrival_ns is None else self.arrival_ns
+        reply = mavlink.MAVLink_timesync_message(max(1, now), msg.ts1)  # tc1 = 0 would make it a request
         return HandleResult((reply,))
 
     def _ping(self, msg: Message) -> HandleResult:

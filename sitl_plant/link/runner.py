@@ -409,8 +409,8 @@ class Runner:
             if self.opt.pacing is Pacing.LOCKSTEP:
                 self._run_lockstep()
             else:
+                self._anchor()  # first: what answers our first messages arrives after the clock's origin
                 self._send_due()
-                self._anchor()
                 while not self.finished:
                     self._paced_batch()
         finally:
