@@ -23,7 +23,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from asd_mav.control.types import AttitudeCommand, AttitudeSample, ControlLimits, OutputMode, periods_to_step
+from asd_mav.control.types import (
+    AttitudeCommand,
+    AttitudeSample,
+    ControlLimits,
+    OutputMode,
+    periods_to_step,
+    saturate,
+)
 from asd_mav.design.config import Px4PidAxisGains, Px4PidConfig
 from asd_mav.design.sampled import DiscreteLti
 from asd_mav.design.tracking import ResonatorState, RotorSpeedTracker, bandpass_coefficients, coupled_form
@@ -110,13 +117,7 @@ class _Axis:
             self.notch.reset()
 
     def angle(self, e: float) -> tuple[float, bool]:
-        sp = -self.g.angle_p_1_s * e
-        lim = self.rate_max
-        if sp > lim:
-            return lim, True
-        if sp < -lim:
-            return -lim, True
-        return sp, False
+        return saturate(-self.g.angle_p_1_s * e, self.rate_max)
 
     def rate(self, e: float, p: float) -> tuple[float, bool]:
         g = self.g

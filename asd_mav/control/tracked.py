@@ -48,6 +48,7 @@ from asd_mav.control.types import (
     OutputMode,
     axis_internals,
     periods_to_step,
+    saturate,
 )
 from asd_mav.design.config import AxisModel, ControllerConfig, TrackedConfig, axis_design
 from asd_mav.design.tracked import TrackedAxisDesign, TrackedAxisParams, design_tracked_axis
@@ -283,7 +284,6 @@ class _Axis:
         self.y, self.dl, self.dp, self.u, self.u_sat = y, dl, dp, u, u_sat
         return tau, sat
 
-
     def retimed(self, late_s: float) -> tuple[float, bool] | None:
         """The last step's torque (N·m) and saturation as sent ``late_s`` (s) later than its ``dev_s`` said:
         its branch tone rotated that much further. None before a step; the state does not change."""
@@ -297,13 +297,7 @@ class _Axis:
         for res, (a_out, b_out), (a_q, b_q), (yq, yp) in branch:
             psi = res.omega0_rad_s * dev
             fo += g * (math.cos(psi) * (a_out * yq + b_out * yp) - math.sin(psi) * (a_q * yq + b_q * yp))
-        tau = self.j * (-fo - kx)
-        lim = self.limit
-        if tau > lim:
-            return lim, True
-        if tau < -lim:
-            return -lim, True
-        return tau, False
+        return saturate(self.j * (-fo - kx), self.limit)
 
 
 class TrackedAttitudeController:

@@ -90,6 +90,15 @@ class ControlLimits:
                     raise ConfigError(f"{name}[{i}]", f"must be a finite number > 0, got {v!r}")
 
 
+def saturate(x: float, limit: float) -> tuple[float, bool]:
+    """``x`` cut to ±``limit``, and whether it was cut."""
+    if x > limit:
+        return limit, True
+    if x < -limit:
+        return -limit, True
+    return x, False
+
+
 AXES: tuple[str, str, str] = ("roll", "pitch", "yaw")
 
 
