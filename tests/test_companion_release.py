@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from sitl_helpers import read_mcap
 
-from asd_mav.companion.app import Outcome
+from asd_mav.companion.app import RELEASE_MARGIN_S, Outcome
 from asd_mav.companion.setup import make_plan
 from asd_mav.companion.sim import SimOptions, run_sim
 
@@ -41,8 +41,10 @@ def _fly(tmp_path: Path, release_us: float) -> tuple[np.ndarray, np.ndarray]:
 def test_held_setpoints_take_effect_no_sooner_than_the_release_delay(tmp_path: Path) -> None:
     d, est = _fly(tmp_path / "held", RELEASE_US)
     assert len(d) > 500
-    # the controller is told the delay it will have: the release delay for those held to it
-    assert np.mean(est == RELEASE_US) > 0.5
+    # the controller is told the delay it will have: the release delay (or later, for a late release) for
+    # those held, and only what would arrive later than the release delay less the margin is not held
+    assert np.all(est >= RELEASE_US - RELEASE_MARGIN_S * 1e6 - 1e-6)
+    assert np.any(est == RELEASE_US)
     # none noticeably early: the hold is judged by TIMESYNC, and an early one would be a wrong clock
     assert np.mean(d < RELEASE_US - 300.0) < 0.02
     assert np.median(d) >= RELEASE_US - 150.0
@@ -51,4 +53,5 @@ def test_held_setpoints_take_effect_no_sooner_than_the_release_delay(tmp_path: P
 def test_without_a_release_delay_setpoints_go_at_once(tmp_path: Path) -> None:
     d, est = _fly(tmp_path / "once", 0.0)
     assert len(d) > 500 and not np.any(est == RELEASE_US)
-    assert np.median(d) < RELEASE_US - 150.0  # what the held flight's figures are measured against
+    # what the held flight's bound is measured against: here setpoints do take effect that early
+    assert np.mean(d < RELEASE_US - 300.0) > 0.05
