@@ -210,7 +210,6 @@ class Companion:
         self._outcome: Outcome | None = None
         self.late_samples = 0
         self.unsafe_setpoints = 0
-        self.retimed = 0  # held setpoints remade for a late release (``Retimes``)
         self.steps = 0
         self.conflated = 0  # HIGHRES_IMU samples skipped for a newer one (every other one is answered)
         self._skipped = 0  # samples conflated since the last controller step
@@ -661,8 +660,7 @@ class Companion:
                     sp = Setpoint(self.kind, t_us, self._axes(again), sp.thrust_norm)
                     told = step.delay_s
                     now_s = None if told is None else told + late_s
-                    step = dataclasses.replace(step, cmd=again, delay_s=now_s)
-                    self.retimed += 1
+                    step = dataclasses.replace(step, cmd=again, delay_s=now_s)  # (logged: delay_est_us)
         try:
             self.link.send_setpoint(sp)
         except UnsafeSetpointError as exc:

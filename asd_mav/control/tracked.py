@@ -84,6 +84,13 @@ _DEFAULT_RUNTIME = TrackedConfig()
 DEVIATION_MAX_S = 0.002
 
 
+def _rotated(sent: float, quad: tuple[float, float], yq: float, yp: float, psi: float) -> float:
+    """A sent branch tone ``sent`` = α yq + β yq⁻ taken ``psi`` (rad) later, by its quarter-period partner
+    ``quad`` (:meth:`_Axis._quadrature`)."""
+    a_q, b_q = quad
+    return math.cos(psi) * sent - math.sin(psi) * (a_q * yq + b_q * yp)
+
+
 @dataclass(frozen=True, slots=True)
 class _Tuning:
     """One axis design retuned to the centre ϖ: computed once, taken by every axis of that design."""
@@ -255,9 +262,7 @@ class _Axis:
                 a_out, b_out = gains_out[i]
                 sent = a_out * yq + b_out * yp
                 if rotated:
-                    a_q, b_q = self.quad[i]
-                    psi = res.omega0_rad_s * dev_s
-                    sent = math.cos(psi) * sent - math.sin(psi) * (a_q * yq + b_q * yp)
+                    sent = _rotated(sent, self.quad[i], yq, yp, res.omega0_rad_s * dev_s)
                 fo += g * sent
             prev[i] = yq
         if not advanced:
@@ -294,9 +299,8 @@ class _Axis:
         fo = f_low
         dev = dev_s + late_s
         branch = zip(self.res, self.gains_out, self.quad, samples, strict=True)
-        for res, (a_out, b_out), (a_q, b_q), (yq, yp) in branch:
-            psi = res.omega0_rad_s * dev
-            fo += g * (math.cos(psi) * (a_out * yq + b_out * yp) - math.sin(psi) * (a_q * yq + b_q * yp))
+        for res, (a_out, b_out), quad, (yq, yp) in branch:
+            fo += g * _rotated(a_out * yq + b_out * yp, quad, yq, yp, res.omega0_rad_s * dev)
         return saturate(self.j * (-fo - kx), self.limit)
 
 
@@ -411,11 +415,14 @@ class TrackedAttitudeController:
         last = self._last_cmd
         if last is None or not 0.0 < late_s <= DEVIATION_MAX_S:
             return None
-        out = [a.retimed(late_s) for a in self._axes]
-        if any(o is None for o in out):
-            return None
-        torque = tuple(o[0] for o in out if o is not None)
-        sat = tuple(o[1] for o in out if o is not None)
+        torque: list[float] = []
+        sat: list[bool] = []
+        for a in self._axes:
+            got = a.retimed(late_s)
+            if got is None:
+                return None
+            torque.append(got[0])
+            sat.append(got[1])
         return replace(last, torque_nm=(torque[0], torque[1], torque[2]), saturated=(sat[0], sat[1], sat[2]))
 
     def adapt(self) -> None:
