@@ -80,6 +80,60 @@ def test_the_request_leg_says_when_a_message_sent_now_arrives_whatever_the_way_b
     assert e.send_ns(e.arrival_ns(now)) == pytest.approx(now, abs=1.0)
 
 
+def _arrival_errors_us(rng: np.random.Generator, lag_ns: float = 0.0) -> np.ndarray:
+    """300 exchanges every 0.2 s against a vehicle clock 40 ppm fast: the way there 60 µs (σ 5) and in 30 %
+    of them 47 µs less (the vehicle read it sooner: what it was doing), held up 0.2–3 ms in 15 % (a
+    preempted send); the request framed ``lag_ns`` after its ts1 (``sent``). Once there are 30 answers, the
+    error of ``arrival_ns`` 150 ms after each against when a message sent then arrives on average (µs)."""
+
+    def vehicle(t: float) -> float:
+        return 5e9 + (1.0 + 40e-6) * (t - 1e9)
+
+    mean_up = 60_000 - 0.3 * 47_000
+    est = TimesyncEstimator(window=25)
+    t = 1_000_000_000
+    errs = []
+    for k in range(300):
+        up = 60_000 + rng.normal(0.0, 5_000.0) - (47_000 if rng.random() < 0.3 else 0)
+        if rng.random() < 0.15:
+            up += rng.uniform(200_000, 3_000_000)
+        ts1 = est.request(t)
+        left = t + round(lag_ns)
+        est.sent(ts1, left)
+        assert est.answer(round(vehicle(left + up)), ts1, round(left + up + 400_000)) is not None
+        if k >= 30:
+            e = est.estimate
+            assert e is not None and est.realtime()
+            now = t + 150_000_000
+            errs.append((e.arrival_ns(now) - vehicle(now + mean_up)) / 1e3)
+        t += 200_000_000
+    return np.array(errs)
+
+
+def test_the_request_legs_line_is_their_mean_and_a_burst_of_held_up_requests_does_not_move_it() -> None:
+    """Of uneven request legs (two ways of being read, and held-up ones in bursts), ``arrival_ns`` is the
+    mean time a message takes, to within 15 µs RMS and 40 µs at worst on every one of five seeds. (One
+    typical answer extrapolated at the rate of the halves' least delayed wanders: 35–38 µs RMS, 100–137
+    µs at worst, on the same legs.)"""
+    for seed in range(5):
+        e = _arrival_errors_us(np.random.default_rng(seed))
+        assert np.sqrt(np.mean(e**2)) < 15.0, seed
+        assert np.max(np.abs(e)) < 40.0, seed
+
+
+def test_the_request_leg_is_measured_from_when_the_request_left() -> None:
+    """A request framed 30 µs after its ts1 was read (``sent``): a message that leaves at t arrives when
+    the legs say, not 30 µs later."""
+    e = _arrival_errors_us(np.random.default_rng(7), lag_ns=30_000.0)
+    assert abs(float(np.mean(e))) < 6.0
+    est = TimesyncEstimator()
+    ts1 = est.request(1_000)
+    est.sent(ts1, 500)  # before it was asked for: not a send time
+    est.sent(999_999, 2_000)  # no such request
+    a = est.answer(9_000, ts1, 5_000)
+    assert a is not None and a.leg_ns == 9_000 - 1_000
+
+
 def test_a_vehicle_clock_at_another_rate_is_not_real_time_and_foreign_answers_are_ignored() -> None:
     est = TimesyncEstimator()
     t = 0

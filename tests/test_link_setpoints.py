@@ -23,6 +23,7 @@ from asd_mav.link import (
 from asd_mav.link.fastpath import pack_frame
 from asd_mav.link.sensors import AttitudeMeasurement, ImuSample, RotorMeasurement
 from asd_mav.link.setpoints import setpoint_payload
+from asd_mav.link.timesync import timesync_request_payload
 from asd_mav.link.transport import UdpTransport, parse_host_port
 from asd_mav.mav import mavlink
 
@@ -199,3 +200,19 @@ def test_send_payload_sends_what_send_would_and_keeps_the_sequence() -> None:
     finally:
         tx.close()
         rx.close()
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    ts1=st.integers(1, 2**63 - 1),
+    source=st.tuples(st.integers(1, 255), st.integers(0, 255)),
+    seq=st.integers(0, 255),
+)
+def test_a_timesync_request_framed_from_its_payload_is_the_frame_pymavlink_packs(
+    ts1: int, source: tuple[int, int], seq: int
+) -> None:
+    """Byte for byte (``tc1 = 0`` leads the payload; ``ts1`` of any size, its high zero bytes cut)."""
+    mav = mavlink.MAVLink(None, *source)
+    mav.seq = seq
+    want = mav.timesync_encode(0, ts1).pack(mav)
+    assert pack_frame(seq, *source, *timesync_request_payload(ts1)) == want

@@ -65,6 +65,7 @@ from asd_mav.link.requests import (
 )
 from asd_mav.link.sensors import AttitudeMeasurement, ImuSample, PositionMeasurement, decode_sensor
 from asd_mav.link.setpoints import Setpoint, SetpointKind, encode_setpoint, setpoint_payload
+from asd_mav.link.timesync import timesync_request_payload
 from asd_mav.link.transport import (
     COMPANION_COMPONENT,
     COMPANION_SYSTEM,
@@ -652,8 +653,16 @@ class LinkSession:
             self._out_log.append((sent or msg, self._clock.wall_ns()))
 
     def send_timesync(self, ts1_ns: int) -> None:
-        """A TIMESYNC request (``tc1 = 0``, ``ts1`` our clock in ns) to the target (``link.timesync``)."""
-        if self.target is not None and self.state is not LinkState.FAILED:
+        """A TIMESYNC request (``tc1 = 0``, ``ts1`` our clock in ns) to the target (``link.timesync``); on an
+        unsigned UDP link framed from its payload, as setpoints are (the request leg then measures their way
+        out: pymavlink's ``pack`` takes ≈ 20 µs longer)."""
+        if self.target is None or self.state is LinkState.FAILED:
+            return
+        transport = self.transport
+        if isinstance(transport, UdpTransport) and not transport.signed:
+            framed = timesync_request_payload(ts1_ns)
+            self._sent(lambda: transport.send_payload(*framed), None)
+        else:
             self._send(self._mav.timesync_encode(0, ts1_ns))
 
     def begin_disarm(self) -> None:

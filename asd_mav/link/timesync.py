@@ -15,10 +15,15 @@ or hundreds of ms; so every answer of the window must also lie on the fitted lin
 trip and the estimate's leave open (``FIT_SLACK_NS`` more for a vehicle clock that ticks).
 
 When what we send now reaches the vehicle (``TimesyncEstimate.arrival_ns``) is measured on the request leg
-alone: ``tc1 − ts1`` is the vehicle clock when our request arrived less our clock when we sent it, and of
-the window the median (rate-corrected) gives it: what a message typically takes to be read there. The
-answer's way back (the vehicle's telemetry thread, our own loop reading it late) is what makes round trips
-long and uneven, and the request leg does not include it; an autopilot stamps tc1 when it reads the request.
+alone: ``tc1`` is the vehicle clock when our request arrived, and the leg is that less our clock when the
+request left (``sent``: framed, at the socket; else ``ts1``). Over the window the legs lie on a line in our
+send time (its slope the vehicle clock's rate − 1): the legs far off the last estimate's line (at first, a
+resistant line through the medians of the window's halves) are left out — a preempted send is far above
+it — and least squares over the rest gives their mean, what a message takes on average. The line, not one
+typical answer extrapolated at its own rate, keeps the estimate steady to a few µs while answers come and
+go: a 10 µs error in a rate read over 2 s is 25 µs 5 s later. The answer's way back (the vehicle's
+telemetry thread, our own loop reading it late) is what makes round trips long and uneven, and the request
+leg does not include it; an autopilot stamps tc1 when it reads the request.
 
 Pure: our clock is passed in (monotonic ns), nothing here reads a clock or a socket.
 """
@@ -26,6 +31,7 @@ Pure: our clock is passed in (monotonic ns), nothing here reads a clock or a soc
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from asd_mav.mav import mavlink
@@ -40,6 +46,10 @@ MIN_SPAN_NS = 500_000_000
 FIT_SLACK_NS = 2_000_000
 #: answers in each half of the window before the request leg gives the rate (else it is taken as ours)
 REQUEST_HALF_MIN = 3
+#: a request leg further from the first line than this many robust deviations, and than LEG_SLACK_NS, is
+#: left out of the least-squares fit (a send preempted on its way, a request read late)
+LEG_OUTLIER_SIGMAS = 3.0
+LEG_SLACK_NS = 100_000.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +59,13 @@ class TimesyncAnswer:
     sent_ns: int
     received_ns: int
     vehicle_ns: int
+    #: when the request left (ns, our clock; its framing done): what the request leg is measured from
+    left_ns: int = 0
+
+    @property
+    def leg_ns(self) -> int:
+        """The request leg: the vehicle clock at the request's arrival − our clock when it left (ns)."""
+        return self.vehicle_ns - max(self.left_ns, self.sent_ns)
 
     @property
     def rtt_ns(self) -> int:
@@ -68,8 +85,8 @@ class TimesyncEstimate:
     rate: float
     rtt_ns: int
     answers: int
-    #: the window's median request (by its delay): our clock when sent, the vehicle clock when it arrived
-    #: (ns), and the vehicle clock's rate vs ours on the request leg (the least delayed of each half)
+    #: the request legs' line at the window's last request: our clock when it was sent, the vehicle clock
+    #: when a message sent then arrives (ns), and the vehicle clock's rate vs ours on the request leg
     request_sent_ns: int = 0
     request_arrived_ns: int = 0
     request_rate: float = 1.0
@@ -95,20 +112,29 @@ class TimesyncEstimate:
 
 
 class TimesyncEstimator:
-    """Sends (``request``) and takes answers (``answer``); ``estimate`` when there is one."""
+    """Asks (``request``, ``sent`` when it left), takes answers (``answer``); ``estimate`` once any."""
 
     def __init__(self, *, window: int = 25, pending_max: int = 8) -> None:
         self._answers: deque[TimesyncAnswer] = deque(maxlen=window)
         self._pending: deque[int] = deque(maxlen=pending_max)  # ts1 of requests not yet answered
+        self._left: dict[int, int] = {}  # ts1 → when that request left (``sent``)
         self.estimate: TimesyncEstimate | None = None
+        self._line: tuple[int, float, float] | None = None  # the request legs' line: (at, leg there, slope)
         self._realtime = False
         self.unmatched = 0  # answers to no request of ours (another system's, or too old)
 
     def request(self, now_ns: int) -> int:
         """The ``ts1`` of a request sent now (our clock, ns)."""
         ts1 = max(now_ns, self._pending[-1] + 1) if self._pending else now_ns
+        if len(self._pending) == self._pending.maxlen:
+            self._left.pop(self._pending[0], None)
         self._pending.append(ts1)
         return ts1
+
+    def sent(self, ts1_ns: int, left_ns: int) -> None:
+        """The request ``ts1_ns`` left at ``left_ns`` (our clock, ns: its framing done, at the socket)."""
+        if ts1_ns in self._pending and left_ns >= ts1_ns:
+            self._left[ts1_ns] = left_ns
 
     def answer(self, tc1_ns: int, ts1_ns: int, now_ns: int) -> TimesyncAnswer | None:
         """Take an answer received at ``now_ns``; None (counted) when ``ts1`` is none of our open requests or
@@ -117,7 +143,7 @@ class TimesyncEstimator:
             self.unmatched += 1
             return None
         self._pending.remove(ts1_ns)
-        a = TimesyncAnswer(ts1_ns, now_ns, tc1_ns)
+        a = TimesyncAnswer(ts1_ns, now_ns, tc1_ns, self._left.pop(ts1_ns, ts1_ns))
         self._answers.append(a)
         self.estimate = self._estimate()
         self._realtime = self._judge_realtime()
@@ -134,27 +160,24 @@ class TimesyncEstimator:
             if sxx > 0:
                 rate = sum((a.mid_ns - mx) * (a.vehicle_ns - my) for a in xs) / sxx
         best = min(xs, key=lambda a: a.rtt_ns)
-        legs = [a.vehicle_ns - a.sent_ns for a in xs]
-        r_rate = 1.0
-        if n >= 2 * REQUEST_HALF_MIN:
-            h = n // 2
-            i = min(range(h), key=legs.__getitem__)
-            j = min(range(h, n), key=legs.__getitem__)
-            span = xs[j].sent_ns - xs[i].sent_ns
-            if span >= MIN_SPAN_NS // 2:
-                r_rate = (xs[j].vehicle_ns - xs[i].vehicle_ns) / span
-        last = xs[-1].sent_ns
-        by_leg = sorted(xs, key=lambda a: a.vehicle_ns - r_rate * (a.sent_ns - last))
-        typical = by_leg[(len(by_leg) - 1) // 2]
+        last = xs[-1].vehicle_ns - xs[-1].leg_ns  # (when it left)
+        prior = None
+        if self._line is not None:  # the last estimate's line, at this last request
+            at, leg0, slope0 = self._line
+            prior = (leg0 + slope0 * (last - at), slope0)
+        x = [a.vehicle_ns - a.leg_ns - last for a in xs]
+        leg, slope = leg_line(x, [a.leg_ns for a in xs], prior)
+        if n >= 2 * REQUEST_HALF_MIN and -x[0] >= MIN_SPAN_NS // 2:
+            self._line = (last, leg, slope)
         return TimesyncEstimate(
             best.vehicle_ns - best.mid_ns,
             best.mid_ns,
             rate,
             best.rtt_ns,
             n,
-            typical.sent_ns,
-            typical.vehicle_ns,
-            r_rate,
+            last,
+            round(last + leg),
+            1.0 + slope,
         )
 
     def realtime(self) -> bool:
@@ -173,6 +196,55 @@ class TimesyncEstimator:
             if abs(a.vehicle_ns - est.vehicle_ns(a.mid_ns)) > slack:
                 return False
         return True
+
+
+def _median(v: Sequence[float]) -> float:
+    s = sorted(v)
+    h = len(s) // 2
+    return s[h] if len(s) % 2 else 0.5 * (s[h - 1] + s[h])
+
+
+def leg_line(
+    x: Sequence[float], y: Sequence[float], prior: tuple[float, float] | None = None
+) -> tuple[float, float]:
+    """The request legs ``y`` (ns) against their send times ``x`` (ns, in order, relative to the point of
+    interest): ``(y at x = 0, slope)``. Slope 0 until each half of the window has REQUEST_HALF_MIN legs
+    over MIN_SPAN_NS / 2. The legs far off a first line (the ``prior`` one, ``(y at 0, slope)``, the last
+    estimate; else the resistant line through the halves' medians) are left out: beyond LEG_OUTLIER_SIGMAS
+    robust deviations and LEG_SLACK_NS. Least squares over the others: their mean, not a typical one — the
+    time a message takes is what a setpoint's tone is advanced by."""
+    n = len(x)
+    h = n // 2
+    sloped = n >= 2 * REQUEST_HALF_MIN and x[-1] - x[0] >= MIN_SPAN_NS // 2
+    if prior is not None and sloped:
+        y0, slope = prior  # (a leg far off the last line is far off now: a burst of them cannot move it)
+    elif sloped:
+        x1, x2 = _median(x[:h]), _median(x[n - h :])
+        y0, slope = 0.0, (_median(y[n - h :]) - _median(y[:h])) / (x2 - x1)
+    else:
+        y0, slope = 0.0, 0.0
+    res = [b - y0 - slope * a for a, b in zip(x, y, strict=True)]
+    mid = _median(res)
+    tol = max(LEG_OUTLIER_SIGMAS * 1.4826 * _median([abs(r - mid) for r in res]), LEG_SLACK_NS)
+    keep = [i for i, r in enumerate(res) if abs(r - mid) <= tol]
+    if not sloped or len(keep) < 2 * REQUEST_HALF_MIN:
+        return y0 + sum(res[i] for i in keep) / len(keep), slope
+    mx = sum(x[i] for i in keep) / len(keep)
+    my = sum(y[i] for i in keep) / len(keep)
+    sxx = sum((x[i] - mx) ** 2 for i in keep)
+    if sxx <= 0.0:
+        return y0 + mid, slope
+    slope = sum((x[i] - mx) * (y[i] - my) for i in keep) / sxx
+    return my - slope * mx, slope
+
+
+_TIMESYNC = mavlink.MAVLink_timesync_message
+
+
+def timesync_request_payload(ts1_ns: int) -> tuple[int, int, bytes]:
+    """(message id, CRC_EXTRA, payload) of a TIMESYNC request (``tc1 = 0``, ``ts1`` our clock, ns), for
+    ``UdpTransport.send_payload``: framed the way setpoints are, so the request leg's send path is theirs."""
+    return _TIMESYNC.id, _TIMESYNC.crc_extra, _TIMESYNC.unpacker.pack(0, ts1_ns)
 
 
 def timesync_answer(msg: mavlink.MAVLink_message) -> tuple[int, int] | None:

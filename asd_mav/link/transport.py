@@ -112,6 +112,9 @@ class UdpTransport:
         if (listen is None) == (connect is None):
             raise ValueError("give exactly one of listen= or connect=")
         self._clock: Clock = clock or SystemClock()
+        #: our monotonic clock (ns) just before the last datagram went to the socket: when a message left,
+        #: its framing done (what the TIMESYNC request leg and a setpoint's release are both measured from)
+        self.wrote_mono_ns = 0
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self._peer: tuple[str, int] | None = None
@@ -263,6 +266,7 @@ class UdpTransport:
         return self._write(pack_frame(seq, packer.srcSystem, packer.srcComponent, msg_id, crc_extra, payload))
 
     def _write(self, buf: bytes) -> bytes:
+        self.wrote_mono_ns = self._clock.monotonic_ns()
         try:
             if self._connected:
                 self._sock.send(buf)
