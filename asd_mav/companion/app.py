@@ -52,7 +52,7 @@ from asd_mav.link.dialect import OutputChoice
 from asd_mav.link.fastpath import FastDatagram, may_hold_imu, peek_datagram
 from asd_mav.link.sensors import Sensed, SensorSource, check_imu, is_imu_from, sense
 from asd_mav.link.timesync import TimesyncEstimator, timesync_answer
-from asd_mav.link.transport import DatagramTransport, RawDatagram
+from asd_mav.link.transport import DatagramTransport, RawDatagram, UdpTransport
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.controller import ControllerRow, controller_payload
 from asd_mav.mcaplog.mavlink import set_verdict
@@ -81,11 +81,20 @@ SPIN_BACKOFF_NS = 1_000_000_000
 #: a setpoint is held for ``release_delay_us`` only when it would arrive this much sooner (s: what the step
 #: still has to do before the send)
 RELEASE_MARGIN_S = 2e-4
-#: a held setpoint sent later than this after its release instant (s) is remade for that (``Retimes``)
+#: a setpoint sent later than this after the instant its delay was told for (s) is remade for that
+#: (``Retimes``)
 RETIME_MIN_S = 5e-5
 #: ... and never beyond this many loop periods after the sample's receipt (the loop must be back in time for
 #: the next one): a setpoint that would be held longer goes at once
 RELEASE_MAX_PERIODS = 0.75
+#: per-step weight of the smoothed send lags (the step's own compute time, a setpoint's framing, a
+#: retime's); a sample beyond SEND_LAG_MAX_NS (a preempted step) moves them only that far
+SEND_LAG_WEIGHT = 0.05
+SEND_LAG_MAX_NS = 1_000_000
+#: TIMESYNC requests go in a hold while a setpoint was held less than HOLDING_NS ago, in one with at least
+#: HOLD_REQUEST_MIN_NS left (a request takes tens of µs; the setpoint must not wait for it)
+HOLDING_NS = 50_000_000
+HOLD_REQUEST_MIN_NS = 300_000
 CONFLATED = "conflated"  #: the verdict of a HIGHRES_IMU skipped for a newer one that queued behind it
 
 
@@ -218,9 +227,15 @@ class Companion:
         self.timesync = TimesyncEstimator()
         self._release_s = cfg.release_delay_us / 1e6
         self._release_ns: int | None = None  # when this step's setpoint is to be sent (our clock, ns)
+        self._planned_ns: int | None = None  # ... the instant its told delay assumes it goes (ns)
+        self._delay_read_ns = 0  # when the step's delay was read (ns)
+        self._prep_ns = 0.0  # smoothed time from then until the setpoint is ready to go (ns)
+        self._frame_ns = 0.0  # ... and from then until it leaves (framed, at the socket; ns)
+        self._retime_ns = 0.0  # smoothed time a retime takes, lateness read to send (ns)
         self._delay_usable = True  # whether the last measured delay was one a controller can use
         self._timesync_ns = round(cfg.timesync_interval_s * 1e9) if realtime else 0
         self._timesync_next_ns = 0
+        self._held_ns = -HOLDING_NS  # when a setpoint was last held (our clock, ns)
         self._window: tuple[int, int, int] | None = None  # (start stamp, steps, skipped) of the rate window
         self._lat = LatencyHistogram(self._period_ns)  # bounded: a long flight does not grow memory
         self._records: list[tuple[int, ControllerRow]] = []
@@ -332,15 +347,27 @@ class Companion:
         self._flush_logs()
         return self._outcome is None
 
-    def _timesync_tick(self) -> None:
-        """A TIMESYNC request every ``timesync_interval_s`` (wall) once the autopilot is known."""
+    def _timesync_tick(self, *, hold_left_ns: int | None = None) -> None:
+        """A TIMESYNC request every ``timesync_interval_s`` (wall) once the autopilot is known. While
+        setpoints are held it goes in a hold (``hold_left_ns``: how long the hold still has), not just after
+        a setpoint: an autopilot still busy with a setpoint reads a request differently from one that waits
+        for the next (this SITL 30–80 µs sooner), and the request leg is to tell when a setpoint arrives."""
         period = self._timesync_ns
         if period <= 0 or not self.link.connected or self.link.state is LinkState.DONE:
             return
         now = self._clock.monotonic_ns()
+        if hold_left_ns is None:
+            if now - self._held_ns < HOLDING_NS:
+                return
+        else:
+            self._held_ns = now
+            if hold_left_ns < HOLD_REQUEST_MIN_NS:
+                return
         if now >= self._timesync_next_ns:
             self._timesync_next_ns = now + period
-            self.link.send_timesync(self.timesync.request(now))
+            ts1 = self.timesync.request(now)
+            self.link.send_timesync(ts1)
+            self.timesync.sent(ts1, self._wrote_ns(ts1))
 
     def _on_timesync(self, tc1_ns: int, ts1_ns: int, recv_mono_ns: int) -> None:
         a = self.timesync.answer(tc1_ns, ts1_ns, recv_mono_ns)
@@ -353,6 +380,8 @@ class Companion:
             "offset_ns": est.offset_ns,
             "rate": est.rate,
             "realtime": self.timesync.realtime(),
+            "leg_ns": a.leg_ns,
+            "leg_fit_ns": est.arrival_ns(a.vehicle_ns - a.leg_ns) - (a.vehicle_ns - a.leg_ns),
         }
         self._log.write(TIMESYNC, rec, publish_time_ns=tc1_ns)
 
@@ -363,16 +392,20 @@ class Companion:
         ``MAX_DELAY_S`` (no delay a controller can use). Also the hold so far, ns."""
         now = self._clock.monotonic_ns()
         hold_ns = now - recv_mono_ns
-        self._release_ns = None
+        self._release_ns = self._planned_ns = None
+        self._delay_read_ns = now
         est = self.timesync.estimate
         if not self._realtime or est is None or not self.timesync.realtime():
             return None, hold_ns
-        delay_s = max(0.0, est.arrival_ns(now) - t_us * 1000) / 1e9
+        ready_ns = now + round(self._prep_ns)  # (the step still to compute)
+        frame_ns = round(self._frame_ns)
+        delay_s = max(0.0, est.arrival_ns(ready_ns + frame_ns) - t_us * 1000) / 1e9
         release_s = self._release_s
+        self._planned_ns = ready_ns
         if delay_s + RELEASE_MARGIN_S < release_s:  # held, to arrive release_delay_us after the sample
-            at_ns = round(est.send_ns(t_us * 1000 + release_s * 1e9))
+            at_ns = round(est.send_ns(t_us * 1000 + release_s * 1e9)) - frame_ns
             if at_ns - recv_mono_ns <= RELEASE_MAX_PERIODS * self._period_ns:  # the next sample is not due
-                self._release_ns = at_ns
+                self._release_ns = self._planned_ns = at_ns
                 delay_s = release_s
         usable = delay_s <= MAX_DELAY_S  # (a clock that stepped, a lockstep SITL paced near real time)
         if usable != self._delay_usable:
@@ -649,20 +682,12 @@ class Companion:
                 self._judge_rate(t_us, skipped)
         if self.link.state is LinkState.FAILED or self.link.target is None:
             return
-        if self._release_ns is not None:
-            self._clock.sleep_until_ns(self._release_ns)
-            late_s = (self._clock.monotonic_ns() - self._release_ns) / 1e9
-            self._release_ns = None
-            if step is not None and late_s > RETIME_MIN_S and isinstance(self._ctrl, Retimes):
-                # woken late (the core was taken): the command for when it will now take effect
-                again = self._ctrl.retime(late_s)
-                if again is not None:
-                    sp = Setpoint(self.kind, t_us, self._axes(again), sp.thrust_norm)
-                    told = step.delay_s
-                    now_s = None if told is None else told + late_s
-                    step = dataclasses.replace(step, cmd=again, delay_s=now_s)  # (logged: delay_est_us)
+        if step is not None and step.delay_s is not None:
+            sp, step = self._on_time(sp, step)
+        call = self._clock.monotonic_ns()
         try:
             self.link.send_setpoint(sp)
+            self._frame_ns += SEND_LAG_WEIGHT * (self._wrote_ns(call) - call - self._frame_ns)
         except UnsafeSetpointError as exc:
             self.unsafe_setpoints += 1
             self._events.event("unsafe_setpoint", f"not sent: {exc}; sent neutral instead", t_us)
@@ -685,6 +710,42 @@ class Companion:
             self._records.append((t_us * 1000, row))
         if step is not None:
             self._ctrl.adapt()  # the controller's retune for this sample, once the setpoint is out
+
+    def _wrote_ns(self, since_ns: int) -> int:
+        """When the last datagram left for the socket (our clock, ns): ``since_ns`` unless the transport
+        measured it since, within SEND_LAG_MAX_NS (a transport on another clock measures nothing here)."""
+        t = self.link.transport
+        if isinstance(t, UdpTransport) and since_ns <= t.wrote_mono_ns <= since_ns + SEND_LAG_MAX_NS:
+            return t.wrote_mono_ns
+        return since_ns
+
+    def _on_time(self, sp: Setpoint, step: ControlStep) -> tuple[Setpoint, ControlStep]:
+        """The setpoint held to its release instant, and remade (``Retimes``) when it goes later than its
+        told delay assumes: the core was taken during the hold, or the step took longer than it does."""
+        clock = self._clock
+        ready = clock.monotonic_ns()
+        self._prep_ns += SEND_LAG_WEIGHT * (min(ready - self._delay_read_ns, SEND_LAG_MAX_NS) - self._prep_ns)
+        if self._release_ns is not None:
+            self._timesync_tick(hold_left_ns=self._release_ns - ready)
+            clock.sleep_until_ns(self._release_ns)
+            self._release_ns = None
+        planned, self._planned_ns = self._planned_ns, None
+        if planned is None:
+            return sp, step
+        now = clock.monotonic_ns()
+        late_ns = now - planned
+        if late_ns <= RETIME_MIN_S * 1e9 or not isinstance(self._ctrl, Retimes):  # (isinstance: µs)
+            return sp, step
+        late_s = (late_ns + self._retime_ns) / 1e9  # (the retime's own time, as it usually takes)
+        again = self._ctrl.retime(late_s)
+        if again is None:
+            return sp, step
+        sp = Setpoint(self.kind, sp.time_usec, self._axes(again), sp.thrust_norm)
+        told = step.delay_s
+        step = dataclasses.replace(step, cmd=again, delay_s=None if told is None else told + late_s)
+        took = clock.monotonic_ns() - now
+        self._retime_ns += SEND_LAG_WEIGHT * (min(took, SEND_LAG_MAX_NS) - self._retime_ns)
+        return sp, step
 
     def _log_outliers(self) -> None:
         """Log (and count) the stamps the vehicle clock found to be outliers."""

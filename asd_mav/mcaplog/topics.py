@@ -114,6 +114,10 @@ TIMESYNC_FIELDS: dict[str, dict[str, Any]] = {
     "offset_ns": NUMBER,
     "rate": NUMBER,
     "realtime": BOOLEAN,
+    # this request's leg (vehicle clock at its arrival − ours when it left) and the legs' line there: what a
+    # setpoint's sample-to-effect delay is built on (``arrival_ns``)
+    "leg_ns": INTEGER,
+    "leg_fit_ns": NUMBER,
 }
 
 EVENT_FIELDS: dict[str, dict[str, Any]] = {
