@@ -116,8 +116,8 @@ class TimesyncEstimator:
 
     def __init__(self, *, window: int = 25, pending_max: int = 8) -> None:
         self._answers: deque[TimesyncAnswer] = deque(maxlen=window)
-        self._pending: deque[int] = deque(maxlen=pending_max)  # ts1 of requests not yet answered
-        self._left: dict[int, int] = {}  # ts1 → when that request left (``sent``)
+        self._pending: dict[int, int] = {}  # ts1 of each request not yet answered → when it left (``sent``)
+        self._pending_max = pending_max
         self.estimate: TimesyncEstimate | None = None
         self._line: tuple[int, float, float] | None = None  # the request legs' line: (at, leg there, slope)
         self._realtime = False
@@ -125,16 +125,17 @@ class TimesyncEstimator:
 
     def request(self, now_ns: int) -> int:
         """The ``ts1`` of a request sent now (our clock, ns)."""
-        ts1 = max(now_ns, self._pending[-1] + 1) if self._pending else now_ns
-        if len(self._pending) == self._pending.maxlen:
-            self._left.pop(self._pending[0], None)
-        self._pending.append(ts1)
+        last = next(reversed(self._pending), None)
+        ts1 = now_ns if last is None else max(now_ns, last + 1)
+        if len(self._pending) >= self._pending_max:
+            del self._pending[next(iter(self._pending))]  # the oldest: its answer is not coming
+        self._pending[ts1] = ts1
         return ts1
 
     def sent(self, ts1_ns: int, left_ns: int) -> None:
         """The request ``ts1_ns`` left at ``left_ns`` (our clock, ns: its framing done, at the socket)."""
         if ts1_ns in self._pending and left_ns >= ts1_ns:
-            self._left[ts1_ns] = left_ns
+            self._pending[ts1_ns] = left_ns
 
     def answer(self, tc1_ns: int, ts1_ns: int, now_ns: int) -> TimesyncAnswer | None:
         """Take an answer received at ``now_ns``; None (counted) when ``ts1`` is none of our open requests or
@@ -142,8 +143,7 @@ class TimesyncEstimator:
         if ts1_ns not in self._pending or tc1_ns <= 0 or now_ns < ts1_ns:
             self.unmatched += 1
             return None
-        self._pending.remove(ts1_ns)
-        a = TimesyncAnswer(ts1_ns, now_ns, tc1_ns, self._left.pop(ts1_ns, ts1_ns))
+        a = TimesyncAnswer(ts1_ns, now_ns, tc1_ns, self._pending.pop(ts1_ns))
         self._answers.append(a)
         self.estimate = self._estimate()
         self._realtime = self._judge_realtime()
