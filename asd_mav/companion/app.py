@@ -381,7 +381,7 @@ class Companion:
             "rate": est.rate,
             "realtime": self.timesync.realtime(),
             "leg_ns": a.leg_ns,
-            "leg_fit_ns": est.arrival_ns(a.vehicle_ns - a.leg_ns) - (a.vehicle_ns - a.leg_ns),
+            "leg_fit_ns": est.arrival_ns(a.left_at_ns) - a.left_at_ns,
         }
         self._log.write(TIMESYNC, rec, publish_time_ns=tc1_ns)
 

@@ -655,7 +655,7 @@ class LinkSession:
     def send_timesync(self, ts1_ns: int) -> None:
         """A TIMESYNC request (``tc1 = 0``, ``ts1`` our clock in ns) to the target (``link.timesync``); on an
         unsigned UDP link framed from its payload, as setpoints are (the request leg then measures their way
-        out: pymavlink's ``pack`` takes ≈ 20 µs longer)."""
+        out: with pymavlink's ``pack`` it measured ≈ 65 µs more)."""
         if self.target is None or self.state is LinkState.FAILED:
             return
         transport = self.transport

@@ -63,9 +63,14 @@ class TimesyncAnswer:
     left_ns: int = 0
 
     @property
+    def left_at_ns(self) -> int:
+        """When the request left (our clock, ns): ``left_ns`` where measured, else ``sent_ns``."""
+        return max(self.left_ns, self.sent_ns)
+
+    @property
     def leg_ns(self) -> int:
         """The request leg: the vehicle clock at the request's arrival − our clock when it left (ns)."""
-        return self.vehicle_ns - max(self.left_ns, self.sent_ns)
+        return self.vehicle_ns - self.left_at_ns
 
     @property
     def rtt_ns(self) -> int:
@@ -160,14 +165,14 @@ class TimesyncEstimator:
             if sxx > 0:
                 rate = sum((a.mid_ns - mx) * (a.vehicle_ns - my) for a in xs) / sxx
         best = min(xs, key=lambda a: a.rtt_ns)
-        last = xs[-1].vehicle_ns - xs[-1].leg_ns  # (when it left)
+        last = xs[-1].left_at_ns
         prior = None
         if self._line is not None:  # the last estimate's line, at this last request
             at, leg0, slope0 = self._line
             prior = (leg0 + slope0 * (last - at), slope0)
-        x = [a.vehicle_ns - a.leg_ns - last for a in xs]
+        x = [a.left_at_ns - last for a in xs]
         leg, slope = leg_line(x, [a.leg_ns for a in xs], prior)
-        if n >= 2 * REQUEST_HALF_MIN and -x[0] >= MIN_SPAN_NS // 2:
+        if _sloped(x):
             self._line = (last, leg, slope)
         return TimesyncEstimate(
             best.vehicle_ns - best.mid_ns,
@@ -204,6 +209,12 @@ def _median(v: Sequence[float]) -> float:
     return s[h] if len(s) % 2 else 0.5 * (s[h - 1] + s[h])
 
 
+def _sloped(x: Sequence[float]) -> bool:
+    """Whether send times ``x`` (ns, in order) give the legs a slope: REQUEST_HALF_MIN in each half of the
+    window, over MIN_SPAN_NS / 2."""
+    return len(x) >= 2 * REQUEST_HALF_MIN and x[-1] - x[0] >= MIN_SPAN_NS // 2
+
+
 def leg_line(
     x: Sequence[float], y: Sequence[float], prior: tuple[float, float] | None = None
 ) -> tuple[float, float]:
@@ -215,7 +226,7 @@ def leg_line(
     time a message takes is what a setpoint's tone is advanced by."""
     n = len(x)
     h = n // 2
-    sloped = n >= 2 * REQUEST_HALF_MIN and x[-1] - x[0] >= MIN_SPAN_NS // 2
+    sloped = _sloped(x)
     if prior is not None and sloped:
         y0, slope = prior  # (a leg far off the last line is far off now: a burst of them cannot move it)
     elif sloped:
