@@ -82,25 +82,24 @@ def test_timesync_answers_with_the_arrival_instant_else_the_tick() -> None:
 
 
 def test_the_link_reads_the_kernels_receipt_time_of_each_datagram() -> None:
-    """Two datagrams 30 ms apart, read together 30 ms after the second: their times are 30 ms apart, not the
-    read's (a busy machine may stamp one late by what its network softirq waited, never by 20 ms here)."""
+    """Three datagrams 30 ms apart, read together 30 ms after the last: their times span tens of ms, not the
+    read's µs. A busy machine's network softirq may stamp one late, even after a later one (seen once: one
+    datagram stamped 60 ms late, after the next), so the times are compared as a set, not in queue order."""
     with UdpLink(remote=("127.0.0.1", 9)) as link:
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sent = time.time_ns()
-            tx.sendto(b"\xfd\x00", link.local_address)
-            time.sleep(0.03)
-            tx.sendto(b"\xfd\x01", link.local_address)
-            time.sleep(0.03)
+            for k in range(3):
+                tx.sendto(bytes((0xFD, k)), link.local_address)
+                time.sleep(0.03)
             got = link.receive()
             read = time.time_ns()
         finally:
             tx.close()
-    assert len(got) == 2
-    first, second = (d.arrived_wall_ns for d in got)
-    assert first is not None and second is not None
-    assert sent <= first and second <= read
-    assert second - first >= 10_000_000  # read at once: equal to within µs
+    assert len(got) == 3
+    stamps = sorted(d.arrived_wall_ns or 0 for d in got)
+    assert sent <= stamps[0] and stamps[-1] <= read
+    assert stamps[-1] - stamps[0] >= 20_000_000  # read at once: equal to within µs
 
 
 def test_the_real_time_sitl_answers_timesync_with_a_clock_that_runs_between_its_ticks() -> None:
