@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from asd_mav.control.makeup import HoldMakeUp, step_over_hold
 from asd_mav.control.types import AttitudeController, AttitudeSample
 from asd_mav.design.sampled import AxisPlant, plant_matrices
 
@@ -78,6 +79,8 @@ def run_axis(
     rotor_speed: Callable[[float], float | None] | None = None,
     initial_angle_rad: float = 0.0,
     report_delay: bool = False,
+    stalled: Callable[[int], bool] | None = None,
+    makeup: HoldMakeUp | None = None,
 ) -> AxisRun:
     """Fly one axis (``axis`` 0 roll, 1 pitch) for ``duration_s`` of simulated time.
 
@@ -88,6 +91,10 @@ def run_axis(
     the newest command that has taken effect, as an autopilot takes the newest setpoint a link delivers).
     ``report_delay``: each sample tells the controller the delay its command will have
     (``AttitudeSample.delay_s`` = d(k)·T), as a companion measuring the sample's age and its own hold would.
+    ``stalled(k)``: the controller is not asked at step k (a companion that stalled: the plant holds what
+    it has); the next step answered covers the gap, stepped over on its held measurement as the companion
+    steps over conflated samples (:func:`asd_mav.control.makeup.step_over_hold`), and ``makeup`` (if given)
+    returns what the hold gave the body, as the companion does.
     """
     ct = plant_matrices(plant)
     n = ct.a.shape[0]
@@ -112,7 +119,11 @@ def run_axis(
     cmd_tau = np.empty(steps)
     sat = np.zeros(steps, dtype=bool)
     controller.reset()
+    if makeup is not None:
+        makeup.reset()
     zero3 = (0.0, 0.0, 0.0)
+    sent = zero3  # the torques of the last command sent
+    gap = 0  # periods since it, beyond one
     idx = 0
     for k in range(steps):
         t = k * dt_s
@@ -124,15 +135,27 @@ def run_axis(
         if not 0 <= d_k <= 3:
             raise ValueError(f"delay_samples: must be 0..3, got {d_k} at step {k}")
         rep = d_k * dt_s if report_delay else None
-        cmd = controller.step(
-            AttitudeSample(t, dt_s, (e[0], e[1], e[2]), (r[0], r[1], r[2]), tel(t), delay_s=rep)
-        )
-        tq = cmd.torque_nm if cmd.torque_nm is not None else zero3
-        tau_cmd = float(tq[axis])
         cmd_t[k] = t
-        cmd_tau[k] = tau_cmd
-        sat[k] = cmd.saturated[axis]
-        in_flight.append((k + d_k, k, tau_cmd))
+        if k > 0 and stalled is not None and stalled(k):
+            gap += 1
+            cmd_tau[k] = sent[axis]
+        else:
+            sample = AttitudeSample(
+                t, (gap + 1) * dt_s, (e[0], e[1], e[2]), (r[0], r[1], r[2]), tel(t), delay_s=rep
+            )
+            between: list[tuple[float, float, float]] = []
+            if gap:
+                cmd, between = step_over_hold(controller, sample, dt_s)
+            else:
+                cmd = controller.step(sample)
+            if makeup is not None:
+                cmd = makeup.apply(cmd, dt_s, t + d_k * dt_s, between)
+            gap = 0
+            sent = cmd.torque_nm if cmd.torque_nm is not None else zero3
+            tau_cmd = float(sent[axis])
+            cmd_tau[k] = tau_cmd
+            sat[k] = cmd.saturated[axis]
+            in_flight.append((k + d_k, k, tau_cmd))
         for item in [c for c in in_flight if c[0] <= k]:
             in_flight.remove(item)
             if item[1] > held_k:

@@ -1,0 +1,173 @@
+"""Returning what a held setpoint gave the body (:mod:`asd_mav.control.makeup`): the bookkeeping exactly, the
+stepping over a hold, and the closed loop through stalls in the sampled-loop simulation (the vibration
+paper's roll axis, ``tracked`` designed for the delay the plant has, a 2 rad/s² tone at ϖ plus 0.2 rad/s²)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from asd_mav.control.makeup import (
+    HELD_MAX_PERIODS,
+    OWED_MAX_PERIODS,
+    RETURN_PERIODS,
+    HoldMakeUp,
+    step_over_hold,
+)
+from asd_mav.control.types import AttitudeCommand, AttitudeSample
+from asd_mav.reproduce.axis_sim import Disturbance, run_axis
+from asd_mav.reproduce.vibration import VibrationSetup, controller_for
+
+T = 0.002
+SETUP = replace(VibrationSetup(), delay_samples=0)
+LIMIT = (1.0, 1.0, 0.2)
+Torques = tuple[float, float, float]
+
+
+def _cmd(tq: tuple[float, float, float]) -> AttitudeCommand:
+    return AttitudeCommand(tq, None, (False, False, False), {})
+
+
+def _held(m: HoldMakeUp, held: Torques, between: list[Torques]) -> None:
+    """``held`` sent at 0 s and in effect a period later; then a hold through ``between``."""
+    m.apply(_cmd(held), T, 0.0)
+    m.apply(_cmd(held), T, T)  # sent again, and held through the periods ``between`` were meant for
+    m.apply(_cmd(held), T, (2 + len(between)) * T, between)
+
+
+def test_the_owed_impulse_is_what_was_meant_less_what_the_vehicle_had() -> None:
+    m = HoldMakeUp(LIMIT)
+    held = (0.3, -0.1, 0.0)
+    between = [(-0.2, 0.1, 0.05), (0.1, 0.0, 0.01)]
+    m.apply(_cmd(held), T, 0.0)
+    assert m.apply(_cmd(held), T, T) == _cmd(held)  # a period apart: nothing owed, the command as it is
+    got = m.apply(_cmd((0.05, -0.02, 0.0)), T, 4 * T, between)  # held 3 periods, not 1
+    owed = [sum(x[i] - held[i] for x in between) * T for i in range(3)]
+    assert m.owed_nm_s == pytest.approx(owed, abs=1e-15)
+    assert got.torque_nm == pytest.approx(np.add((0.05, -0.02, 0.0), np.divide(owed, RETURN_PERIODS * T)))
+
+
+def test_what_is_owed_is_returned_whole_and_a_late_setpoint_is_owed_for_too() -> None:
+    """Setpoints a period apart return it geometrically (what went out is taken off); one that took effect
+    1.5 ms late leaves the one before it in effect 1.5 ms longer: owed for too."""
+    m = HoldMakeUp(LIMIT)
+    _held(m, (0.3, -0.1, 0.0), [(-0.2, 0.1, 0.05)])
+    owed0 = np.array(m.owed_nm_s)
+    base = (0.05, -0.02, 0.0)
+    returned = np.array(m.last_nm) * T
+    for k in range(40):
+        m.apply(_cmd(base), T, (4 + k) * T)
+        returned += np.array(m.last_nm) * T
+    assert returned == pytest.approx(owed0, abs=1e-12)
+    assert np.abs(m.owed_nm_s).max() < 1e-12
+    m.apply(_cmd((0.2, 0.0, 0.0)), T, 44 * T)
+    m.apply(_cmd(base), T, 45 * T + 0.0015)
+    assert m.owed_nm_s[0] == pytest.approx(-0.2 * 0.0015, rel=1e-9)
+
+
+def test_what_the_limit_keeps_back_stays_owed_up_to_a_bound_and_a_remake_gets_the_same_share() -> None:
+    m = HoldMakeUp(LIMIT)
+    _held(m, (0.0, 0.0, 0.0), [(0.0, 0.0, 0.2)] * 2)
+    assert m.owed_nm_s[2] == pytest.approx(0.2 * 2 * T)
+    _held(m, (0.0, 0.0, 0.0), [(0.0, 0.0, 0.2)] * 10)  # 10 periods: more than is chased
+    assert m.owed_nm_s[2] == pytest.approx(OWED_MAX_PERIODS * 0.2 * T)
+    out = m.apply(_cmd((0.0, 0.0, 0.15)), T, 13 * T)
+    assert out.torque_nm is not None and out.torque_nm[2] == 0.2 and out.saturated[2]
+    share = m.last_nm
+    assert share[2] > 0.05
+    again = m.again(_cmd((0.0, 0.0, -0.2)), 0.0003)  # the command remade for a later release
+    assert m.last_nm == share
+    assert again.torque_nm is not None and again.torque_nm[2] == pytest.approx(-0.2 + share[2])
+
+
+def test_a_gap_beyond_the_bound_is_not_a_hold() -> None:
+    """Times that jump by more than HELD_MAX_PERIODS (a gap the controller was reset for, another clock)
+    settle nothing: the next setpoint starts a new account."""
+    m = HoldMakeUp(LIMIT)
+    m.apply(_cmd((0.3, 0.0, 0.0)), T, 1.0)
+    m.apply(_cmd((0.3, 0.0, 0.0)), T, 1.0 + HELD_MAX_PERIODS * T + 1e-6)
+    m.apply(_cmd((0.3, 0.0, 0.0)), T, 5000.0)
+    assert m.owed_nm_s == (0.0, 0.0, 0.0)
+    m.apply(_cmd((0.3, 0.0, 0.0)), T, 5000.0 + 2 * T)  # from there on, a hold is owed for again
+    assert m.owed_nm_s[0] == pytest.approx(-0.3 * T)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    held=st.tuples(*[st.floats(-1.0, 1.0)] * 3),
+    between=st.lists(st.tuples(*[st.floats(-1.0, 1.0)] * 3), min_size=1, max_size=6),
+    base=st.tuples(*[st.floats(-1.0, 1.0)] * 3),
+)
+def test_the_return_stays_within_the_limit_and_what_is_owed_only_shrinks(
+    held: Torques, between: list[Torques], base: Torques
+) -> None:
+    """Commands within the limit (as a controller's are), setpoints a period apart after the hold: every
+    torque sent is within the limit, and what is owed keeps its sign and never grows (the limit may slow
+    it)."""
+
+    def scaled(x: Torques) -> Torques:
+        return (x[0] * LIMIT[0], x[1] * LIMIT[1], x[2] * LIMIT[2])
+
+    m = HoldMakeUp(LIMIT)
+    _held(m, scaled(held), [scaled(b) for b in between])
+    owed = np.array(m.owed_nm_s)
+    for k in range(30):
+        out = m.apply(_cmd(scaled(base)), T, (3 + len(between) + k) * T)
+        assert out.torque_nm is not None
+        assert all(abs(out.torque_nm[i]) <= LIMIT[i] for i in range(3))
+        now = np.array(m.owed_nm_s)
+        assert np.all(np.abs(now) <= np.abs(owed) + 1e-15) and np.all(now * owed >= -1e-30)
+        owed = now
+
+
+def test_stepping_over_a_hold_is_stepping_period_by_period_on_the_held_measurement() -> None:
+    a, b = controller_for("tracked", SETUP), controller_for("tracked", SETUP)
+    warm = AttitudeSample(0.0, T, (0.01, -0.02, 0.0), (0.1, 0.05, 0.0), 500.0)
+    for _ in range(50):
+        a.step(warm)
+        b.step(warm)
+    held = AttitudeSample(0.1, 4 * T, (0.02, -0.01, 0.0), (-0.2, 0.1, 0.0), 500.0)
+    cmd, meant = step_over_hold(a, held, T)
+    one = replace(held, dt_s=T)
+    by_hand = [b.step(one) for _ in range(4)]
+    assert meant == [c.torque_nm for c in by_hand[:3]]
+    assert cmd == by_hand[3]
+    assert len({m[0] for m in meant}) == 3  # the tone moved the torque every period
+
+
+def _tilt_rms(kind: str, omega: float, hold_periods: int, makeup: bool) -> float:
+    """RMS roll angle (rad) over 3–8 s, the controller not asked for ``hold_periods`` periods every 0.5 s
+    from 3 s (at phases of the tone that vary) and the plant one period late as designed for."""
+    starts = [round((3.0 + 0.5 * i + 0.0123 * i) / T) for i in range(9)]
+    run = run_axis(
+        SETUP.plant,
+        controller_for(kind, SETUP),
+        dt_s=T,
+        duration_s=8.0,
+        disturbance=Disturbance(2.0, 0.2, omega),
+        delay_samples=1,
+        stalled=lambda k: any(s <= k < s + hold_periods for s in starts),
+        makeup=HoldMakeUp(LIMIT) if makeup else None,
+    )
+    sel = run.t_s >= 3.0
+    return float(np.sqrt(np.mean(run.angle_rad[sel] ** 2)))
+
+
+@pytest.mark.parametrize("omega", [350.0, 500.0, 650.0])
+def test_returning_a_holds_impulse_keeps_tracked_near_pi_through_stalls(omega: float) -> None:
+    """Without the return a hold of the cancelling tone makes tracked 4–17× pi's RMS tilt (measured); with it
+    ≤ 0.25× of that (0.05–0.19× measured), and below half of pi's for one-period holds (0.2–0.35× measured).
+    pi is no worse for it."""
+    for hold in (1, 4):
+        pi = _tilt_rms("pi", omega, hold, makeup=False)
+        bare = _tilt_rms("tracked", omega, hold, makeup=False)
+        back = _tilt_rms("tracked", omega, hold, makeup=True)
+        assert bare > 3.0 * pi, (hold, bare, pi)
+        assert back < 0.25 * bare, (hold, back, bare)
+        if hold == 1:
+            assert back < 0.5 * pi, (back, pi)
+    assert _tilt_rms("pi", omega, 4, makeup=True) < 1.05 * pi  # (0.92–1.02× measured)
