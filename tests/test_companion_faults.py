@@ -6,6 +6,7 @@ import math
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_link_handshake import FakeAutopilot
 
@@ -124,7 +125,9 @@ def test_bad_sensor_values_are_rejected_counted_logged_and_never_reach_the_contr
         "HIGHRES_IMU:out_of_range": 1,
         "ATTITUDE:non_finite": 1,
     }
-    assert len(rig.ctrl.samples) == fed + 1  # only the sample with the bad ATTITUDE (previous angles kept)
+    # only the sample with the bad ATTITUDE (previous angles kept), stepped over the 3 periods since the last
+    # one stepped (the rejected two were answered with the last command)
+    assert [s.t_s for s in rig.ctrl.samples[fed:]] == [rig.fake.time_us / 1e6] * 3
     assert all(all(math.isfinite(v) for v in (*s.angle_error_rad, *s.rate_rad_s)) for s in rig.ctrl.samples)
     sps = rig.setpoints()
     stamps = [t for t, _, _ in sps]
@@ -145,10 +148,11 @@ def test_a_late_sample_resets_the_controller_instead_of_one_huge_step(rig: Rig) 
     assert rig.comp.late_samples == 1
     assert rig.ctrl.resets == resets + 1
     assert rig.ctrl.samples[-1].dt_s == pytest.approx(0.002, abs=1e-12)
-    rig.step(dt_us=6_000)  # 3 periods: not late, stepped with its dt
+    fed = len(rig.ctrl.samples)
+    rig.step(dt_us=6_000)  # 3 periods: not late, stepped over period by period on the held measurement
     assert rig.comp.late_samples == 1
-    assert rig.ctrl.samples[-1].dt_s == pytest.approx(0.006, abs=1e-12)
-    assert max(s.dt_s for s in rig.ctrl.samples) <= 0.006 + 1e-12
+    assert [s.dt_s for s in rig.ctrl.samples[fed:]] == pytest.approx([0.002] * 3, abs=1e-12)
+    assert max(s.dt_s for s in rig.ctrl.samples) <= 0.002 + 1e-12
 
 
 @pytest.mark.parametrize("change", ["mode", "disarm"])
@@ -290,6 +294,63 @@ def test_samples_that_queue_are_conflated_into_the_newest_and_the_flight_goes_on
     assert rig.comp.conflated == 600  # every other sample conflated into its successor
     dts = [s.dt_s for s in rig.ctrl.samples[fed + 1 :]]
     assert len(dts) == 599 and all(abs(dt - 0.002) < 1e-9 for dt in dts)  # stepped over both 1 ms samples
+
+
+class Alternating:
+    """A controller whose roll torque alternates ±0.1 N·m from one step to the next (no state but that)."""
+
+    def __init__(self) -> None:
+        self.sign = 1.0
+
+    def step(self, sample: AttitudeSample) -> AttitudeCommand:
+        self.sign = -self.sign
+        return AttitudeCommand((0.1 * self.sign, 0.0, 0.0), None, (False, False, False), {})
+
+    def adapt(self) -> None:
+        pass
+
+    def reset(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("how", ["conflated", "lost"])
+def test_what_a_hold_gave_the_body_is_returned_over_the_next_setpoints(rig: Rig, how: str) -> None:
+    """A sample answered 2 periods after the last one (the one between conflated into it, or lost on the
+    way): the vehicle held +0.1 N·m through the period the controller meant −0.1 for, so the body got
+    +0.2 N·m × 2 ms too much; each setpoint after returns half of what is still owed (−0.1, −0.05, −0.025,
+    −0.0125 N·m on the controller's +0.1, −0.1, …). Each is logged with its share (``makeup_nm``)."""
+    rig.ctrl.inner = Alternating()
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    for _ in range(3):
+        rig.step()
+    roll_max = rig.comp.cfg.limits.torque_max_nm[0]
+    assert rig.setpoints()[-1][1][0] * roll_max == pytest.approx(0.1 * rig.ctrl.inner.sign, abs=1e-6)
+    if rig.ctrl.inner.sign < 0:  # start from a held +0.1
+        rig.step()
+    before = len(rig.setpoints())
+    if how == "conflated":
+        f = rig.fake
+        for _ in range(2):
+            f.time_us += 2000
+            f._send(f.mav.attitude_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            f.imu()
+        assert rig.comp.poll(0.0)
+        f.pump()
+        rig.clock.advance_ns(4_000_000)
+        assert rig.comp.conflated == 1
+    else:
+        rig.step(dt_us=4000)
+        assert rig.comp.conflated == 0
+    for _ in range(3):
+        rig.step()
+    sent = [sp[1][0] * roll_max for sp in rig.setpoints()[before:]]
+    shares = [-0.1, -0.05, -0.025, -0.0125]
+    assert sent == pytest.approx(np.add([0.1, -0.1, 0.1, -0.1], shares), abs=1e-6)
+    rig.log.close()
+    rows = load_topics(rig.log.path, {"/controller": ["makeup_nm", "torque_cmd_nm"]}).topic("/controller")
+    makeup = np.asarray(rows["makeup_nm"])[-4:, 0]
+    assert makeup == pytest.approx(shares, abs=1e-9)
+    assert np.asarray(rows["torque_cmd_nm"])[-4:, 0] == pytest.approx(sent, abs=1e-6)
 
 
 def test_a_queue_is_answered_on_its_newest_sample_with_the_attitude_queued_before_it(rig: Rig) -> None:

@@ -18,7 +18,7 @@ import dataclasses
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from asd_mav.companion.config import CompanionConfig, Scenario
 from asd_mav.companion.events import Events, Notify
@@ -27,6 +27,7 @@ from asd_mav.companion.latency import LatencyHistogram, LatencyStats
 from asd_mav.companion.record import ControlStep, controller_row
 from asd_mav.companion.sequence import FlightSequence, Outcome, Phase, Touchdown, wrap_pi
 from asd_mav.control import AttitudeCommand, AttitudeController, AttitudeSample, OutputMode
+from asd_mav.control.makeup import HoldMakeUp, step_over_hold
 from asd_mav.control.supervisor import REASONS
 from asd_mav.control.types import MAX_DELAY_S, Retimes
 from asd_mav.link import (
@@ -192,6 +193,8 @@ class Companion:
             cfg, scenario, self.link, hold, self._events, finish=self._finish, on_takeoff=self._reset_ctrl
         )
         self._torque_max = lim.torque_max_nm
+        #: what the vehicle's holds of a setpoint (conflated or lost samples, late setpoints) gave the body
+        self._makeup = HoldMakeUp(lim.torque_max_nm)
         self._period_s = cfg.loop_period_s
         self._period_ns = round(cfg.loop_period_s * 1e9)
         late_us = cfg.late_sample_periods * cfg.loop_period_s * 1e6
@@ -694,6 +697,7 @@ class Companion:
             thrust = 0.0 if self.phase is Phase.CONNECT else self.sequence.hover()
             sp = neutral_setpoint(self.kind, t_us, thrust)
             self.link.send_setpoint(sp)
+            self._makeup.reset()
         lat = self._clock.monotonic_ns() - recv_mono_ns
         self._last_sp = sp
         self._lat.add(lat)
@@ -740,6 +744,7 @@ class Companion:
         again = self._ctrl.retime(late_s)
         if again is None:
             return sp, step
+        again = self._makeup.again(again, late_s)
         sp = Setpoint(self.kind, sp.time_usec, self._axes(again), sp.thrust_norm)
         told = step.delay_s
         step = dataclasses.replace(step, cmd=again, delay_s=None if told is None else told + late_s)
@@ -779,6 +784,7 @@ class Companion:
 
     def _reset_ctrl(self) -> None:
         self._ctrl.reset()
+        self._makeup.reset()
 
     def _rotor_speed(self, t_us: int) -> float | None:
         """The measured mean rotor speed (rad/s), None when unknown or older than ``rotor_stale_s``."""
@@ -812,18 +818,6 @@ class Companion:
                 "logging or the machine's load); stopped commanding",
             )
 
-    def _step_held(self, sample: AttitudeSample) -> AttitudeCommand:
-        """Step the controller over ``sample.dt_s`` on the held measurement, in steps of at most 3 periods
-        (what one controller step covers): the gap of samples skipped for a newer one."""
-        period = self._period_s
-        n = max(1, round(sample.dt_s / period))
-        dt_s = sample.dt_s
-        while n > 3:
-            self._ctrl.step(replace(sample, dt_s=3 * period))
-            n -= 3
-            dt_s -= 3 * period
-        return self._ctrl.step(sample if dt_s == sample.dt_s else replace(sample, dt_s=dt_s))
-
     def _control(
         self, imu: ImuSample, dt_us: int | None, recv_mono_ns: int, skipped: int = 0
     ) -> tuple[Setpoint, ControlStep | None]:
@@ -834,11 +828,12 @@ class Companion:
         if not flying or att is None or t_us - att.time_us > self._stale_att_us:
             if flying:
                 self._events.event("stale_attitude", "no valid ATTITUDE: zero torque, hover thrust", t_us)
-            self._ctrl.reset()
+            self._reset_ctrl()
             self._hold.reset()
             thrust = seq.hover() if flying else 0.0
             return neutral_setpoint(self.kind, t_us, thrust), None
         if self._outside_envelope(att):
+            self._makeup.reset()
             return neutral_setpoint(self.kind, t_us, seq.hover()), None
         if dt_us is not None:
             self._watch_rate(dt_us // (skipped + 1), t_us)  # the stream's interval, not ours
@@ -850,7 +845,7 @@ class Companion:
                 self._events.event(
                     "late_sample", f"no sample for {dt_us / 1000:.1f} ms: controller reset", t_us
                 )
-            self._ctrl.reset()
+            self._reset_ctrl()
             dt_s = self._period_s
         else:
             dt_s = dt_us / 1e6
@@ -863,11 +858,19 @@ class Companion:
         rotor = self._rotor_speed(t_us)
         delay_s, hold_ns = self._delay_s(t_us, recv_mono_ns)
         sample = AttitudeSample(t_us / 1e6, dt_s, e, imu.rate_rad_s, rotor, delay_s)
-        cmd = self._step_held(sample) if skipped else self._ctrl.step(sample)
+        between: list[tuple[float, float, float]] = []
+        if dt_s > 1.5 * self._period_s:  # the vehicle held the last setpoint through the periods between
+            cmd, between = step_over_hold(self._ctrl, sample, self._period_s)
+        else:
+            cmd = self._ctrl.step(sample)
+        # when it takes effect (vehicle clock): its told delay after its sample, else a fixed one
+        makeup = self._makeup
+        cmd = makeup.apply(cmd, self._period_s, sample.t_s + (delay_s or 0.0), between)
         self.steps += 1
         self._note_harmonic(cmd, t_us)
         sp = Setpoint(self.kind, t_us, self._axes(cmd), ref.thrust_norm)
-        return sp, ControlStep(t_us, dt_s, e, imu, cmd, ref, rotor, skipped, hold_ns, delay_s)
+        step = ControlStep(t_us, dt_s, e, imu, cmd, ref, rotor, skipped, hold_ns, delay_s, makeup.last_nm)
+        return sp, step
 
     def _note_harmonic(self, cmd: AttitudeCommand, t_us: int) -> None:
         """Log each change of the cancellation supervisor's verdict (``harmonic_reason``) as an event."""
@@ -908,7 +911,7 @@ class Companion:
                 self.land_early(f"HIGHRES_IMU at {got:.0f} Hz (design {want:g} Hz)")
                 return
             self._ctrl = ctrl
-            self._ctrl.reset()
+            self._reset_ctrl()
             self._period_s = dt_us / 1e6
             self._step_late_us = self.cfg.late_sample_periods * dt_us
             self._rate = StreamRate.ADAPTED
@@ -917,7 +920,7 @@ class Companion:
             say("link", f"HIGHRES_IMU back at {got:.0f} Hz")
             if self._rate is StreamRate.ADAPTED:
                 self._ctrl = self._ctrl_design
-                self._ctrl.reset()
+                self._reset_ctrl()
                 self._period_s = self.cfg.loop_period_s
                 self._step_late_us = self._late_us
             self._rate = StreamRate.OK

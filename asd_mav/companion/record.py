@@ -30,6 +30,8 @@ class ControlStep:
     skipped: int = 0  # HIGHRES_IMU samples conflated into this one (the controller stepped over them)
     hold_ns: int = 0  # the sample's receipt → this step (companion monotonic clock), ns
     delay_s: float | None = None  # the step's AttitudeSample.delay_s (None: unknown)
+    #: torque added to the command (N·m) to return what a hold through skipped samples gave the body
+    makeup_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def controller_row(
@@ -69,4 +71,5 @@ def controller_row(
         thrust_norm,
         latency_ns,
         period_ns,
+        step.makeup_nm,
     )

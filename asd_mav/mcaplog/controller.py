@@ -13,7 +13,8 @@ from typing import Any
 #: one step's record as plain values, in the order ``controller_row`` gives them: vehicle time µs, dt s,
 #: mode, angle error rad, body rates rad/s, the controller's internals (dict), saturated flags, rotor speed
 #: rad/s or None, torque N m or None, body-rate setpoint rad/s or None, references rad, altitude m and its
-#: reference, samples skipped, hold ns, delay s or None, thrust (normalised), latency ns, loop period ns
+#: reference, samples skipped, hold ns, delay s or None, thrust (normalised), latency ns, loop period ns,
+#: the torque added to return a hold's impulse N m
 ControllerRow = tuple[Any, ...]
 
 #: the controller's internals logged as vectors (roll, pitch, yaw: ``asd_mav.control.AXES``)
@@ -44,6 +45,7 @@ def controller_payload(row: ControllerRow) -> dict[str, Any]:
         thrust_norm,
         latency_ns,
         period_ns,
+        makeup_nm,
     ) = row
     get = i.get
     rec: dict[str, Any] = {
@@ -71,4 +73,5 @@ def controller_payload(row: ControllerRow) -> dict[str, Any]:
     rec["thrust_norm"] = thrust_norm
     rec["latency_us"] = latency_ns / 1000.0
     rec["deadline_miss"] = latency_ns > period_ns
+    rec["makeup_nm"] = list(makeup_nm)
     return rec

@@ -104,6 +104,7 @@ CONTROLLER_FIELDS: dict[str, dict[str, Any]] = {
     "skipped": INTEGER,  # HIGHRES_IMU samples conflated into this step's (queued behind it, not answered)
     "hold_us": NUMBER,  # receipt of the sample → this step's command computed (companion clock), µs
     "delay_est_us": NUMBER,  # the step's AttitudeSample.delay_s in µs; null when unknown (lockstep)
+    "makeup_nm": vector(3),  # torque added (in torque_cmd_nm) to return what a hold gave the body
 }
 
 #: ``/timesync``: after each TIMESYNC answer, the estimate (ns; offset = vehicle clock − companion monotonic
