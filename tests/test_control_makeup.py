@@ -48,7 +48,10 @@ def test_the_owed_impulse_is_what_was_meant_less_what_the_vehicle_had() -> None:
     got = m.apply(_cmd((0.05, -0.02, 0.0)), T, 4 * T, between)  # held 3 periods, not 1
     owed = [sum(x[i] - held[i] for x in between) * T for i in range(3)]
     assert m.owed_nm_s == pytest.approx(owed, abs=1e-15)
-    assert got.torque_nm == pytest.approx(np.add((0.05, -0.02, 0.0), np.divide(owed, RETURN_PERIODS * T)))
+    # the share is sized for as long as the setpoint before lasted (3 periods): returned once if this one
+    # lasts as long, not three times over
+    share = np.divide(owed, RETURN_PERIODS * 3 * T)
+    assert got.torque_nm == pytest.approx(np.add((0.05, -0.02, 0.0), share))
 
 
 def test_what_is_owed_is_returned_whole_and_a_late_setpoint_is_owed_for_too() -> None:
@@ -171,3 +174,30 @@ def test_returning_a_holds_impulse_keeps_tracked_near_pi_through_stalls(omega: f
         if hold == 1:
             assert back < 0.5 * pi, (back, pi)
     assert _tilt_rms("pi", omega, 4, makeup=True) < 1.05 * pi  # (0.92–1.02× measured)
+
+
+@pytest.mark.parametrize("every", [6, 10])
+def test_a_run_of_long_holds_does_not_make_the_return_run_away(every: int) -> None:
+    """The controller asked only every ``every``-th period for 2 s (a companion answering at 83 or 50 Hz):
+    each share is held ``every`` periods. Sized for one period it was returned that many times over and the
+    account oscillated with growth (pi: 1.6 and 62 mrad RMS against 0.11 and 0.06 without a return, the
+    torque at its limit); sized for how long the last setpoint lasted, pi is as without it (0.92–1.03×)
+    and tracked better (0.46–0.57×)."""
+    for kind in ("pi", "tracked"):
+        rms = []
+        for makeup in (False, True):
+            run = run_axis(
+                SETUP.plant,
+                controller_for(kind, SETUP),
+                dt_s=T,
+                duration_s=6.0,
+                disturbance=Disturbance(2.0, 0.2, 500.0),
+                delay_samples=1,
+                stalled=lambda k: 1500 <= k < 2500 and k % every != 0,
+                makeup=HoldMakeUp(LIMIT) if makeup else None,
+            )
+            sel = run.t_s >= 3.0
+            rms.append(float(np.sqrt(np.mean(run.angle_rad[sel] ** 2))))
+            if kind == "pi":
+                assert np.abs(run.cmd_torque_nm).max() < 0.05  # pi's own torques are ≈ 0.01 N·m here
+        assert rms[1] < 1.1 * rms[0], (kind, rms)

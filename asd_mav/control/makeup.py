@@ -22,7 +22,7 @@ from asd_mav.control.types import AttitudeCommand, AttitudeController, AttitudeS
 
 __all__ = ["RETURN_PERIODS", "HoldMakeUp", "step_over_hold"]
 
-#: what is owed is returned at 1/RETURN_PERIODS of it a period (a geometric return: half a period at 2):
+#: what is owed is returned at 1/RETURN_PERIODS of it a setpoint (a geometric return: half a setpoint at 2):
 #: the sooner, the less the body turns before it (in the axis simulation returning a hold's impulse in one
 #: period leaves 0.6–0.9× the angle of two, in four 1.3–1.7×), and at 2 one period's share stays near the
 #: size of the torque held for a hold of a few periods
@@ -57,8 +57,9 @@ def step_over_hold(
 class HoldMakeUp:
     """The impulse the body is owed (N·m·s per axis): what the controller meant, a period of each command,
     less what the vehicle had, each setpoint from when it took effect to when the next did. A share of it
-    goes with every setpoint, within ``±limit_nm``; what the limit keeps back stays owed (up to
-    :data:`OWED_MAX_PERIODS` of full torque)."""
+    goes with every setpoint — 1/RETURN_PERIODS of it over as long as the setpoint before was in effect (a
+    period, or longer through a run of holds) — within ``±limit_nm``; what the limit keeps back stays owed
+    (up to :data:`OWED_MAX_PERIODS` of full torque)."""
 
     def __init__(self, limit_nm: Torques, periods: int = RETURN_PERIODS) -> None:
         if periods < 1:
@@ -94,9 +95,11 @@ class HoldMakeUp:
         o = self._owed
         last = self._last
         bound = HELD_MAX_PERIODS * period_s
+        lasts_s = period_s  # how long this setpoint is expected to be in effect: as long as the last one
         if last is not None and -bound < effect_s - last[2] < bound:
             meant, sent, since = last
             held_s = max(0.0, effect_s - since)
+            lasts_s = max(period_s, held_s)
             lim = self._limit
             for i in range(3):
                 v = o[i] + (meant[i] + sum(b[i] for b in between)) * period_s - sent[i] * held_s
@@ -106,7 +109,10 @@ class HoldMakeUp:
         if o == [0.0, 0.0, 0.0]:
             self._share = (0.0, 0.0, 0.0)
             return cmd
-        k = 1.0 / (self._periods * period_s)
+        # A share sized for one period but held for several would be returned several times over, and the
+        # next settling would owe it back larger: through a run of long holds that grows without bound.
+        # Sized for as long as the last setpoint was in effect, it is returned once if this one is too.
+        k = 1.0 / (self._periods * lasts_s)
         self._share = (o[0] * k, o[1] * k, o[2] * k)
         return self.again(cmd, 0.0)
 
