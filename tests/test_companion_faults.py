@@ -317,9 +317,9 @@ class Alternating:
 def test_what_a_hold_gave_the_body_is_returned_over_the_next_setpoints(rig: Rig, how: str) -> None:
     """A sample answered 2 periods after the last one (the one between conflated into it, or lost on the
     way): the vehicle held +0.1 N·m through the period the controller meant −0.1 for, so the body got
-    +0.2 N·m × 2 ms too much. Each setpoint after carries half of what is still owed, over as long as the
-    one before it lasted: −0.05 N·m (the one before lasted 2 periods), then −0.075, −0.0375, −0.01875 on
-    the controller's +0.1, −0.1, … Each is logged with its share (``makeup_nm``)."""
+    +0.2 N·m × 2 ms too much. Each setpoint after carries what is still owed spread over 4 periods
+    (HELD_MAX_PERIODS / 2): −0.05 N·m, then −0.0375, −0.028125, −0.02109375 on the controller's +0.1,
+    −0.1, … Each is logged with its share (``makeup_nm``)."""
     rig.ctrl.inner = Alternating()
     rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
     for _ in range(3):
@@ -345,7 +345,7 @@ def test_what_a_hold_gave_the_body_is_returned_over_the_next_setpoints(rig: Rig,
     for _ in range(3):
         rig.step()
     sent = [sp[1][0] * roll_max for sp in rig.setpoints()[before:]]
-    shares = [-0.05, -0.075, -0.0375, -0.01875]
+    shares = [-0.05, -0.0375, -0.028125, -0.02109375]
     assert sent == pytest.approx(np.add([0.1, -0.1, 0.1, -0.1], shares), abs=1e-6)
     rig.log.close()
     rows = load_topics(rig.log.path, {"/controller": ["makeup_nm", "torque_cmd_nm"]}).topic("/controller")

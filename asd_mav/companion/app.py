@@ -195,6 +195,7 @@ class Companion:
         self._torque_max = lim.torque_max_nm
         #: what the vehicle's holds of a setpoint (conflated or lost samples, late setpoints) gave the body
         self._makeup = HoldMakeUp(lim.torque_max_nm)
+        self._makeup_active = True
         self._period_s = cfg.loop_period_s
         self._period_ns = round(cfg.loop_period_s * 1e9)
         late_us = cfg.late_sample_periods * cfg.loop_period_s * 1e6
@@ -866,6 +867,14 @@ class Companion:
         # when it takes effect (vehicle clock): its told delay after its sample, else a fixed one
         makeup = self._makeup
         cmd = makeup.apply(cmd, self._period_s, sample.t_s + (delay_s or 0.0), between)
+        if makeup.active is not self._makeup_active:
+            self._makeup_active = makeup.active
+            text = (
+                "holds are rare again: what they give the body is returned"
+                if makeup.active
+                else f"{makeup.held_share:.1%} of the time in holds: what they give the body is not returned"
+            )
+            self._events.event("hold_return", text, t_us)
         self.steps += 1
         self._note_harmonic(cmd, t_us)
         sp = Setpoint(self.kind, t_us, self._axes(cmd), ref.thrust_norm)

@@ -22,17 +22,24 @@ from asd_mav.control.types import AttitudeCommand, AttitudeController, AttitudeS
 
 __all__ = ["RETURN_PERIODS", "HoldMakeUp", "step_over_hold"]
 
-#: what is owed is returned at 1/RETURN_PERIODS of it a setpoint (a geometric return: half a setpoint at 2):
-#: the sooner, the less the body turns before it (in the axis simulation returning a hold's impulse in one
-#: period leaves 0.6–0.9× the angle of two, in four 1.3–1.7×), and at 2 one period's share stays near the
-#: size of the torque held for a hold of a few periods
-RETURN_PERIODS = 2
 #: a setpoint in effect longer than this many periods (or times that step back as far) is not settled: a
 #: gap the controller was reset for, or times on another clock
-HELD_MAX_PERIODS = 16
+HELD_MAX_PERIODS = 8
+#: what is owed goes back at 1/RETURN_PERIODS of it a setpoint, spread over as long as the setpoint before
+#: was in effect but never fewer than HELD_MAX_PERIODS / 2 periods: the vehicle keeps a share as long as it
+#: keeps that setpoint (not known when it is sent), and spread so, a share held up to HELD_MAX_PERIODS is
+#: returned at most twice over: what is owed shrinks at every setpoint whatever the holds. (Sized for one
+#: period, a run of long holds returned it many times over, and the account grew until the torque hit its
+#: limit: a flight on a busy machine lost control.)
+RETURN_PERIODS = 2
 #: at most this many periods of full torque are owed: a kick beyond it (a stall of tens of ms at a large
 #: torque) is not chased
 OWED_MAX_PERIODS = 4
+#: the return is for the rare hold: while more than this share of the time (smoothed over HOLD_FILTER_S)
+#: passed in holds beyond a period, nothing is returned and nothing owed — a machine that holds that often
+#: is the cancellation supervisor's to judge on what the holds do (a quiet 2-core box: ≈ 0.1 %)
+HOLD_SHARE_MAX = 0.02
+HOLD_FILTER_S = 1.0
 
 Torques = tuple[float, float, float]
 
@@ -57,19 +64,29 @@ def step_over_hold(
 class HoldMakeUp:
     """The impulse the body is owed (N·m·s per axis): what the controller meant, a period of each command,
     less what the vehicle had, each setpoint from when it took effect to when the next did. A share of it
-    goes with every setpoint — 1/RETURN_PERIODS of it over as long as the setpoint before was in effect (a
-    period, or longer through a run of holds) — within ``±limit_nm``; what the limit keeps back stays owed
-    (up to :data:`OWED_MAX_PERIODS` of full torque)."""
+    goes with every setpoint (:data:`RETURN_PERIODS`), within ``±limit_nm``; what the limit keeps back stays
+    owed (up to :data:`OWED_MAX_PERIODS` of full torque). Nothing is returned while holds are frequent
+    (:data:`HOLD_SHARE_MAX`)."""
 
-    def __init__(self, limit_nm: Torques, periods: int = RETURN_PERIODS) -> None:
+    def __init__(
+        self, limit_nm: Torques, periods: int = RETURN_PERIODS, hold_share_max: float = HOLD_SHARE_MAX
+    ) -> None:
         if periods < 1:
             raise ValueError(f"periods: must be ≥ 1, got {periods}")
         self._limit = limit_nm
         self._periods = periods
+        self._share_max = hold_share_max
+        #: the share of the time spent in holds beyond a period, smoothed (HOLD_FILTER_S)
+        self.held_share = 0.0
         self._owed = [0.0, 0.0, 0.0]
         #: the last setpoint: the torque meant, the torque sent (N·m), when it takes effect (s)
         self._last: tuple[Torques, Torques, float] | None = None
         self._share: Torques = (0.0, 0.0, 0.0)
+
+    @property
+    def active(self) -> bool:
+        """Whether holds are rare enough to return what they give (HOLD_SHARE_MAX)."""
+        return self.held_share <= self._share_max
 
     @property
     def owed_nm_s(self) -> Torques:
@@ -100,19 +117,21 @@ class HoldMakeUp:
             meant, sent, since = last
             held_s = max(0.0, effect_s - since)
             lasts_s = max(period_s, held_s)
+            if held_s > 0.0:
+                w = min(1.0, held_s / HOLD_FILTER_S)
+                self.held_share += w * (max(0.0, held_s - period_s) / held_s - self.held_share)
             lim = self._limit
             for i in range(3):
                 v = o[i] + (meant[i] + sum(b[i] for b in between)) * period_s - sent[i] * held_s
                 cap = OWED_MAX_PERIODS * lim[i] * period_s
                 o[i] = min(max(v, -cap), cap)
         self._last = (tq, tq, effect_s)
+        if not self.active:
+            o[0] = o[1] = o[2] = 0.0
         if o == [0.0, 0.0, 0.0]:
             self._share = (0.0, 0.0, 0.0)
             return cmd
-        # A share sized for one period but held for several would be returned several times over, and the
-        # next settling would owe it back larger: through a run of long holds that grows without bound.
-        # Sized for as long as the last setpoint was in effect, it is returned once if this one is too.
-        k = 1.0 / (self._periods * lasts_s)
+        k = 1.0 / max(self._periods * lasts_s, 0.5 * bound)
         self._share = (o[0] * k, o[1] * k, o[2] * k)
         return self.again(cmd, 0.0)
 
@@ -134,6 +153,7 @@ class HoldMakeUp:
         return replace(cmd, torque_nm=torque, saturated=(sat[0], sat[1], sat[2]))
 
     def reset(self) -> None:
+        """Forget what is owed and the last setpoint (not how often holds come: that is the machine's)."""
         self._owed = [0.0, 0.0, 0.0]
         self._last = None
         self._share = (0.0, 0.0, 0.0)
