@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 import socket
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -34,6 +36,45 @@ def test_busy_processes_end_by_themselves_at_their_bound() -> None:
         while load.running and time.monotonic() < deadline:
             time.sleep(0.05)
         assert load.running == 0
+
+
+def test_busy_processes_end_with_an_evaluation_that_was_killed() -> None:
+    """SIGKILL the process that started them (it cannot stop them): they end within a second, not at their
+    60 s bound."""
+    code = (
+        "import sys, time\n"
+        "from asd_mav.evaluate.conditions import CpuLoad\n"
+        "load = CpuLoad(2, 60.0).__enter__()\n"
+        "print(*[p.pid for p in load._procs], flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None
+        pids = [int(x) for x in parent.stdout.readline().split()]
+        assert len(pids) == 2
+        for pid in pids:
+            os.kill(pid, 0)  # running
+    finally:
+        parent.kill()
+        parent.wait()
+        if parent.stdout is not None:
+            parent.stdout.close()
+    deadline = time.monotonic() + 5.0
+    alive = pids
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.05)
+        alive = [pid for pid in pids if _alive(pid)]
+    assert not alive, alive
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie left for init to reap counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 def test_cpu_load_bounds() -> None:

@@ -24,9 +24,16 @@ __all__ = ["CPU_LOAD_MAX", "LINK_JITTER", "CpuLoad", "LinkProxy"]
 #: at most this many busy processes (more only measures the scheduler)
 CPU_LOAD_MAX = 16
 
-# spins until the deadline given as argv[1] (monotonic s): bounded even if nobody stops it
+# spins until the deadline given as argv[1] (monotonic s) or until the evaluation that started it (pid
+# argv[2]: read at start-up the parent could already be gone) is not its parent any more — killed, it cannot
+# stop it, and the spinners would load the machine for the rest of their bound
 _BUSY = (
-    "import sys, time\nend = time.monotonic() + float(sys.argv[1])\nwhile time.monotonic() < end:\n    pass\n"
+    "import os, sys, time\n"
+    "end = time.monotonic() + float(sys.argv[1])\n"
+    "parent = int(sys.argv[2])\n"
+    "while time.monotonic() < end and os.getppid() == parent:\n"
+    "    for _ in range(20000):\n"
+    "        pass\n"
 )
 
 #: profile name -> (SITL → companion, companion → SITL) impairment. ``jitter_p99_5ms``: each direction adds a
@@ -60,7 +67,7 @@ class CpuLoad:
         for _ in range(self.n):
             self._procs.append(
                 subprocess.Popen(
-                    [sys.executable, "-c", _BUSY, repr(self.max_s)],
+                    [sys.executable, "-c", _BUSY, repr(self.max_s), str(os.getpid())],
                     stdin=subprocess.DEVNULL,
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL,
