@@ -18,7 +18,7 @@ import dataclasses
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from asd_mav.companion.config import CompanionConfig, Scenario
 from asd_mav.companion.events import Events, Notify
@@ -92,6 +92,9 @@ RELEASE_MAX_PERIODS = 0.75
 #: retime's); a sample beyond SEND_LAG_MAX_NS (a preempted step) moves them only that far
 SEND_LAG_WEIGHT = 0.05
 SEND_LAG_MAX_NS = 1_000_000
+#: a gap of up to this many periods is stepped one period at a time and its hold returned
+#: (``asd_mav.control.makeup``) while holds are rare; a longer one is stepped 3 periods a step, unreturned
+RETURN_GAP_MAX_PERIODS = 3
 #: TIMESYNC requests go in a hold while a setpoint was held less than HOLDING_NS ago, in one with at least
 #: HOLD_REQUEST_MIN_NS left (a request takes tens of µs; the setpoint must not wait for it)
 HOLDING_NS = 50_000_000
@@ -819,6 +822,18 @@ class Companion:
                 "logging or the machine's load); stopped commanding",
             )
 
+    def _step_held(self, sample: AttitudeSample) -> AttitudeCommand:
+        """Step the controller over ``sample.dt_s`` on the held measurement, in steps of at most 3 periods
+        (what one controller step covers): the gap of samples skipped for a newer one."""
+        period = self._period_s
+        n = max(1, round(sample.dt_s / period))
+        dt_s = sample.dt_s
+        while n > 3:
+            self._ctrl.step(replace(sample, dt_s=3 * period))
+            n -= 3
+            dt_s -= 3 * period
+        return self._ctrl.step(sample if dt_s == sample.dt_s else replace(sample, dt_s=dt_s))
+
     def _control(
         self, imu: ImuSample, dt_us: int | None, recv_mono_ns: int, skipped: int = 0
     ) -> tuple[Setpoint, ControlStep | None]:
@@ -859,14 +874,21 @@ class Companion:
         rotor = self._rotor_speed(t_us)
         delay_s, hold_ns = self._delay_s(t_us, recv_mono_ns)
         sample = AttitudeSample(t_us / 1e6, dt_s, e, imu.rate_rad_s, rotor, delay_s)
-        between: list[tuple[float, float, float]] = []
-        if dt_s > 1.5 * self._period_s:  # the vehicle held the last setpoint through the periods between
-            cmd, between = step_over_hold(self._ctrl, sample, self._period_s)
-        else:
-            cmd = self._ctrl.step(sample)
         # when it takes effect (vehicle clock): its told delay after its sample, else a fixed one
+        effect_s = sample.t_s + (delay_s or 0.0)
         makeup = self._makeup
-        cmd = makeup.apply(cmd, self._period_s, sample.t_s + (delay_s or 0.0), between)
+        period = self._period_s
+        if dt_s < 1.5 * period:
+            cmd = makeup.apply(self._ctrl.step(sample), period, effect_s)
+        elif makeup.active and dt_s < (RETURN_GAP_MAX_PERIODS + 0.5) * period:
+            # the vehicle held the last setpoint through the periods between: stepped one at a time, what
+            # they meant is known and the hold is returned
+            cmd, between = step_over_hold(self._ctrl, sample, period)
+            cmd = makeup.apply(cmd, period, effect_s, between)
+        else:  # a long gap, or frequent ones: stepped as cheaply as the controller can (at most 3 periods a
+            # step), for a companion that fell behind must not do more work the more it skipped
+            cmd = self._step_held(sample)
+            makeup.skip(effect_s, period)
         if makeup.active is not self._makeup_active:
             self._makeup_active = makeup.active
             text = (

@@ -152,6 +152,17 @@ class HoldMakeUp:
         sat = tuple(cmd.saturated[i] or abs(torque[i]) >= lim[i] for i in range(3))
         return replace(cmd, torque_nm=torque, saturated=(sat[0], sat[1], sat[2]))
 
+    def skip(self, effect_s: float, period_s: float) -> None:
+        """A setpoint taking effect at ``effect_s`` whose gap is not accounted (the periods between were not
+        stepped one at a time): the hold counts towards how often holds come; what is owed is let go."""
+        last = self._last
+        if last is not None:
+            held_s = effect_s - last[2]
+            if period_s < held_s < HELD_MAX_PERIODS * period_s:
+                w = min(1.0, held_s / HOLD_FILTER_S)
+                self.held_share += w * ((held_s - period_s) / held_s - self.held_share)
+        self.reset()
+
     def reset(self) -> None:
         """Forget what is owed and the last setpoint (not how often holds come: that is the machine's)."""
         self._owed = [0.0, 0.0, 0.0]
