@@ -354,6 +354,42 @@ def test_what_a_hold_gave_the_body_is_returned_over_the_next_setpoints(rig: Rig,
     assert np.asarray(rows["torque_cmd_nm"])[-4:, 0] == pytest.approx(sent, abs=1e-6)
 
 
+def test_each_sample_tells_the_controller_how_often_the_vehicle_held_a_setpoint(rig: Rig) -> None:
+    """Every other sample conflated into the next for 0.6 s (two queued each time the companion reads): each
+    setpoint answered is in effect 2 periods, 1 of them beyond its own, so the held share (smoothed over 1 s
+    of the holds' own time) moves 4 ms / 1 s of the way towards 0.5 with each; each sample carries it as it
+    stood when the sample came, and past 2 % the hold is no longer returned (the controller's cancellation
+    supervisor fades its tone out there)."""
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    for _ in range(10):
+        rig.step()
+    share = rig.ctrl.samples[-1].held_share
+    assert share < 1e-12  # (setpoints a period apart, to the rounding of µs stamps into s)
+    fed = len(rig.ctrl.samples)
+    f = rig.fake
+    for _ in range(150):
+        for _ in range(2):
+            f.time_us += 2000
+            if f.time_us % 1_000_000 < 2000:
+                f.heartbeat()
+            f._send(f.mav.attitude_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            f.imu()
+        while rig.comp.poll(0.0) and rig._pending():
+            pass
+        f.pump()
+        rig.clock.advance_ns(4_000_000)
+    assert rig.comp.conflated == 150 and rig.comp.phase is Phase.TAKEOFF
+    told: dict[float, float] = {}
+    for s in rig.ctrl.samples[fed:]:  # a gap stepped period by period gives the controller several
+        told[s.t_s] = s.held_share
+    want = []
+    for _ in range(150):
+        want.append(share)
+        share += 0.004 * (0.5 - share)  # held 4 ms, 2 of them beyond a period: weight 4 ms / 1 s
+    assert list(told.values()) == pytest.approx(want, abs=1e-9)
+    assert want[-1] > 0.02 and not rig.comp._makeup.active
+
+
 def test_a_queue_is_answered_on_its_newest_sample_with_the_attitude_queued_before_it(rig: Rig) -> None:
     """Each poll takes ATTITUDE (roll 0.01), HIGHRES_IMU, ATTITUDE (roll 0.02), HIGHRES_IMU and
     LOCAL_POSITION_NED: the newest sample is answered (its stamp on the one setpoint) with the attitude

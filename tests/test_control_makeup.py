@@ -108,6 +108,32 @@ def test_nothing_is_returned_while_holds_are_frequent() -> None:
     assert m.owed_nm_s[0] == pytest.approx(-0.1 * 2 * T)
 
 
+def test_holds_not_accounted_are_still_counted_in_how_often_holds_come() -> None:
+    """Setpoints 2 periods apart, their gaps stepped cheaply and not accounted (``skip``): each moves the held
+    share 2T / 1 s of the way towards ½ (1 of their 2 periods beyond their own), as an accounted one would;
+    then setpoints a period apart bring it down again. The share is how often the vehicle held a setpoint,
+    whichever way the companion stepped over it."""
+    m, ref = HoldMakeUp(LIMIT), HoldMakeUp(LIMIT, hold_share_max=1.0)
+    t = 0.0
+    m.apply(_cmd((0.1, 0.0, 0.0)), T, t)
+    ref.apply(_cmd((0.1, 0.0, 0.0)), T, t)
+    want = 0.0
+    for _ in range(400):
+        t += 2 * T
+        m.skip(t, T)
+        ref.apply(_cmd((0.1, 0.0, 0.0)), T, t, [(0.1, 0.0, 0.0)])
+        want += 2 * T * (0.5 - want)
+        assert m.held_share == pytest.approx(want, abs=1e-12)
+        assert ref.held_share == pytest.approx(want, abs=1e-12)
+    assert not m.active and m.owed_nm_s == (0.0, 0.0, 0.0)
+    for _ in range(1500):
+        t += T
+        m.apply(_cmd((0.1, 0.0, 0.0)), T, t)
+        want -= T * want
+    assert m.held_share == pytest.approx(want, rel=1e-6)
+    assert m.active
+
+
 def test_a_gap_beyond_the_bound_is_not_a_hold() -> None:
     """Times that jump by more than HELD_MAX_PERIODS (a gap the controller was reset for, another clock)
     settle nothing: the next setpoint starts a new account."""
@@ -183,6 +209,19 @@ def test_stepping_over_a_hold_is_stepping_period_by_period_on_the_held_measureme
     assert meant == [c.torque_nm for c in by_hand[:3]]
     assert cmd == by_hand[3]
     assert len({m[0] for m in meant}) == 3  # the tone moved the torque every period
+
+
+@pytest.mark.parametrize(("periods", "steps"), [(2, [2]), (3, [3]), (4, [3, 1]), (6, [3, 3]), (7, [3, 3, 1])])
+def test_a_long_hold_is_stepped_three_periods_a_step_and_the_last_takes_the_rest(
+    periods: int, steps: list[int]
+) -> None:
+    a, b = controller_for("pi", SETUP), controller_for("pi", SETUP)
+    held = AttitudeSample(0.1, periods * T, (0.02, -0.01, 0.0), (-0.2, 0.1, 0.0), None)
+    cmd, meant = step_over_hold(a, held, T, chunk=3)
+    by_hand = [b.step(replace(held, dt_s=k * T)) for k in steps]
+    assert cmd == by_hand[-1]
+    # each chunk's torque stands for each of its periods
+    assert meant == [c.torque_nm for c, k in zip(by_hand[:-1], steps[:-1], strict=True) for _ in range(k)]
 
 
 def _tilt_rms(kind: str, omega: float, hold_periods: int, makeup: bool) -> float:

@@ -1,14 +1,19 @@
 """The harmonic supervisor's comparison on its own, on synthetic energies (asd_mav.control.supervisor): a
 probe whose off energy shows the harm measured on before it keeps the branch out; a suspicion the off energy
-does not confirm brings it back on to check."""
+does not confirm brings it back on to check; setpoints held too often fade it out at once, and it comes back
+when holds are rare again."""
 
 from __future__ import annotations
 
 from asd_mav.control.supervisor import (
+    FADE_S,
     HARM_HOLD_S,
     HOLD_S,
+    HOLDS_OFF,
+    HOLDS_ON,
     LOW_BAND_HARM,
     REASON_BACK,
+    REASON_HOLDS,
     REASON_LOW_BAND,
     REASON_OK,
     REASON_PROBE,
@@ -61,3 +66,39 @@ def test_a_suspicion_the_off_energy_does_not_confirm_brings_the_branch_back_to_c
     assert seq[:3] == [REASON_OK, REASON_PROBE, REASON_BACK]
     assert REASON_LOW_BAND not in seq
     assert gains[-1] == 1.0
+
+
+def _held(shares: list[tuple[float, float]]) -> tuple[list[int], list[float]]:
+    """Steady flight with a cancellation that works (the low band small), the vehicle's held share
+    ``share`` for ``seconds``, stretch after stretch; the reason and gain at every sample."""
+    sup = HarmonicSupervisor()
+    reasons, gains = [], []
+    for share, seconds in shares:
+        for _ in range(round(seconds / T)):
+            sup.update(T, DIST, 0.1 * DIST, 0.1 * DIST, 0.1 * DIST, 0.1, None, held_share=share)
+            reasons.append(sup.reason)
+            gains.append(sup.gain)
+    return reasons, gains
+
+
+def test_setpoints_held_too_often_fade_the_branch_out_at_once_and_rare_holds_bring_it_back() -> None:
+    # in take-off's first second (before the warm-up) the holds start: out at once, by a fade
+    reasons, gains = _held(
+        [(0.0, 0.3), (1.5 * HOLDS_OFF, 3.0), (0.75 * HOLDS_OFF, 4.0), (0.5 * HOLDS_ON, 8.0)]
+    )
+    seq = _changes(reasons)
+    assert [r for r, _ in seq] == [REASON_OK, REASON_HOLDS, REASON_BACK]
+    out_s, back_s = seq[1][1], seq[2][1]
+    assert out_s == 0.3  # the first sample held too often
+    k = round(out_s / T)
+    assert 0.0 < gains[k + round(0.5 * FADE_S / T)] < 1.0  # faded, no jump
+    assert max(gains[k + round(FADE_S / T) + 1 : round(back_s / T)]) == 0.0
+    # between ON and OFF is not rare enough to come back: back only in the rare stretch, after a hold
+    assert back_s >= 7.3 + HOLD_S - T
+    assert gains[-1] == 1.0
+
+
+def test_holds_at_the_share_the_hold_return_keeps_leave_the_branch_on() -> None:
+    reasons, gains = _held([(HOLDS_OFF, 6.0)])
+    assert set(reasons) == {REASON_OK}
+    assert min(gains) == 1.0

@@ -107,6 +107,23 @@ def test_delay_s_is_validated_naming_the_field() -> None:
     assert got.internals["delay_est_s"] == 0.001
 
 
+def test_held_share_is_validated_naming_the_field() -> None:
+    def sample(h: float) -> AttitudeSample:
+        return AttitudeSample(0.0, T, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 500.0, held_share=h)
+
+    assert periods_to_step(sample(0.0), T) == periods_to_step(sample(1.0), T) == 1
+    for bad in (math.nan, math.inf, -0.01, 1.5):
+        with pytest.raises(ValueError, match=r"^held_share: must be finite and within \[0, 1\]"):
+            periods_to_step(sample(bad), T)
+    ctl, clean = controller_for("tracked", SETUP), controller_for("tracked", SETUP)
+    ctl.step(sample(0.0))
+    clean.step(sample(0.0))
+    with pytest.raises(ValueError, match="held_share"):
+        ctl.step(sample(math.nan))
+    for _ in range(3):
+        assert ctl.step(sample(0.0)) == clean.step(sample(0.0))
+
+
 def test_the_advance_restores_the_margin_of_an_unmodelled_delay() -> None:
     """One period of delay the design does not have: at 650 rad/s the sampled loop is unstable (modulus margin
     0.01); advancing the branch by ϖT restores it (0.79, above the matched design's 0.63) and the line."""

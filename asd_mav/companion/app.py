@@ -18,7 +18,7 @@ import dataclasses
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from asd_mav.companion.config import CompanionConfig, Scenario
 from asd_mav.companion.events import Events, Notify
@@ -95,6 +95,8 @@ SEND_LAG_MAX_NS = 1_000_000
 #: a gap of up to this many periods is stepped one period at a time and its hold returned
 #: (``asd_mav.control.makeup``) while holds are rare; a longer one is stepped 3 periods a step, unreturned
 RETURN_GAP_MAX_PERIODS = 3
+#: ... and the longer one in steps of this many periods (one controller step covers up to 3)
+HELD_CHUNK_PERIODS = 3
 #: TIMESYNC requests go in a hold while a setpoint was held less than HOLDING_NS ago, in one with at least
 #: HOLD_REQUEST_MIN_NS left (a request takes tens of µs; the setpoint must not wait for it)
 HOLDING_NS = 50_000_000
@@ -822,18 +824,6 @@ class Companion:
                 "logging or the machine's load); stopped commanding",
             )
 
-    def _step_held(self, sample: AttitudeSample) -> AttitudeCommand:
-        """Step the controller over ``sample.dt_s`` on the held measurement, in steps of at most 3 periods
-        (what one controller step covers): the gap of samples skipped for a newer one."""
-        period = self._period_s
-        n = max(1, round(sample.dt_s / period))
-        dt_s = sample.dt_s
-        while n > 3:
-            self._ctrl.step(replace(sample, dt_s=3 * period))
-            n -= 3
-            dt_s -= 3 * period
-        return self._ctrl.step(sample if dt_s == sample.dt_s else replace(sample, dt_s=dt_s))
-
     def _control(
         self, imu: ImuSample, dt_us: int | None, recv_mono_ns: int, skipped: int = 0
     ) -> tuple[Setpoint, ControlStep | None]:
@@ -873,10 +863,10 @@ class Companion:
         )
         rotor = self._rotor_speed(t_us)
         delay_s, hold_ns = self._delay_s(t_us, recv_mono_ns)
-        sample = AttitudeSample(t_us / 1e6, dt_s, e, imu.rate_rad_s, rotor, delay_s)
+        makeup = self._makeup
+        sample = AttitudeSample(t_us / 1e6, dt_s, e, imu.rate_rad_s, rotor, delay_s, makeup.held_share)
         # when it takes effect (vehicle clock): its told delay after its sample, else a fixed one
         effect_s = sample.t_s + (delay_s or 0.0)
-        makeup = self._makeup
         period = self._period_s
         if dt_s < 1.5 * period:
             cmd = makeup.apply(self._ctrl.step(sample), period, effect_s)
@@ -887,7 +877,7 @@ class Companion:
             cmd = makeup.apply(cmd, period, effect_s, between)
         else:  # a long gap, or frequent ones: stepped as cheaply as the controller can (at most 3 periods a
             # step), for a companion that fell behind must not do more work the more it skipped
-            cmd = self._step_held(sample)
+            cmd = step_over_hold(self._ctrl, sample, period, HELD_CHUNK_PERIODS)[0]
             makeup.skip(effect_s, period)
         if makeup.active is not self._makeup_active:
             self._makeup_active = makeup.active

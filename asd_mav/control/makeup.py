@@ -45,20 +45,25 @@ Torques = tuple[float, float, float]
 
 
 def step_over_hold(
-    ctrl: AttitudeController, sample: AttitudeSample, period_s: float
+    ctrl: AttitudeController, sample: AttitudeSample, period_s: float, chunk: int = 1
 ) -> tuple[AttitudeCommand, list[Torques]]:
-    """Step ``ctrl`` one period at a time over ``sample.dt_s`` on the held measurement (samples skipped for
-    ``sample``, or lost): the command for the last period, and the torques (N·m) it meant for the periods
-    before, which no setpoint carried (empty for a rate controller)."""
+    """Step ``ctrl`` over ``sample.dt_s`` on the held measurement (samples skipped for ``sample``, or lost),
+    ``chunk`` periods a step: the command for the last step, and the torques (N·m) it meant for each period
+    before it, which no setpoint carried (empty for a rate controller). ``chunk = 1`` knows what every
+    period meant; a larger chunk costs less for a long gap (at most 3: what one controller step covers)."""
     n = max(1, round(sample.dt_s / period_s))
-    one = replace(sample, dt_s=period_s)
+    whole = chunk * period_s
+    one = replace(sample, dt_s=whole)
     meant: list[Torques] = []
-    for _ in range(n - 1):
+    steps = (n - 1) // chunk  # whole chunks before the last step, which takes the rest of the gap
+    for _ in range(steps):
         tq = ctrl.step(one).torque_nm
         if tq is not None:
-            meant.append(tq)
-    last = sample.dt_s - (n - 1) * period_s
-    return ctrl.step(one if n > 1 and math.isclose(last, period_s) else replace(sample, dt_s=last)), meant
+            meant.extend([tq] * chunk)
+    if not steps:
+        return ctrl.step(sample), meant
+    last = sample.dt_s - steps * whole
+    return ctrl.step(one if math.isclose(last, whole) else replace(sample, dt_s=last)), meant
 
 
 class HoldMakeUp:
@@ -79,8 +84,10 @@ class HoldMakeUp:
         #: the share of the time spent in holds beyond a period, smoothed (HOLD_FILTER_S)
         self.held_share = 0.0
         self._owed = [0.0, 0.0, 0.0]
-        #: the last setpoint: the torque meant, the torque sent (N·m), when it takes effect (s)
-        self._last: tuple[Torques, Torques, float] | None = None
+        #: the last setpoint: the torque meant, the torque sent (N·m); None when its hold is not accounted
+        self._last: tuple[Torques, Torques] | None = None
+        #: when the last setpoint took effect (s), accounted or not: how long the vehicle held it
+        self._effect_s: float | None = None
         self._share: Torques = (0.0, 0.0, 0.0)
 
     @property
@@ -113,19 +120,17 @@ class HoldMakeUp:
         last = self._last
         bound = HELD_MAX_PERIODS * period_s
         lasts_s = period_s  # how long this setpoint is expected to be in effect: as long as the last one
-        if last is not None and -bound < effect_s - last[2] < bound:
-            meant, sent, since = last
-            held_s = max(0.0, effect_s - since)
+        held_s = self._held(effect_s, period_s)
+        if last is not None and held_s is not None:
+            meant, sent = last
             lasts_s = max(period_s, held_s)
-            if held_s > 0.0:
-                w = min(1.0, held_s / HOLD_FILTER_S)
-                self.held_share += w * (max(0.0, held_s - period_s) / held_s - self.held_share)
             lim = self._limit
             for i in range(3):
                 v = o[i] + (meant[i] + sum(b[i] for b in between)) * period_s - sent[i] * held_s
                 cap = OWED_MAX_PERIODS * lim[i] * period_s
                 o[i] = min(max(v, -cap), cap)
-        self._last = (tq, tq, effect_s)
+        self._last = (tq, tq)
+        self._effect_s = effect_s
         if not self.active:
             o[0] = o[1] = o[2] = 0.0
         if o == [0.0, 0.0, 0.0]:
@@ -139,6 +144,8 @@ class HoldMakeUp:
         """``cmd`` (the last command, or a remake of it that takes effect ``later_s`` s later than said) with
         the last share added, within the limit."""
         tq, a, lim = cmd.torque_nm, self._share, self._limit
+        if self._effect_s is not None:
+            self._effect_s += later_s
         if tq is None or self._last is None:
             return cmd
         torque = (
@@ -146,7 +153,7 @@ class HoldMakeUp:
             min(max(tq[1] + a[1], -lim[1]), lim[1]),
             min(max(tq[2] + a[2], -lim[2]), lim[2]),
         )
-        self._last = (tq, torque, self._last[2] + later_s)
+        self._last = (tq, torque)
         if torque == tq:
             return cmd
         sat = tuple(cmd.saturated[i] or abs(torque[i]) >= lim[i] for i in range(3))
@@ -155,16 +162,26 @@ class HoldMakeUp:
     def skip(self, effect_s: float, period_s: float) -> None:
         """A setpoint taking effect at ``effect_s`` whose gap is not accounted (the periods between were not
         stepped one at a time): the hold counts towards how often holds come; what is owed is let go."""
-        last = self._last
-        if last is not None:
-            held_s = effect_s - last[2]
-            if period_s < held_s < HELD_MAX_PERIODS * period_s:
-                w = min(1.0, held_s / HOLD_FILTER_S)
-                self.held_share += w * ((held_s - period_s) / held_s - self.held_share)
+        self._held(effect_s, period_s)
         self.reset()
+        self._effect_s = effect_s  # the next hold is measured from this one's
+
+    def _held(self, effect_s: float, period_s: float) -> float | None:
+        """How long the last setpoint was in effect (s) if it is known and settles (within
+        ``HELD_MAX_PERIODS``), counted towards how often holds come; None otherwise."""
+        since = self._effect_s
+        bound = HELD_MAX_PERIODS * period_s
+        if since is None or not -bound < effect_s - since < bound:
+            return None
+        held_s = max(0.0, effect_s - since)
+        if held_s > 0.0:
+            w = min(1.0, held_s / HOLD_FILTER_S)
+            self.held_share += w * (max(0.0, held_s - period_s) / held_s - self.held_share)
+        return held_s
 
     def reset(self) -> None:
         """Forget what is owed and the last setpoint (not how often holds come: that is the machine's)."""
         self._owed = [0.0, 0.0, 0.0]
         self._last = None
+        self._effect_s = None
         self._share = (0.0, 0.0, 0.0)

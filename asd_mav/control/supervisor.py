@@ -10,17 +10,18 @@ cancels, so its timing matters: a timing error δ at ϖ leaves a residual ``|1 �
   controller cannot correct (a deviation beyond its bound) is the spread the supervisor judges.
 * :class:`HarmonicSupervisor` gives the branch a gain 0…1. It fades it out (a raised-cosine ramp, no jump)
   when the cancellation does not help: the timing spread exceeds what ϖΔ tolerates (``ϖ σ > SPREAD_OFF_RAD``),
-  or the body-rate tone it leaves is not well below the tone it cancels (``RESIDUAL_OFF``) while it commands
-  a torque that matters, or — measured by comparison — it adds more low-frequency model error (the 1–40 Hz
-  part of ``d_p``: a timing error of the cancelling torque shakes the body there) than the loop holds without
-  it. That comparison starts when the low band is large against the tone cancelled (``SUSPECT_LOW_BAND``):
-  the branch fades out, the low band is measured off; at the end of the hold, an on energy (measured in
-  steady flight as the probe began) more than ``LOW_BAND_HARM`` times the off energy keeps it out (the harm is
-  measured: flying it again to see would only repeat it); otherwise the branch fades back in and is measured
-  on, and more than ``LOW_BAND_HARM`` times the off energy sends it out again, with a hold that doubles at
-  each relapse (hysteresis). A branch running away (it commands more than half the torque limit against a
-  standing tone) is cut at once, from the first sample on: there a jump in torque is the lesser harm. Each
-  change of target is one reason code (:data:`REASONS`) in the internals.
+  the vehicle keeps setpoints beyond their period too often (``HOLDS_OFF`` of the time: each hold freezes the
+  cancelling tone), or the body-rate tone it leaves is not well below the tone it cancels (``RESIDUAL_OFF``)
+  while it commands a torque that matters, or — measured by comparison — it adds more low-frequency model
+  error (the 1–40 Hz part of ``d_p``: a timing error of the cancelling torque shakes the body there) than the
+  loop holds without it. That comparison starts when the low band is large against the tone cancelled
+  (``SUSPECT_LOW_BAND``): the branch fades out, the low band is measured off; at the end of the hold, an on
+  energy (measured in steady flight as the probe began) more than ``LOW_BAND_HARM`` times the off energy keeps
+  it out (the harm is measured: flying it again to see would only repeat it); otherwise the branch fades back
+  in and is measured on, and more than ``LOW_BAND_HARM`` times the off energy sends it out again, with a hold
+  that doubles at each relapse (hysteresis). A branch running away (it commands more than half the torque
+  limit against a standing tone) is cut at once, from the first sample on: there a jump in torque is the
+  lesser harm. Each change of target is one reason code (:data:`REASONS`) in the internals.
 
 Nothing here acts in a flight whose timing is exact and whose cancellation works (the lockstep SITL): the
 gain stays exactly 1.0 and the controller's arithmetic is unchanged.
@@ -29,6 +30,8 @@ gain stays exactly 1.0 and the controller's arithmetic is unchanged.
 from __future__ import annotations
 
 import math
+
+from asd_mav.control.makeup import HOLD_SHARE_MAX
 
 __all__ = [
     "REASONS",
@@ -46,10 +49,18 @@ REASONS: dict[int, str] = {
     4: "off to compare: the low-frequency model error is large against the tone cancelled",
     5: "off: the cancellation adds low-frequency model error (more than the loop holds without it)",
     6: "off: the branch commands more than half the torque limit against a tone (a loop going unstable)",
+    7: "off: the vehicle keeps setpoints beyond their period too often (the tone frozen in the holds)",
 }
 REASON_OK, REASON_SPREAD, REASON_RESIDUAL, REASON_BACK, REASON_PROBE, REASON_LOW_BAND = 0, 1, 2, 3, 4, 5
-REASON_RUNAWAY = 6
+REASON_RUNAWAY, REASON_HOLDS = 6, 7
 
+#: fade out while the vehicle keeps setpoints beyond their period more than this share of the time (smoothed
+#: over ≈ 1 s: ``AttitudeSample.held_share``), back in below half of it. Each hold freezes the cancelling
+#: tone at one phase, a kick several times the disturbance; beyond this share the kicks are not returned
+#: (``asd_mav.control.makeup``), and flown on through them the branch shook a 2-core companion beside two busy
+#: processes to 2.7–5.8× pi's RMS tilt (the low-band probe found it only seconds later)
+HOLDS_OFF = HOLD_SHARE_MAX
+HOLDS_ON = 0.5 * HOLDS_OFF
 #: smoothing of the delay estimate and of the supervisor's energies (s)
 DELAY_FILTER_S = 0.2
 ENERGY_FILTER_S = 0.25
@@ -225,12 +236,14 @@ class HarmonicSupervisor:
         spread_rad: float | None,
         angle_error_rad: float = 0.0,
         saturated: bool = False,
+        held_share: float = 0.0,
     ) -> float:
         """One sample: ``dist_tone``/``left_tone`` the disturbance's and the body's rate at ϖ (rad/s,
         band-pass outputs), ``side_tone`` the disturbance's at SIDE_BAND·ϖ, ``low_band`` the 1–40 Hz model
         error (rad/s), ``torque_share`` the branch's torque / the torque limit, ``spread_rad`` ϖ·σ of the
         delay left uncorrected, or None (no delay measured), ``angle_error_rad`` the largest roll/pitch error
-        now, ``saturated`` whether a roll/pitch torque saturated. Returns the gain for the next sample."""
+        now, ``saturated`` whether a roll/pitch torque saturated, ``held_share`` the share of the recent time
+        the vehicle kept a setpoint beyond its period. Returns the gain for the next sample."""
         a = min(1.0, dt_s / ENERGY_FILTER_S)
         b = min(1.0, dt_s / RESIDUAL_FILTER_S)
         self._e_dist += b * (dist_tone * dist_tone - self._e_dist)
@@ -251,21 +264,23 @@ class HarmonicSupervisor:
             # link: from the take-off's first 0.2 s to a saturated, flipping vehicle inside the fade's 0.5 s)
             self._fade_out(REASON_RUNAWAY)
             self._ramp = 0.0
+        elif self.target > 0.5 and held_share > HOLDS_OFF:  # warm or not: the share is the link's, smoothed
+            self._fade_out(REASON_HOLDS)
         elif self._age_s >= WARMUP_S:
-            self._judge(dt_s, spread_rad)
+            self._judge(dt_s, spread_rad, held_share)
         step = dt_s / FADE_S
         self._ramp = min(self._ramp + step, 1.0) if self.target > 0.5 else max(self._ramp - step, 0.0)
         self.gain = 0.5 - 0.5 * math.cos(math.pi * self._ramp) if 0.0 < self._ramp < 1.0 else self._ramp
         return self.gain
 
-    def _judge(self, dt_s: float, spread_rad: float | None) -> None:
+    def _judge(self, dt_s: float, spread_rad: float | None, held_share: float) -> None:
         settled = self._in_state_s >= SETTLE_S
         e = self._e_dist
         tone = e >= TONE_MIN_RAD_S**2 and e >= TONE_CONTRAST * self._e_side
         if self.target < 0.5:
             if settled:  # the reference: what the loop holds without the branch
                 self._e_low_off = self._e_low
-            good = spread_rad is None or spread_rad < SPREAD_ON_RAD
+            good = (spread_rad is None or spread_rad < SPREAD_ON_RAD) and held_share < HOLDS_ON
             self._good_s = self._good_s + dt_s if good else 0.0
             if self._good_s >= self._hold_s and self._in_state_s >= self._hold_s:
                 if self.reason == REASON_PROBE and self._e_low_on > LOW_BAND_HARM * self._e_low_off:

@@ -470,7 +470,9 @@ class TrackedAttitudeController:
         side = math.hypot(ax.tone_s, ay.tone_s)
         low = math.hypot(self._low[0].step(ax.dp, dt), self._low[1].step(ay.dp, dt))
         sup = self._supervisor
-        sup.update(dt, dist, left, side, low, share, spread, max(abs(e0), abs(e1)), s0 or s1)
+        sup.update(
+            dt, dist, left, side, low, share, spread, max(abs(e0), abs(e1)), s0 or s1, sample.held_share
+        )
         est = self._delay.mean_s
         internals: dict[str, float] = {
             "omega0_rad_s": self._tracker.centre_rad_s,

@@ -31,6 +31,9 @@ class AttitudeSample:
     #: (the companion's hold time plus the link's one-way delay, vehicle clock); None = unknown: the
     #: controller assumes the delay it was designed for
     delay_s: float | None = None
+    #: the share of the recent time (smoothed over ≈ 1 s) the vehicle kept a setpoint beyond a period —
+    #: samples skipped or lost, setpoints late (the companion's ``HoldMakeUp.held_share``); 0 = none known
+    held_share: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,6 +163,9 @@ def periods_to_step(sample: AttitudeSample, period_s: float) -> int:
     d = sample.delay_s
     if d is not None and not (isf(d) and 0.0 <= d <= MAX_DELAY_S):
         raise ValueError(f"delay_s: must be finite and within [0, {MAX_DELAY_S:g}] s, got {d}")
+    h = sample.held_share
+    if not (isf(h) and 0.0 <= h <= 1.0):
+        raise ValueError(f"held_share: must be finite and within [0, 1], got {h}")
     n = int(dt / period_s + 0.5)
     if n > 3:
         raise ValueError(f"dt_s: {dt} s is more than 3 periods of {period_s} s (reset the controller)")

@@ -94,7 +94,8 @@ def run_axis(
     ``stalled(k)``: the controller is not asked at step k (a companion that stalled: the plant holds what
     it has); the next step answered covers the gap, stepped over on its held measurement as the companion
     steps over conflated samples (:func:`asd_mav.control.makeup.step_over_hold`), and ``makeup`` (if given)
-    returns what the hold gave the body, as the companion does.
+    returns what the hold gave the body, as the companion does, and tells the controller how often holds come
+    (``AttitudeSample.held_share``).
     """
     ct = plant_matrices(plant)
     n = ct.a.shape[0]
@@ -141,7 +142,13 @@ def run_axis(
             cmd_tau[k] = sent[axis]
         else:
             sample = AttitudeSample(
-                t, (gap + 1) * dt_s, (e[0], e[1], e[2]), (r[0], r[1], r[2]), tel(t), delay_s=rep
+                t,
+                (gap + 1) * dt_s,
+                (e[0], e[1], e[2]),
+                (r[0], r[1], r[2]),
+                tel(t),
+                delay_s=rep,
+                held_share=0.0 if makeup is None else makeup.held_share,
             )
             between: list[tuple[float, float, float]] = []
             if gap:
