@@ -86,42 +86,36 @@ def _rms(t: np.ndarray, x: np.ndarray, t0: float, t1: float) -> float:
     return float(np.std(x[sel]))
 
 
-def test_delay_s_is_validated_naming_the_field() -> None:
-    def sample(d: float | None) -> AttitudeSample:
-        return AttitudeSample(0.0, T, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 500.0, delay_s=d)
+@pytest.mark.parametrize(
+    ("name", "good", "bad", "flown"),
+    [
+        ("delay_s", (None, 0.003), (math.nan, math.inf, -1e-4, MAX_DELAY_S + 0.01), 0.001),
+        ("held_share", (0.0, 1.0), (math.nan, math.inf, -0.01, 1.5), 0.0),
+    ],
+)
+def test_the_timing_fields_are_validated_naming_the_field(
+    name: str, good: tuple[float | None, ...], bad: tuple[float, ...], flown: float
+) -> None:
+    def sample(v: float | None) -> AttitudeSample:
+        base = AttitudeSample(0.0, T, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 500.0)
+        return replace(base, **{name: v})
 
-    assert periods_to_step(sample(None), T) == 1
-    assert periods_to_step(sample(0.003), T) == 1
-    for bad in (math.nan, math.inf, -1e-4, MAX_DELAY_S + 0.01):
-        with pytest.raises(ValueError, match=r"^delay_s: must be finite and within"):
-            periods_to_step(sample(bad), T)
+    for v in good:
+        assert periods_to_step(sample(v), T) == 1
+    for v in bad:
+        with pytest.raises(ValueError, match=rf"^{name}: must be finite and within"):
+            periods_to_step(sample(v), T)
     ctl, clean = controller_for("tracked", SETUP), controller_for("tracked", SETUP)
-    ctl.step(sample(0.001))
-    clean.step(sample(0.001))
-    with pytest.raises(ValueError, match="delay_s"):
+    ctl.step(sample(flown))
+    clean.step(sample(flown))
+    with pytest.raises(ValueError, match=name):
         ctl.step(sample(math.nan))
     # the refused sample changed nothing: the next commands are those of a controller that never saw it
     for _ in range(3):
-        got, want = ctl.step(sample(0.001)), clean.step(sample(0.001))
+        got, want = ctl.step(sample(flown)), clean.step(sample(flown))
         assert got == want
-    assert got.internals["delay_est_s"] == 0.001
-
-
-def test_held_share_is_validated_naming_the_field() -> None:
-    def sample(h: float) -> AttitudeSample:
-        return AttitudeSample(0.0, T, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 500.0, held_share=h)
-
-    assert periods_to_step(sample(0.0), T) == periods_to_step(sample(1.0), T) == 1
-    for bad in (math.nan, math.inf, -0.01, 1.5):
-        with pytest.raises(ValueError, match=r"^held_share: must be finite and within \[0, 1\]"):
-            periods_to_step(sample(bad), T)
-    ctl, clean = controller_for("tracked", SETUP), controller_for("tracked", SETUP)
-    ctl.step(sample(0.0))
-    clean.step(sample(0.0))
-    with pytest.raises(ValueError, match="held_share"):
-        ctl.step(sample(math.nan))
-    for _ in range(3):
-        assert ctl.step(sample(0.0)) == clean.step(sample(0.0))
+    if name == "delay_s":
+        assert got.internals["delay_est_s"] == 0.001
 
 
 def test_the_advance_restores_the_margin_of_an_unmodelled_delay() -> None:
