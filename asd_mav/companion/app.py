@@ -868,11 +868,9 @@ class Companion:
         # when it takes effect (vehicle clock): its told delay after its sample, else a fixed one
         effect_s = sample.t_s + (delay_s or 0.0)
         period = self._period_s
-        if dt_s < 1.5 * period:
-            cmd = makeup.apply(self._ctrl.step(sample), period, effect_s)
-        elif makeup.active and dt_s < (RETURN_GAP_MAX_PERIODS + 0.5) * period:
-            # the vehicle held the last setpoint through the periods between: stepped one at a time, what
-            # they meant is known and the hold is returned
+        if dt_s < 1.5 * period or (makeup.active and dt_s < (RETURN_GAP_MAX_PERIODS + 0.5) * period):
+            # on time, or the vehicle held the last setpoint through the periods between: stepped one at a
+            # time, what they meant is known and the hold is returned
             cmd, between = step_over_hold(self._ctrl, sample, period)
             cmd = makeup.apply(cmd, period, effect_s, between)
         else:  # a long gap, or frequent ones: stepped as cheaply as the controller can (at most 3 periods a

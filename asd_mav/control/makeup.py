@@ -52,16 +52,16 @@ def step_over_hold(
     before it, which no setpoint carried (empty for a rate controller). ``chunk = 1`` knows what every
     period meant; a larger chunk costs less for a long gap (at most 3: what one controller step covers)."""
     n = max(1, round(sample.dt_s / period_s))
+    steps = (n - 1) // chunk  # whole chunks before the last step, which takes the rest of the gap
+    meant: list[Torques] = []
+    if not steps:  # no gap: the one step of every sample answered on time
+        return ctrl.step(sample), meant
     whole = chunk * period_s
     one = replace(sample, dt_s=whole)
-    meant: list[Torques] = []
-    steps = (n - 1) // chunk  # whole chunks before the last step, which takes the rest of the gap
     for _ in range(steps):
         tq = ctrl.step(one).torque_nm
         if tq is not None:
             meant.extend([tq] * chunk)
-    if not steps:
-        return ctrl.step(sample), meant
     last = sample.dt_s - steps * whole
     return ctrl.step(one if math.isclose(last, whole) else replace(sample, dt_s=last)), meant
 

@@ -150,11 +150,7 @@ def run_axis(
                 delay_s=rep,
                 held_share=0.0 if makeup is None else makeup.held_share,
             )
-            between: list[tuple[float, float, float]] = []
-            if gap:
-                cmd, between = step_over_hold(controller, sample, dt_s)
-            else:
-                cmd = controller.step(sample)
+            cmd, between = step_over_hold(controller, sample, dt_s)
             if makeup is not None:
                 cmd = makeup.apply(cmd, dt_s, t + d_k * dt_s, between)
             gap = 0
