@@ -14,6 +14,7 @@ from asd_mav.cli import main
 from asd_mav.companion.app import Companion, Outcome, Phase
 from asd_mav.companion.setup import make_plan
 from asd_mav.control import AttitudeCommand, AttitudeController, AttitudeSample
+from asd_mav.control.makeup import HELD_MAX_PERIODS
 from asd_mav.link import LinkFault, UdpTransport, decode_setpoint
 from asd_mav.link.dialect import PX4_MAIN_MODE_OFFBOARD
 from asd_mav.mav import mavlink
@@ -352,6 +353,59 @@ def test_what_a_hold_gave_the_body_is_returned_over_the_next_setpoints(rig: Rig,
     makeup = np.asarray(rows["makeup_nm"])[-4:, 0]
     assert makeup == pytest.approx(shares, abs=1e-9)
     assert np.asarray(rows["torque_cmd_nm"])[-4:, 0] == pytest.approx(sent, abs=1e-6)
+
+
+def _queue(rig: Rig, n: int) -> None:
+    """``n`` samples a period apart reach the companion at once (it reads them together, answers the last)."""
+    f = rig.fake
+    for _ in range(n):
+        f.time_us += 2000
+        f._send(f.mav.attitude_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        f.imu()
+    assert rig.comp.poll(0.0)
+    f.pump()
+    rig.clock.advance_ns(2000 * n * 1000)
+
+
+@pytest.mark.parametrize(
+    ("queued", "shares"),
+    [
+        # held +0.1 through 4 periods where the controller meant +0.1, −0.1, +0.1, −0.1: owed −0.8 mN·m·s,
+        # spread over twice the hold (16 ms), then over 4 periods (8 ms) less what each setpoint returned
+        (4, [-0.05, -0.0875, -0.065625, -0.04921875]),
+        (HELD_MAX_PERIODS + 1, [0.0, 0.0, 0.0, 0.0]),  # beyond what the account settles: not returned
+    ],
+    ids=["4-period hold", "9-period hold"],
+)
+def test_a_burst_of_queued_samples_is_returned_up_to_the_longest_hold_the_account_settles(
+    rig: Rig, queued: int, shares: list[float]
+) -> None:
+    """``queued`` samples read at once (the older conflated into the newest): the vehicle held the last
+    setpoint through ``queued`` periods. While holds are rare a gap the account settles (fewer than
+    ``HELD_MAX_PERIODS`` periods) is stepped one period at a time and what the hold gave the body returned;
+    a longer one is stepped 3 periods a step and nothing is owed for it."""
+    rig.ctrl.inner = Alternating()
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    for _ in range(3):
+        rig.step()
+    if rig.ctrl.inner.sign < 0:  # start from a held +0.1
+        rig.step()
+    before = len(rig.setpoints())
+    _queue(rig, queued)
+    assert rig.comp.conflated == queued - 1
+    for _ in range(3):
+        rig.step()
+    roll_max = rig.comp.cfg.limits.torque_max_nm[0]
+    sent = [sp[1][0] * roll_max for sp in rig.setpoints()[before:]]
+    last = 0.1 if queued % 2 == 0 else -0.1  # one step a period: the sign flips queued times
+    if queued > HELD_MAX_PERIODS:
+        last = 0.1 * (-1.0) ** (1 + (queued - 1) // 3)  # (queued − 1) // 3 three-period steps and the last
+    meant = [last * (-1.0) ** i for i in range(4)]
+    assert sent == pytest.approx(np.add(meant, shares), abs=1e-6)
+    rig.log.close()
+    rows = load_topics(rig.log.path, {"/controller": ["makeup_nm", "skipped"]}).topic("/controller")
+    assert np.asarray(rows["makeup_nm"])[-4:, 0] == pytest.approx(shares, abs=1e-9)
+    assert list(np.asarray(rows["skipped"])[-4:]) == [queued - 1, 0, 0, 0]
 
 
 def test_each_sample_tells_the_controller_how_often_the_vehicle_held_a_setpoint(rig: Rig) -> None:

@@ -27,7 +27,7 @@ from asd_mav.companion.latency import LatencyHistogram, LatencyStats
 from asd_mav.companion.record import ControlStep, controller_row
 from asd_mav.companion.sequence import FlightSequence, Outcome, Phase, Touchdown, wrap_pi
 from asd_mav.control import AttitudeCommand, AttitudeController, AttitudeSample, OutputMode
-from asd_mav.control.makeup import HoldMakeUp, step_over_hold
+from asd_mav.control.makeup import HELD_MAX_PERIODS, HoldMakeUp, step_over_hold
 from asd_mav.control.supervisor import REASONS
 from asd_mav.control.types import MAX_DELAY_S, Retimes
 from asd_mav.link import (
@@ -93,8 +93,12 @@ RELEASE_MAX_PERIODS = 0.75
 SEND_LAG_WEIGHT = 0.05
 SEND_LAG_MAX_NS = 1_000_000
 #: a gap of up to this many periods is stepped one period at a time and its hold returned
-#: (``asd_mav.control.makeup``) while holds are rare; a longer one is stepped 3 periods a step, unreturned
-RETURN_GAP_MAX_PERIODS = 3
+#: (``asd_mav.control.makeup``) while holds are rare: every gap the account settles (a setpoint in effect
+#: fewer than HELD_MAX_PERIODS periods), at one controller step a period, once in a while. A longer gap, or
+#: any while holds are frequent, is stepped 3 periods a step and not returned. (Returned only up to 3
+#: periods, a quiet 2-core companion's bursts of 4 samples at once left 650 rad/s cancelling tones held 4
+#: periods unreturned: each kicked the body to 2–5× its tilt.)
+RETURN_GAP_MAX_PERIODS = HELD_MAX_PERIODS - 1
 #: ... and the longer one in steps of this many periods (one controller step covers up to 3)
 HELD_CHUNK_PERIODS = 3
 #: TIMESYNC requests go in a hold while a setpoint was held less than HOLDING_NS ago, in one with at least

@@ -20,7 +20,7 @@ from dataclasses import replace
 
 from asd_mav.control.types import AttitudeCommand, AttitudeController, AttitudeSample
 
-__all__ = ["RETURN_PERIODS", "HoldMakeUp", "step_over_hold"]
+__all__ = ["HELD_MAX_PERIODS", "RETURN_PERIODS", "HoldMakeUp", "step_over_hold"]
 
 #: a setpoint in effect longer than this many periods (or times that step back as far) is not settled: a
 #: gap the controller was reset for, or times on another clock
