@@ -97,7 +97,7 @@ SEND_LAG_MAX_NS = 1_000_000
 #: fewer than HELD_MAX_PERIODS periods), at one controller step a period, once in a while. A longer gap, or
 #: any while holds are frequent, is stepped 3 periods a step and not returned. (Returned only up to 3
 #: periods, a quiet 2-core companion's bursts of 4 samples at once left 650 rad/s cancelling tones held 4
-#: periods unreturned: each kicked the body to 2–5× its tilt.)
+#: periods unreturned: the tilt's peak after each was up to 5× its RMS before.)
 RETURN_GAP_MAX_PERIODS = HELD_MAX_PERIODS - 1
 #: ... and the longer one in steps of this many periods (one controller step covers up to 3)
 HELD_CHUNK_PERIODS = 3
