@@ -314,6 +314,18 @@ class Alternating:
         pass
 
 
+def _queue(rig: Rig, n: int) -> None:
+    """``n`` samples a period apart reach the companion at once (it reads them together, answers the last)."""
+    f = rig.fake
+    for _ in range(n):
+        f.time_us += 2000
+        f._send(f.mav.attitude_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        f.imu()
+    assert rig.comp.poll(0.0)
+    f.pump()
+    rig.clock.advance_ns(2000 * n * 1000)
+
+
 @pytest.mark.parametrize("how", ["conflated", "lost"])
 def test_what_a_hold_gave_the_body_is_returned_over_the_next_setpoints(rig: Rig, how: str) -> None:
     """A sample answered 2 periods after the last one (the one between conflated into it, or lost on the
@@ -331,14 +343,7 @@ def test_what_a_hold_gave_the_body_is_returned_over_the_next_setpoints(rig: Rig,
         rig.step()
     before = len(rig.setpoints())
     if how == "conflated":
-        f = rig.fake
-        for _ in range(2):
-            f.time_us += 2000
-            f._send(f.mav.attitude_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-            f.imu()
-        assert rig.comp.poll(0.0)
-        f.pump()
-        rig.clock.advance_ns(4_000_000)
+        _queue(rig, 2)
         assert rig.comp.conflated == 1
     else:
         rig.step(dt_us=4000)
@@ -353,18 +358,6 @@ def test_what_a_hold_gave_the_body_is_returned_over_the_next_setpoints(rig: Rig,
     makeup = np.asarray(rows["makeup_nm"])[-4:, 0]
     assert makeup == pytest.approx(shares, abs=1e-9)
     assert np.asarray(rows["torque_cmd_nm"])[-4:, 0] == pytest.approx(sent, abs=1e-6)
-
-
-def _queue(rig: Rig, n: int) -> None:
-    """``n`` samples a period apart reach the companion at once (it reads them together, answers the last)."""
-    f = rig.fake
-    for _ in range(n):
-        f.time_us += 2000
-        f._send(f.mav.attitude_encode(f.time_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-        f.imu()
-    assert rig.comp.poll(0.0)
-    f.pump()
-    rig.clock.advance_ns(2000 * n * 1000)
 
 
 @pytest.mark.parametrize(
