@@ -95,9 +95,9 @@ SEND_LAG_MAX_NS = 1_000_000
 #: a gap of up to this many periods is stepped one period at a time and its hold returned
 #: (``asd_mav.control.makeup``) while holds are rare: every gap the account settles (a setpoint in effect
 #: fewer than HELD_MAX_PERIODS periods), at one controller step a period, once in a while. A longer gap, or
-#: any while holds are frequent, is stepped 3 periods a step and not returned. (Returned only up to 3
-#: periods, a quiet 2-core companion's bursts of 4 samples at once left 650 rad/s cancelling tones held 4
-#: periods unreturned: the tilt's peak after each was up to 5× its RMS before.)
+#: any while holds are frequent, is stepped 3 periods a step and not returned. (A quiet 2-core companion
+#: reads bursts of 4 samples at once about once a minute; a 650 rad/s cancelling tone held those 4 periods and
+#: not returned raised the tilt's peak to up to 5× its RMS before.)
 RETURN_GAP_MAX_PERIODS = HELD_MAX_PERIODS - 1
 #: ... and the longer one in steps of this many periods (one controller step covers up to 3)
 HELD_CHUNK_PERIODS = 3
