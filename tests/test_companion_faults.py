@@ -49,10 +49,9 @@ class Rig:
     """A Companion and a FakeAutopilot stepped in turn on a manual wall clock (2 ms per step)."""
 
     height_m = 0.0  #: the height the scripted autopilot reports, m (LOCAL_POSITION_NED)
-    clock_type: type[ManualClock] = ManualClock
 
     def __init__(self, tmp_path: Path) -> None:
-        self.clock = self.clock_type()
+        self.clock = ManualClock()
         plan = make_plan(scenario="hover")
         self.ctrl = Recording(plan.build_controller())
         self.transport = UdpTransport(listen=("127.0.0.1", 0), clock=self.clock)

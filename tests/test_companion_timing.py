@@ -15,15 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_companion_faults import Alternating, Rig
+from test_companion_faults import Rig
 
-from asd_mav.companion.app import RETIME_MIN_S, Companion, Phase
+from asd_mav.companion.app import Companion, Phase
 from asd_mav.companion.setup import make_plan
 from asd_mav.link.timesync import RATE_TOLERANCE, TimesyncEstimator, timesync_answer
 from asd_mav.mav import mavlink
 from asd_mav.mcaplog.reader import load_topics
 from asd_mav.mcaplog.topics import CONTROLLER, TIMESYNC
-from asd_mav.timebase import ManualClock
 
 
 def test_the_shortest_round_trip_gives_the_offset_and_queueing_does_not_bias_it() -> None:
@@ -360,84 +359,3 @@ def test_a_rotor_speed_older_than_rotor_stale_s_is_not_given_to_the_controller(t
     assert fresh and all(x == pytest.approx(w, rel=1e-12) for x in fresh)
     assert stale_steps - 2 <= len(fresh) <= stale_steps + 2  # for rotor_stale_s of vehicle time, then None
     assert got[-10:] == [None] * 10
-
-
-class StepClock(ManualClock):
-    """A manual clock on which a wait inside a step comes out of that step's 2 ms (the samples stay on their
-    grid); the next wait ends ``overshoot_ns`` late, once (the core taken during a setpoint's hold)."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.waited_ns = 0
-        self.overshoot_ns = 0
-
-    def sleep_until_ns(self, t_ns: int) -> None:
-        before = self.monotonic_ns()
-        ManualClock.advance_ns(self, max(0, t_ns + self.overshoot_ns - before))
-        self.overshoot_ns = 0
-        self.waited_ns += self.monotonic_ns() - before
-
-    def advance_ns(self, dt_ns: int) -> None:
-        took = min(dt_ns, self.waited_ns)
-        self.waited_ns -= took
-        ManualClock.advance_ns(self, dt_ns - took)
-
-
-class ReleaseRig(TimesyncRig):
-    """The real-time rig with every setpoint held to arrive ``release_delay_us`` = 1.5 ms after its sample
-    (the measured delay is 1 ms), and a controller whose roll torque alternates ±0.1 N·m."""
-
-    clock_type = StepClock
-
-    def __init__(self, tmp_path: Path) -> None:
-        super().__init__(tmp_path)
-        plan = make_plan(scenario="hover")
-        self.ctrl.inner = Alternating()
-        self.comp = Companion(
-            self.transport,
-            dataclasses.replace(plan.config, release_delay_us=1500.0),
-            self.ctrl,
-            plan.output,
-            plan.scenario,
-            log=self.log,
-            clock=self.clock,
-            realtime=True,
-        )
-
-
-@pytest.mark.parametrize("late_us", [30, 400])
-def test_a_setpoint_released_late_leaves_the_one_before_in_effect_longer_and_that_is_returned(
-    tmp_path: Path, late_us: int
-) -> None:
-    """One setpoint's hold ends ``late_us`` late (within RETIME_MIN_S, and beyond it: this controller
-    cannot be remade for it, so it goes as it is). The one before it (+0.1 N·m) was in effect that much
-    longer and the late one (−0.1) as much shorter: the body got 0.2 N·m × late too much, owed, and each
-    setpoint after carries what is still owed spread over 4 periods (HELD_MAX_PERIODS / 2): for 400 µs
-    −10, −7.5, −5.625 mN·m on the controller's ±0.1. The log gives the late one's delay as 1.5 ms + late
-    once it is past RETIME_MIN_S, and each setpoint's share (``makeup_nm``)."""
-    r = ReleaseRig(tmp_path)
-    try:
-        r.until(lambda: r.comp.phase is Phase.TAKEOFF)
-        for _ in range(400):  # the delay known (5 TIMESYNC answers), every setpoint held to its release
-            r.step()
-        assert r.ctrl.samples[-1].delay_s == pytest.approx(0.0015, abs=1e-9)
-        if r.ctrl.inner.sign < 0:  # the late one answers a −0.1 after a +0.1
-            r.step()
-        assert isinstance(r.clock, StepClock)
-        r.clock.overshoot_ns = late_us * 1000
-        before = len(r.setpoints())
-        for _ in range(4):
-            r.step()
-        roll_max = r.comp.cfg.limits.torque_max_nm[0]
-        sent = [sp[1][0] * roll_max for sp in r.setpoints()[before:]]
-        owed = -0.2 * late_us * 1e-6  # N·m·s
-        shares = [0.0] + [owed / 0.008 * 0.75**k for k in range(3)]
-        assert sent == pytest.approx(np.add([-0.1, 0.1, -0.1, 0.1], shares), abs=1e-6)
-    finally:
-        r.log.close()
-        r.close()
-    rows = load_topics(tmp_path / "c.mcap", {CONTROLLER: ["makeup_nm", "delay_est_us"]}).topic(CONTROLLER)
-    assert np.asarray(rows["makeup_nm"])[-4:, 0] == pytest.approx(shares, abs=1e-9)
-    told = 1500.0 + (late_us if late_us * 1e-6 > RETIME_MIN_S else 0.0)
-    delays = np.asarray(rows["delay_est_us"], dtype=float)[-4:]
-    assert list(delays) == pytest.approx([told, 1500.0, 1500.0, 1500.0])

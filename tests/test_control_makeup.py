@@ -196,49 +196,6 @@ def test_whatever_the_holds_what_is_owed_only_shrinks(owed_by: list[Torques], ho
         owed = now
 
 
-@settings(max_examples=200, deadline=None)
-@given(
-    steps=st.lists(
-        st.tuples(
-            st.tuples(st.floats(-0.4, 0.4), st.floats(-0.4, 0.4), st.floats(-0.08, 0.08)),  # meant, N·m
-            st.floats(-2e-4, 2e-4),  # when it was said to take effect, off the period's grid (s)
-            st.floats(-1e-4, 1.4e-3),  # how much later it did (its release late, or sooner: s)
-            st.booleans(),  # told by a remake (``again``) or as it is (``later``)
-        ),
-        min_size=2,
-        max_size=60,
-    )
-)
-def test_told_lateness_keeps_the_account_equal_to_what_the_body_was_given_beyond_what_was_meant(
-    steps: list[tuple[Torques, float, float, bool]],
-) -> None:
-    """Each setpoint said to take effect near its period's instant, then released ``late`` s later and told
-    so: the body had each torque sent from when it took effect to when the next did. At every setpoint what
-    is owed is exactly what the controller meant less what the body had, for every setpoint settled so far
-    (the cap not reached: a cancelling tone of up to 0.4 N·m, setpoints 0.1–3.6 ms apart). Without
-    :meth:`~HoldMakeUp.later` a late setpoint leaves the one before it in effect unaccounted (a retimed
-    650 rad/s flight drifted by up to 0.5 mN·m·s so, one period of its tone's full torque)."""
-    m = HoldMakeUp(LIMIT, hold_share_max=1.0)
-    effects: list[float] = []
-    sent: list[np.ndarray] = []
-    meant: list[np.ndarray] = []
-    for k, (tq, jitter, late, remade) in enumerate(steps):
-        said = k * T + jitter
-        out = m.apply(_cmd(tq), T, said)
-        if remade:
-            out = m.again(_cmd(tq), late)
-        else:
-            m.later(late)
-        assert out.torque_nm is not None
-        effects.append(said + late)
-        sent.append(np.array(out.torque_nm))
-        meant.append(np.array(tq))
-        # settled: every setpoint but this one, each in effect until the next took effect
-        had = sum((sent[j] * (effects[j + 1] - effects[j]) for j in range(k)), np.zeros(3))
-        wanted = sum((meant[j] * T for j in range(k)), np.zeros(3))
-        assert np.array(m.owed_nm_s) == pytest.approx(wanted - had, abs=1e-12)
-
-
 def test_stepping_over_a_hold_is_stepping_period_by_period_on_the_held_measurement() -> None:
     a, b = controller_for("tracked", SETUP), controller_for("tracked", SETUP)
     warm = AttitudeSample(0.0, T, (0.01, -0.02, 0.0), (0.1, 0.05, 0.0), 500.0)

@@ -735,9 +735,7 @@ class Companion:
 
     def _on_time(self, sp: Setpoint, step: ControlStep) -> tuple[Setpoint, ControlStep]:
         """The setpoint held to its release instant, and remade (``Retimes``) when it goes later than its
-        told delay assumes: the core was taken during the hold, or the step took longer than it does. Any
-        lateness is told to the hold account (the setpoint before it was in effect as much longer) and, past
-        ``RETIME_MIN_S``, to the step's logged delay."""
+        told delay assumes: the core was taken during the hold, or the step took longer than it does."""
         clock = self._clock
         ready = clock.monotonic_ns()
         self._prep_ns += SEND_LAG_WEIGHT * (min(ready - self._delay_read_ns, SEND_LAG_MAX_NS) - self._prep_ns)
@@ -750,17 +748,13 @@ class Companion:
             return sp, step
         now = clock.monotonic_ns()
         late_ns = now - planned
-        makeup = self._makeup
-        if late_ns <= RETIME_MIN_S * 1e9:
-            makeup.later(late_ns / 1e9)  # the setpoint before was in effect as much longer: owed for
+        if late_ns <= RETIME_MIN_S * 1e9 or not isinstance(self._ctrl, Retimes):  # (isinstance: µs)
             return sp, step
         late_s = (late_ns + self._retime_ns) / 1e9  # (the retime's own time, as it usually takes)
-        again = self._ctrl.retime(late_s) if isinstance(self._ctrl, Retimes) else None  # (isinstance: µs)
-        if again is None:  # sent as it is, now: no remake, or later than one corrects
-            makeup.later(late_ns / 1e9)
-            told = step.delay_s
-            return sp, dataclasses.replace(step, delay_s=None if told is None else told + late_ns / 1e9)
-        again = makeup.again(again, late_s)
+        again = self._ctrl.retime(late_s)
+        if again is None:
+            return sp, step
+        again = self._makeup.again(again, late_s)
         sp = Setpoint(self.kind, sp.time_usec, self._axes(again), sp.thrust_norm)
         told = step.delay_s
         step = dataclasses.replace(step, cmd=again, delay_s=None if told is None else told + late_s)

@@ -88,11 +88,6 @@ class HoldMakeUp:
         self._last: tuple[Torques, Torques] | None = None
         #: when the last setpoint took effect (s), accounted or not: how long the vehicle held it
         self._effect_s: float | None = None
-        #: the torque sent (N·m) with the setpoint before the last one, whose time in effect was settled up
-        #: to when the last one was said to take effect (:meth:`later` moves that); None when not accounted
-        self._before: Torques | None = None
-        self._cap_nm_s: Torques = (0.0, 0.0, 0.0)
-        self._bound_s = 0.0
         self._share: Torques = (0.0, 0.0, 0.0)
 
     @property
@@ -126,23 +121,14 @@ class HoldMakeUp:
         bound = HELD_MAX_PERIODS * period_s
         lasts_s = period_s  # how long this setpoint is expected to be in effect: as long as the last one
         held_s = self._held(effect_s, period_s)
-        if bound != self._bound_s:  # (the caps of what is owed, per loop period)
-            lim = self._limit
-            self._bound_s = bound
-            self._cap_nm_s = (
-                OWED_MAX_PERIODS * lim[0] * period_s,
-                OWED_MAX_PERIODS * lim[1] * period_s,
-                OWED_MAX_PERIODS * lim[2] * period_s,
-            )
-        cap = self._cap_nm_s
-        self._before = None
         if last is not None and held_s is not None:
             meant, sent = last
             lasts_s = max(period_s, held_s)
+            lim = self._limit
             for i in range(3):
                 v = o[i] + (meant[i] + sum(b[i] for b in between)) * period_s - sent[i] * held_s
-                o[i] = min(max(v, -cap[i]), cap[i])
-            self._before = sent
+                cap = OWED_MAX_PERIODS * lim[i] * period_s
+                o[i] = min(max(v, -cap), cap)
         self._last = (tq, tq)
         self._effect_s = effect_s
         if not self.active:
@@ -156,9 +142,10 @@ class HoldMakeUp:
 
     def again(self, cmd: AttitudeCommand, later_s: float) -> AttitudeCommand:
         """``cmd`` (the last command, or a remake of it that takes effect ``later_s`` s later than said) with
-        the last share added, within the limit (:meth:`later` of ``later_s``)."""
-        self.later(later_s)
+        the last share added, within the limit."""
         tq, a, lim = cmd.torque_nm, self._share, self._limit
+        if self._effect_s is not None:
+            self._effect_s += later_s
         if tq is None or self._last is None:
             return cmd
         torque = (
@@ -171,25 +158,6 @@ class HoldMakeUp:
             return cmd
         sat = tuple(cmd.saturated[i] or abs(torque[i]) >= lim[i] for i in range(3))
         return replace(cmd, torque_nm=torque, saturated=(sat[0], sat[1], sat[2]))
-
-    def later(self, later_s: float) -> None:
-        """The last setpoint takes effect ``later_s`` (s; < 0: sooner) after when :meth:`apply` was told: the
-        one before it was in effect as much longer, and what it gave the body then is owed too (0.36 N·m of
-        a cancelling tone 0.1 ms longer: 36 µN·m·s, what a 2 ms period of 18 mN·m gives). Beyond the bound
-        a hold settles in (``HELD_MAX_PERIODS``) nothing is owed any more, as after a gap not accounted."""
-        if self._effect_s is None or later_s == 0.0:
-            return
-        self._effect_s += later_s
-        before = self._before
-        if before is None:
-            return
-        if not -self._bound_s < later_s < self._bound_s:
-            self._owed = [0.0, 0.0, 0.0]
-            self._before = None
-            return
-        o, cap = self._owed, self._cap_nm_s
-        for i in range(3):
-            o[i] = min(max(o[i] - before[i] * later_s, -cap[i]), cap[i])
 
     def skip(self, effect_s: float, period_s: float) -> None:
         """A setpoint taking effect at ``effect_s`` whose gap is not accounted (the periods between were not
@@ -216,5 +184,4 @@ class HoldMakeUp:
         self._owed = [0.0, 0.0, 0.0]
         self._last = None
         self._effect_s = None
-        self._before = None
         self._share = (0.0, 0.0, 0.0)
