@@ -1,6 +1,6 @@
 """End-to-end timing: lockstep speed of the full companion + SITL, with MCAP logging on and off.
 
-    .venv/bin/python bench/timing.py [--duration-s 10] [--repeats 2] [--realtime] [--json]
+    .venv/bin/python bench/timing.py [--duration-s 10] [--repeats 2] [--realtime] [--json] [--floor]
 
 Each run flies the hover scenario in lockstep (the SITL process + the companion in this process over UDP,
 exactly ``asd-mav sim``'s path) and measures: wall time of the flight, simulated time flown, their ratio
@@ -26,18 +26,24 @@ On a shared machine the wall figures include waiting for a core; the CPU figures
 ``--realtime`` flies against the SITL in real time instead (the companion as ``asd-mav`` flies a real-time
 vehicle, TIMESYNC included): the speeds are then ≈ 1, but the loop's logging figures are those of a loop that
 sleeps between samples, on colder caches than in lockstep.
+``--floor`` also flies the hand-over replaced by the least any hand-over must do (``floor_refs``: references
+to the step's datagrams and rows kept, as a writer thread would take them; ``floor_marshal``: those made one
+marshal object, as any crossing to a writer process must), timed the same way: where the p99 of a floor is
+above the goal, no design of the hand-over on this machine meets it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import marshal
 import resource
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +60,32 @@ def children_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def fly(duration_s: float, logs: bool, out: Path, k: int, realtime: bool = False) -> dict[str, Any]:
+def floor_hand_over(comp: Companion, kind: str) -> Callable[[], None]:
+    """A stand-in for ``Companion._flush_logs`` doing the least any hand-over must (``--floor``; the log it
+    feeds stays empty): ``refs`` keeps references to the step's datagrams in and out and its rows (a writer
+    thread would take them so); ``marshal`` also makes them one ``marshal`` object a step (what crossing to
+    a writer process costs at the least). Bounded: the kept steps are let go every 125."""
+    link, kept = comp.link, []
+
+    def hand_over() -> None:
+        ins, outs, rows = link._in_log, link._out_log, comp._records
+        if kind == "refs":
+            kept.append((tuple(ins), tuple(outs), tuple(rows)))
+        else:
+            grams = [(rx[0].data, rx[1], rx[0].recv_wall_ns) for rx in ins if type(rx) is tuple]
+            kept.append(marshal.dumps((grams, list(outs), list(rows)), 2))
+        ins.clear()
+        outs.clear()
+        rows.clear()
+        if len(kept) > 125:
+            kept.clear()
+
+    return hand_over
+
+
+def fly(
+    duration_s: float, logs: bool, out: Path, k: int, realtime: bool = False, floor: str | None = None
+) -> dict[str, Any]:
     plan = with_duration(make_plan(scenario="hover"), duration_s)
     transport = UdpTransport(listen=("127.0.0.1", 0))
     port = transport.local_address[1]
@@ -63,16 +94,14 @@ def fly(duration_s: float, logs: bool, out: Path, k: int, realtime: bool = False
     if not logs:
         i = cmd.index("--log")
         del cmd[i : i + 2]
-    log = (
-        SessionLog(out / f"companion-{k}.mcap", metadata=plan.metadata(), process=True) if logs else None
-    )
+    log = SessionLog(out / f"companion-{k}.mcap", metadata=plan.metadata(), process=True) if logs else None
     cpu_child0 = children_cpu_s()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ctrl = plan.build_controller()
     comp = Companion(transport, plan.config, ctrl, plan.output, plan.scenario, log=log, realtime=realtime)
     log_ns: list[int] = []
     log_cpu_ns: list[int] = []
-    flush = comp._flush_logs
+    flush = comp._flush_logs if floor is None else floor_hand_over(comp, floor)
     build = app.controller_row
     pending = [0, 0]  # this iteration's /controller row keeping so far: wall ns, CPU ns
 
@@ -111,6 +140,7 @@ def fly(duration_s: float, logs: bool, out: Path, k: int, realtime: bool = False
     writer_cpu = cpu_child1 - cpu_child0
     return {
         "logs": logs,
+        **({"floor": floor} if floor else {}),
         "outcome": res.outcome.value,
         "sitl_rc": rc,
         "wall_s": wall,
@@ -140,6 +170,12 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--realtime", action="store_true", help="the SITL in real time (default: lockstep)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument(
+        "--floor",
+        action="store_true",
+        help="also fly with the hand-over replaced by the least any must do (references kept; and one "
+        "marshal a step): the floor of the loop thread's logging cost on this machine",
+    )
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="timing-"))
     runs: list[dict[str, Any]] = []
@@ -148,6 +184,12 @@ def main() -> int:
             runs.append(fly(args.duration_s, logs, out, len(runs), args.realtime))
             if not args.json:
                 print(json.dumps(runs[-1]), flush=True)
+    floors: list[dict[str, Any]] = []
+    for _ in range(args.repeats if args.floor else 0):
+        for kind in ("refs", "marshal"):
+            floors.append(fly(args.duration_s, True, out, len(runs) + len(floors), args.realtime, kind))
+            if not args.json:
+                print(json.dumps(floors[-1]), flush=True)
 
     def med(key: str, logs: bool) -> float:
         return statistics.median(x[key] for x in runs if x["logs"] is logs)
@@ -167,12 +209,19 @@ def main() -> int:
         "ratio_on_off": {k: med(k, True) / med(k, False) for k in keys},
         "runs": runs,
     }
+    floor_keys = ("log_loop_p50_us", "log_loop_p99_us", "log_loop_max_us")
+    for kind in ("refs", "marshal") if floors else ():
+        summary[f"floor_{kind}"] = {
+            k: statistics.median(x[k] for x in floors if x["floor"] == kind) for k in floor_keys
+        }
+    summary["floor_runs"] = floors
+    names = ("on", "off", "ratio_on_off") + (("floor_refs", "floor_marshal") if floors else ())
     if args.json:
         print(json.dumps(summary))
     else:
-        for name in ("on", "off", "ratio_on_off"):
+        for name in names:
             print(name, json.dumps({k: round(v, 3) for k, v in summary[name].items()}))
-    return 0 if all(x["outcome"] == "completed" for x in runs) else 1
+    return 0 if all(x["outcome"] == "completed" for x in runs + floors) else 1
 
 
 if __name__ == "__main__":
