@@ -73,7 +73,8 @@ def floor_hand_over(comp: Companion, kind: str) -> Callable[[], None]:
             kept.append((tuple(ins), tuple(outs), tuple(rows)))
         else:
             grams = [(rx[0].data, rx[1], rx[0].recv_wall_ns) for rx in ins if type(rx) is tuple]
-            kept.append(marshal.dumps((grams, list(outs), list(rows)), 2))
+            sent = [(m, t) for m, t in outs if type(m) is bytes]  # (a message on its fields: not timed)
+            kept.append(marshal.dumps((grams, sent, list(rows)), 2))
         ins.clear()
         outs.clear()
         rows.clear()
