@@ -65,7 +65,8 @@ def floor_hand_over(comp: Companion, kind: str) -> Callable[[], None]:
     feeds stays empty): ``refs`` keeps references to the step's datagrams in and out and its rows (a writer
     thread would take them so); ``marshal`` also makes them one ``marshal`` object a step (what crossing to
     a writer process costs at the least). Bounded: the kept steps are let go every 125."""
-    link, kept = comp.link, []
+    link = comp.link
+    kept: list[object] = []
 
     def hand_over() -> None:
         ins, outs, rows = link._in_log, link._out_log, comp._records
