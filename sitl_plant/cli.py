@@ -114,6 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
         "output delay, jitter-free; default 0 = on arrival)",
     )
     p.add_argument(
+        "--link-jitter-s",
+        type=float,
+        help="a jittery link in simulated time: each actuator setpoint takes effect a further U1 + U2 "
+        "later, each uniform in [0, this] s, seeded (0.0027: p99 5 ms; default 0)",
+    )
+    p.add_argument(
         "--harmonic-amplitude-n",
         type=float,
         help="first-harmonic lift fluctuation A, N, on every rotor (phases 0, π/2, π, 3π/2), replacing "
@@ -148,6 +154,11 @@ def apply_overrides(cfg: SitlConfig, args: argparse.Namespace) -> SitlConfig:
         if not (math.isfinite(d) and 0.0 <= d <= 0.1):
             raise ConfigError("--actuator-delay-s", f"must be in [0, 0.1] s, got {d}")
         cfg = dataclasses.replace(cfg, autopilot=dataclasses.replace(cfg.autopilot, actuator_delay_s=d))
+    if args.link_jitter_s is not None:
+        d = args.link_jitter_s
+        if not (math.isfinite(d) and 0.0 <= d <= 0.05):
+            raise ConfigError("--link-jitter-s", f"must be in [0, 0.05] s, got {d}")
+        cfg = dataclasses.replace(cfg, autopilot=dataclasses.replace(cfg.autopilot, link_jitter_s=d))
     ap = cfg.autopilot
     if args.autopilot is not None:
         ap = dataclasses.replace(ap, profile=ProfileName(args.autopilot))

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from asd_mav.mav import mavlink
 from sitl_plant.autopilot.autopilot import Autopilot
 from sitl_plant.config import SitlConfig
 from sitl_plant.dynamics.model import InitialState, Quadrotor
 from sitl_plant.dynamics.rotation import quat_to_euler
 from sitl_plant.sensors.models import SensorSuite
+
+JITTER_STREAM = 3  #: spawn key of the link jitter's generator under the session seed
 
 
 class Simulation:
@@ -27,7 +31,9 @@ class Simulation:
             initial=initial,
         )
         self.sensors = SensorSuite.from_seed(cfg.sensors, seed, self.plant.dt_s)
-        self.autopilot = Autopilot(cfg.autopilot, cfg.actuator, cfg.airframe, self.plant, self.sensors)
+        # the link jitter's own stream: the session seed's fourth child (the sensors have the first three)
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(JITTER_STREAM,)))
+        self.autopilot = Autopilot(cfg.autopilot, cfg.actuator, cfg.airframe, self.plant, self.sensors, rng)
 
     def step(self) -> list[mavlink.MAVLink_message]:
         """control → physics → streams, for one physics period."""

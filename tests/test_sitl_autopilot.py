@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 from typing import Any, TypeAlias
@@ -481,11 +482,13 @@ def test_attitude_estimate_error_is_bounded_and_correlated() -> None:
     assert_allclose(lag1, math.exp(-0.005 / cfg.attitude_error_time_constant_s), atol=0.01)
 
 
-@pytest.mark.parametrize("kind", ["actuator", "actuator_delayed", "rates"])
+@pytest.mark.parametrize("kind", ["actuator", "actuator_delayed", "actuator_jittered", "rates"])
 def test_batched_advance_is_bit_identical_to_single_steps(kind: str) -> None:
     cfg = SitlConfig(harmonics=tuple(RotorHarmonic(i, 1, 0.1, i * 0.7) for i in (1, 2, 3, 4)))
     if kind == "actuator_delayed":  # held setpoints must end a batch at their application time
         cfg = replace(cfg, autopilot=replace(cfg.autopilot, actuator_delay_s=0.0023))
+    if kind == "actuator_jittered":  # ... and at the period each jittered one takes effect in
+        cfg = replace(cfg, autopilot=replace(cfg.autopilot, actuator_delay_s=0.001, link_jitter_s=0.0027))
 
     def fly(batched: bool) -> tuple[list[tuple[str, Any]], object]:
         sim = Simulation(cfg, 4, initial=hover_initial(cfg))
@@ -606,3 +609,74 @@ def test_imu_noise_sigma_setter_scales_the_same_noise_sequence() -> None:
     e0, e1, e3 = errors(0.0), errors(1.0), errors(3.0)
     assert np.ptp(e0) == 0.0  # no noise: the bias alone
     assert_allclose(e3 - e0, 3.0 * (e1 - e0), rtol=1e-9, atol=1e-15)
+
+
+def _jittered_flight(seed: int, seconds: float = 2.0) -> tuple[list[Any], list[float], dict[int, Any]]:
+    """Hover in OFFBOARD with ``link_jitter_s`` = 2.7 ms (p99 5 ms), a setpoint stamped now every 2 ms with
+    changing roll and pitch torques: (what took effect, rotor 1's command in each physics period, stamp →
+    rotor commands)."""
+    cfg = SitlConfig()
+    cfg = replace(cfg, autopilot=replace(cfg.autopilot, link_jitter_s=0.0027))
+    sim = Simulation(cfg, seed, initial=hover_initial(cfg))
+    offboard_hover(sim)
+    run(sim, 0.02)  # the arming setpoints take effect
+    act = sim.autopilot.act
+    act.record_applied = True
+    act.applied.clear()
+    sent: dict[int, Any] = {}
+    held: list[float] = []
+    for i in range(round(seconds * 1e6 / sim.plant.dt_us)):
+        if i % 4 == 0:
+            t = sim.plant.t_us
+            actuator(sim, [0.3 * math.sin(i * 0.37), 0.3 * math.cos(i * 0.29), 0, HOVER], stamp=t)
+            sent[t] = next(e[3] for e in act.delayed if e[2] == t)
+        sim.step()
+        held.append(sim.plant.w_cmd[0])  # what rotor 1 was commanded during that period
+    return list(act.applied), held, sent
+
+
+def test_link_jitter_delays_each_setpoint_by_two_seeded_uniform_legs() -> None:
+    """Each setpoint takes effect U1 + U2 after its stamp, U in [0, 2.7 ms]: the distribution of that sum
+    (mean 2.7 ms, p99 a(2 − √0.02) = 5.02 ms; 1000 draws: σ ≈ 35 µs and ≈ 60 µs), some overtaking the one
+    before, the same for the same seed and not for another."""
+    applied, _, sent = _jittered_flight(3)
+    assert len(applied) == len(sent) == 1000
+    delays = np.array([a.applied_us - a.answers_us for a in applied], float)
+    assert delays.min() >= 0 and delays.max() <= 5400
+    assert abs(delays.mean() - 2700.0) < 150.0
+    assert abs(np.percentile(delays, 99) - 2700.0 * (2 - math.sqrt(0.02))) < 300.0
+    order = [a.answers_us for a in applied]
+    assert order != sorted(order)  # some overtook the one before them, as on the real jittery link
+    assert [a.applied_us for a in applied] == sorted(a.applied_us for a in applied)  # applied as they came
+    again, _, _ = _jittered_flight(3, 0.2)
+    other, _, _ = _jittered_flight(4, 0.2)
+    assert again == applied[: len(again)]
+    assert [a.applied_us for a in other] != [a.applied_us for a in again]
+
+
+def test_link_jitter_blends_each_period_to_the_exact_integral_of_what_held() -> None:
+    """Rotor 1's command summed over the physics periods equals the integral of the setpoints' commands,
+    each held from its time of effect to the next one's (blended periods included), to float rounding."""
+    applied, held, sent = _jittered_flight(5, 1.0)
+    dt = 500
+    start = (applied[0].applied_us // dt + 1) * dt  # a tick after the first took effect
+    ticks = [min(sent) + k * dt for k in range(len(held))]  # the first setpoint is stamped at its tick
+    end = applied[-1].applied_us - applied[-1].applied_us % dt  # the tick before the last one took effect
+    got = sum(w * dt for t, w in zip(ticks, held, strict=True) if start <= t < end)
+    want = 0.0
+    for a, b in itertools.pairwise(applied):
+        lo, hi = max(a.applied_us, start), min(b.applied_us, end)
+        if hi > lo:
+            want += sent[a.answers_us][0] * (hi - lo)
+    assert len([t for t in ticks if start <= t < end]) > 1900
+    assert np.ptp(held) > 1.0  # rad/s: the commands change from setpoint to setpoint
+    assert got == pytest.approx(want, rel=1e-12)
+
+
+def test_link_jitter_out_of_range_is_refused_by_name() -> None:
+    from asd_mav.errors import ConfigError
+    from sitl_plant.autopilot import AutopilotConfig
+
+    for bad in (-0.001, 0.06, math.nan):
+        with pytest.raises(ConfigError, match="link_jitter_s"):
+            AutopilotConfig(link_jitter_s=bad)

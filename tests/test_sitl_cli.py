@@ -38,6 +38,8 @@ def test_help_states_units(capsys: pytest.CaptureFixture[str]) -> None:
         (["--peers", "1:x"], "--peers: each entry is SYSID:COMPID"),
         (["--api-udp", "70000"], "--api-udp"),
         (["--prearm-delay-s", "-1"], "--prearm-delay-s"),
+        (["--link-jitter-s", "nan"], "--link-jitter-s"),
+        (["--link-jitter-s", "0.5"], "--link-jitter-s"),
     ],
 )
 def test_bad_options_exit_2_with_one_clear_line(
@@ -66,10 +68,13 @@ def test_overrides() -> None:
             "4000",
             "--lockstep-timeout-ms",
             "50",
+            "--link-jitter-s",
+            "0.0027",
         ]
     )
     cfg = apply_overrides(SitlConfig(), args)
     assert cfg.payload.mass_kg == 0.145 and cfg.sim.physics_hz == 4000 and cfg.sim.lockstep_timeout_ms == 50
+    assert cfg.autopilot.link_jitter_s == 0.0027
     assert [h.rotor for h in cfg.harmonics] == [1, 2, 3, 4]
     assert_allclose(
         [h.phase_rad for h in cfg.harmonics], [0, math.pi / 2, math.pi, 3 * math.pi / 2], rtol=1e-12

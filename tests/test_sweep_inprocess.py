@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from asd_mav.evaluate.metrics import measure
 from asd_mav.evaluate.runner import SKIP_S
@@ -67,3 +68,31 @@ def test_the_records_kept_in_memory_measure_as_the_logs_do(tmp_path: Path) -> No
         assert got.keys() == want.keys()
         for k in got:  # the same flight without its logs
             np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+
+
+def test_a_jittery_link_is_the_same_flight_in_process_and_over_udp(tmp_path: Path) -> None:
+    """``link_jitter_s`` (p99 5 ms) reaches the SITL both ways: its log shows each setpoint taking effect
+    U1 + U2 after its sample (median ≈ 2.7 ms, not 0 as without), and the two flights are one flight (the
+    wire's float32 rounding apart; a UDP flight may start one sample late on a loaded machine, and is then
+    only near)."""
+    s = draw_sample(load_spec(DEFAULT_SPEC), 1)
+    values = (*((k, v) for k, v in s.values if k != "link_jitter_s"), ("link_jitter_s", 0.0027))
+    rows = {}
+    for mode in Mode:
+        task = FlightTask(
+            "vib_w500/pi/1", "pi", "vib_w500", 3.0, 1, s.seed, values, mode, True, str(tmp_path / mode.value)
+        )
+        rows[mode] = row = fly_task(task)
+        assert row["outcome"] == "completed", row["problem"]
+        log = next(Path(str(row["logs"])).glob("*sitl.mcap"))  # (over UDP the logs' names carry a stamp)
+        applied = load_topics(log, {"/sitl/applied": ["delay_us"]})
+        delays = applied.topic("/sitl/applied")["delay_us"]
+        assert len(delays) > 1500 and abs(float(np.median(delays)) - 2700.0) < 200.0, mode
+    u, i = rows[Mode.UDP], rows[Mode.INPROCESS]
+    tilt_u, tilt_i = float(u["rms_tilt_error_deg"]), float(i["rms_tilt_error_deg"])
+    assert math.isfinite(tilt_u) and math.isfinite(tilt_i)
+    if float(u["window_start_s"]) == float(i["window_start_s"]):
+        assert abs(20 * math.log10(float(u["vib_late_rad_s"]) / float(i["vib_late_rad_s"]))) < 0.05
+        assert tilt_u == pytest.approx(tilt_i, rel=0.005)
+    else:
+        assert tilt_u == pytest.approx(tilt_i, rel=0.02)

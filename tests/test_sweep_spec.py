@@ -44,6 +44,9 @@ def test_default_spec_loads_with_1020_flights() -> None:
         ('[params.inertia_scal_x]\ndist = "fixed"\nvalue = 1.0\n', "params.inertia_scal_x"),
         ('[params.payload_mass_kg]\ndist = "uniform"\nlow = -0.1\nhigh = 0.2\n', "params.payload_mass_kg"),
         ('[params.actuator_delay_samples]\ndist = "choice"\nvalues = [0.0, 0.5]\n', "actuator_delay_samples"),
+        ('[params.link_jitter_s]\ndist = "uniform"\nlow = 0.0\nhigh = 0.1\n', "params.link_jitter_s"),
+        ('[params.link_jitter_s]\ndist = "normal"\nmean = 0.001\nsigma = 0.001\n', "params.link_jitter_s"),
+        ('[params.link_jitter_s]\ndist = "fixed"\nvalue = -0.001\n', "params.link_jitter_s"),
     ],
 )
 def test_bad_spec_names_file_and_field(tmp_path: Path, text: str, field: str) -> None:

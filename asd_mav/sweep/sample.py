@@ -121,7 +121,9 @@ def apply_sample(cfg: SitlConfig, values: dict[str, float], loop_period_s: float
         rpm_noise=s.rpm_noise * k,
     )
     autopilot = dataclasses.replace(
-        cfg.autopilot, actuator_delay_s=round(v["actuator_delay_samples"]) * loop_period_s
+        cfg.autopilot,
+        actuator_delay_s=round(v["actuator_delay_samples"]) * loop_period_s,
+        link_jitter_s=v.get("link_jitter_s", 0.0),  # (a table written before the parameter existed: none)
     )
     return dataclasses.replace(
         cfg,

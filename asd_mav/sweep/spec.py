@@ -31,6 +31,7 @@ from asd_mav.evaluate.variants import VARIANTS
 from asd_mav.paths import CONFIG_DIR
 
 SWEEPS_DIR = CONFIG_DIR / "sweeps"
+LINK_JITTER_MAX_S = 0.05  #: the SITL's bound on ``[autopilot] link_jitter_s``
 DEFAULT_SPEC = SWEEPS_DIR / "default.toml"
 
 
@@ -103,6 +104,8 @@ class Params:
     imbalance_torque_roll_nm: Dist = field(default_factory=lambda: _nominal(0.0))  # + constant body torque
     imbalance_torque_pitch_nm: Dist = field(default_factory=lambda: _nominal(0.0))
     sensor_noise_scale: Dist = field(default_factory=lambda: _nominal(1.0))  # × every sensor σ
+    # a jittery link: each setpoint takes effect U₁ + U₂ later, each uniform in [0, this] s (0.0027: p99 5 ms)
+    link_jitter_s: Dist = field(default_factory=lambda: _nominal(0.0))
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -115,6 +118,15 @@ class Params:
             v != int(v) for v in (*delay.values, *([delay.value] if delay.dist is DistKind.FIXED else []))
         ):
             raise ConfigError("params.actuator_delay_samples", "must be fixed or a choice of whole numbers")
+        jitter = self.link_jitter_s
+        most = {
+            DistKind.FIXED: jitter.value,
+            DistKind.UNIFORM: jitter.high,
+            DistKind.NORMAL: jitter.high,
+            DistKind.CHOICE: max(jitter.values, default=0.0),
+        }[jitter.dist]
+        if not most <= LINK_JITTER_MAX_S:
+            raise ConfigError("params.link_jitter_s", f"can reach {most} s: at most {LINK_JITTER_MAX_S} s")
 
 
 def _finite_or_inf(v: float) -> float:
@@ -132,6 +144,7 @@ _NON_NEGATIVE = frozenset(
         "harmonic_amplitude_scale_per_rotor",
         "second_harmonic_amplitude_n_per_rotor",
         "sensor_noise_scale",
+        "link_jitter_s",
     }
 )
 

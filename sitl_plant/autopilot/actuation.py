@@ -4,17 +4,21 @@ SET_ACTUATOR_CONTROL_TARGET group 0 → torques/thrust via ``ActuatorScaling`` �
 (held until the next setpoint, optionally applied ``actuator_delay_s`` after the sample they answer). In real
 time an actuator setpoint takes effect when it arrives, as PX4's output drivers run on each new actuator
 setpoint: the physics period it arrives in gets the old and new rotor commands weighted by the time each
-held (the input's integral over the period is exact; the rotor lag is ≥ 20 periods).
+held (the input's integral over the period is exact; the rotor lag is ≥ 20 periods). ``link_jitter_s``
+moves each one's time of effect by a seeded random delay, blended the same way: a jittery link in
+simulated time.
 SET_ATTITUDE_TARGET (bit 128: body rates; else quaternion through a P loop) → ``RatePid`` at the physics rate.
 """
 
 from __future__ import annotations
 
+import bisect
 import enum
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Any, TypeAlias
+
+import numpy as np
 
 from asd_mav.mav import mavlink
 from sitl_plant.autopilot.config import ActuatorScaling, AutopilotConfig
@@ -76,8 +80,16 @@ class Actuation:
     """The latest setpoint, the delayed actuator queue, the inner loops and the mixer."""
 
     def __init__(
-        self, cfg: AutopilotConfig, scaling: ActuatorScaling, airframe: AirframeConfig, plant: Quadrotor
+        self,
+        cfg: AutopilotConfig,
+        scaling: ActuatorScaling,
+        airframe: AirframeConfig,
+        plant: Quadrotor,
+        rng: np.random.Generator | None = None,
     ) -> None:
+        """``rng``: the link jitter's draws (needed when ``cfg.link_jitter_s`` > 0)."""
+        if cfg.link_jitter_s > 0.0 and rng is None:
+            raise ValueError("link_jitter_s > 0 needs an rng")
         self.cfg = cfg
         self.scaling = scaling
         self.plant = plant
@@ -91,8 +103,12 @@ class Actuation:
         self.thrust_n = 0.0
         self.rotors_off = True
         self.delay_us = round(cfg.actuator_delay_s * 1e6)
-        #: actuator setpoints waiting for their application time (µs, answered stamp µs, rotor commands)
-        self.delayed: deque[tuple[int, int, Rotors]] = deque(maxlen=MAX_DELAYED)
+        self.jitter_us = cfg.link_jitter_s * 1e6
+        self._rng = rng
+        #: actuator setpoints waiting for their application time, in that order (µs, arrival count, answered
+        #: stamp µs, rotor commands); a flood beyond MAX_DELAYED drops the earliest
+        self.delayed: list[tuple[int, int, int, Rotors]] = []
+        self._arrivals = 0
         #: setpoints that took effect since the owner last drained this (for ``/sitl/applied``)
         self.applied: list[Applied] = []
         self.record_applied = False
@@ -137,11 +153,18 @@ class Actuation:
         self.kind = SetpointKind.ACTUATOR
         t = self.plant.t_us
         stamp = int(msg.time_usec)
-        if self.delay_us:
+        if self.delay_us or self.jitter_us:
             # at stamp + delay, never later than now + delay (a stamp from the future is not a reason to wait)
-            at = min(stamp + self.delay_us, t + self.delay_us)
+            at = min(stamp, t) + self.delay_us
+            if self.jitter_us:
+                assert self._rng is not None
+                legs = self._rng.random(2)
+                at += round((float(legs[0]) + float(legs[1])) * self.jitter_us)
             if at > t:
-                self.delayed.append((at, stamp, cmd.rotor_speed_rad_s))
+                self._arrivals += 1
+                bisect.insort(self.delayed, (at, self._arrivals, stamp, cmd.rotor_speed_rad_s))
+                if len(self.delayed) > MAX_DELAYED:
+                    del self.delayed[0]
                 return SetpointStamp(stamp, 1)
         self.apply_actuator(cmd.rotor_speed_rad_s, active, stamp, arrival_ns)
         return SetpointStamp(stamp, 1)
@@ -170,8 +193,14 @@ class Actuation:
             self.applied.append(Applied(SetpointKind.ACTUATOR, answers_us, at_us))
 
     def due_us(self) -> int:
-        """The next plant time (µs) at which :meth:`apply_due` has work (2⁶² when none)."""
-        due = self.delayed[0][0] if self.delayed else 1 << 62
+        """The next plant time (µs) at which :meth:`apply_due` has work (2⁶² when none): with link jitter the
+        start of the physics period a setpoint takes effect in (+ 1 µs), else its time of effect."""
+        if not self.delayed:
+            due = 1 << 62
+        elif self.jitter_us:
+            due = self.delayed[0][0] - self.plant.dt_us + 1
+        else:
+            due = self.delayed[0][0]
         return min(due, self._blend[0]) if self._blend is not None else due
 
     def apply_due(self, active: bool) -> None:
@@ -184,9 +213,41 @@ class Actuation:
             if self.plant.w_cmd is blend[1]:  # nothing else commanded the rotors since
                 self._command(self.rotor)
         delayed = self.delayed
+        if self.jitter_us:
+            if delayed and delayed[0][0] < t + self.plant.dt_us:
+                self._apply_arrivals(active)
+            return
         while delayed and delayed[0][0] <= t:
-            _, stamp, rotor = delayed.popleft()
+            _, _, stamp, rotor = delayed.pop(0)
             self.apply_actuator(rotor, active, stamp)
+
+    def _apply_arrivals(self, active: bool) -> None:
+        """The setpoints taking effect in the period starting now (link jitter), each from its own time: the
+        period gets the integral of what held in it, the last one's commands from the next tick on."""
+        plant = self.plant
+        t, dt = plant.t_us, plant.dt_us
+        end = t + dt
+        delayed = self.delayed
+        held = list(plant.w_cmd)
+        acc = [0.0, 0.0, 0.0, 0.0]
+        f_prev = 0.0
+        while delayed and delayed[0][0] < end:
+            at, _, stamp, rotor = delayed.pop(0)
+            self.rotor = rotor
+            if not active:
+                continue
+            f = max(at - t, 0) / dt  # share of the period before it took effect
+            acc = [a + (f - f_prev) * w for a, w in zip(acc, held, strict=True)]
+            self._command(rotor)
+            held = list(plant.w_cmd)
+            f_prev = f
+            self.rotors_off = False
+            if self.record_applied:
+                self.applied.append(Applied(SetpointKind.ACTUATOR, stamp, max(at, t)))
+        if f_prev > 0.0:
+            blend = [a + (1.0 - f_prev) * w for a, w in zip(acc, held, strict=True)]
+            plant.w_cmd = blend
+            self._blend = (end, blend)
 
     def attitude_target(self, msg: Message, active: bool) -> Refused | SetpointStamp:
         """Check a SET_ATTITUDE_TARGET (addressed to us) and take it (used by the next ``control()``)."""

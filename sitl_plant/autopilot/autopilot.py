@@ -18,6 +18,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, TypeAlias
 
+import numpy as np
+
 from asd_mav.mav import mavlink
 from sitl_plant.autopilot.actuation import Actuation, Refused, SetpointKind, SetpointStamp
 from sitl_plant.autopilot.commands import (
@@ -102,7 +104,9 @@ class Autopilot:
         airframe: AirframeConfig,
         plant: Quadrotor,
         sensors: SensorSuite,
+        rng: np.random.Generator | None = None,
     ) -> None:
+        """``rng``: the link jitter's draws (``cfg.link_jitter_s`` > 0)."""
         self.cfg = cfg
         self.profile = cfg.resolved_profile()
         self.plant = plant
@@ -120,7 +124,7 @@ class Autopilot:
         self.events: list[Event] = []
         self._pending: list[Message] = []
         self._last_warn_us: int | None = None
-        self.act = Actuation(cfg, scaling, airframe, plant)
+        self.act = Actuation(cfg, scaling, airframe, plant, rng)
         self.sup = Supervisor(cfg, self.profile, self.act, self._event, self._queue)
         reports_prearm = self.profile.name is ProfileName.ARDUPILOT
         #: next time the failing pre-arm checks are announced (ArduPilot repeats them; None: they pass)

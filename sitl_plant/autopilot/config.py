@@ -102,6 +102,12 @@ class AutopilotConfig:
     # an actuator setpoint answering the sample stamped t is applied at t + this (or on arrival if later):
     # the autopilot's own output delay (mixer cycle), jitter-free; 0 = on arrival (lockstep: at t)
     actuator_delay_s: float = 0.0
+    # a jittery link in simulated time: each actuator setpoint takes effect a further U₁ + U₂ later, each
+    # uniform in [0, link_jitter_s] (one draw per leg, sample out and setpoint back, as the real-time
+    # ``--link-jitter jitter_p99_5ms`` profile: 0.0027 gives p99 5 ms), blended into the physics period it
+    # falls in; setpoints may overtake each other, as on that link. Drawn from the session's seed, so a
+    # lockstep flight stays deterministic; the companion is not told (it measures no delay in lockstep)
+    link_jitter_s: float = 0.0
     inner: InnerLoopTuning = InnerLoopTuning()
     streams: StreamRates = StreamRates()  # the ground-station link
     # the onboard/offboard-API link: what PX4's onboard link streams unasked (a companion asks for more)
@@ -130,6 +136,8 @@ class AutopilotConfig:
                 raise ConfigError(name, "must be >= 0")
         if not 0.0 <= self.actuator_delay_s <= 0.1:
             raise ConfigError("actuator_delay_s", f"must be in [0, 0.1] s, got {self.actuator_delay_s!r}")
+        if not 0.0 <= self.link_jitter_s <= 0.05:
+            raise ConfigError("link_jitter_s", f"must be in [0, 0.05] s, got {self.link_jitter_s!r}")
         for i, (s, c) in enumerate(self.peers):
             if not (0 <= s <= 255 and 0 <= c <= 255):
                 raise ConfigError(f"peers[{i}]", "ids must be 0..255")
