@@ -206,6 +206,19 @@ def test_a_payload_the_vehicle_cannot_lift_is_refused_before_the_sitl_starts(tmp
     assert not list(tmp_path.glob("*.mcap"))  # nothing flew, nothing logged
 
 
+def test_a_link_jitter_out_of_range_is_refused_by_name_before_the_sitl_starts(tmp_path: Path) -> None:
+    for bad in ("nan", "-0.001", "0.2"):
+        done = subprocess.run(
+            [sys.executable, "-m", "asd_mav.cli", "sim", "--link-jitter-s", bad, "--out", str(tmp_path)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert done.returncode == 2, done.stderr
+        assert "--link-jitter-s" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.glob("*.mcap"))
+
+
 def test_a_config_controller_kind_is_checked_naming_file_and_key(tmp_path: Path) -> None:
     path = write_config(tmp_path, {'controller = "pi"': 'controller = "PI"'})
     with pytest.raises(ConfigError) as err:

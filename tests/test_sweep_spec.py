@@ -14,7 +14,7 @@ from asd_mav.errors import ConfigError
 from asd_mav.sweep.flight import FlightTask, Mode, plan_for, sitl_config_for, toml_text, write_replay
 from asd_mav.sweep.report import line_bound_db_vs_pi, line_db_vs_pi, prcc, sensitivity, summarize, wilson
 from asd_mav.sweep.sample import apply_sample, column_names, draw_sample
-from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
+from asd_mav.sweep.spec import DEFAULT_SPEC, SWEEPS_DIR, Dist, DistKind, load_spec
 from asd_mav.sweep.table import ResultTable
 from sitl_plant.config import config_to_dict, load_sitl_config
 
@@ -67,6 +67,28 @@ def test_unknown_controller_and_scenario(tmp_path: Path) -> None:
         load_spec(p)
 
 
+def test_every_bundled_spec_loads_and_the_jitter_spec_varies_only_the_link() -> None:
+    specs = {p.stem: load_spec(p) for p in SWEEPS_DIR.glob("*.toml")}
+    assert {"default", "jitter"} <= specs.keys()
+    jitter = specs["jitter"]
+    varied = {f.name for f in dataclasses.fields(jitter.params) if getattr(jitter.params, f.name).varies}
+    assert varied == {"link_jitter_s"}
+    draws = np.array([draw_sample(jitter, i).as_dict()["link_jitter_s"] for i in range(jitter.samples)])
+    assert draws.min() >= 0.0 and draws.max() < 0.0015 and np.ptp(draws) > 0.001
+    # the default spec keeps a link without jitter; a fixed parameter draws nothing, so the other parameters
+    # and the noise seed of every sample are what they are with any fixed jitter
+    default = specs["default"]
+    assert {draw_sample(default, i).as_dict()["link_jitter_s"] for i in range(20)} == {0.0}
+    fixed = Dist(DistKind.FIXED, value=0.001)
+    other = dataclasses.replace(default, params=dataclasses.replace(default.params, link_jitter_s=fixed))
+    for i in range(20):
+        a, b = draw_sample(default, i), draw_sample(other, i)
+        assert a.seed == b.seed
+        assert [kv for kv in a.values if kv[0] != "link_jitter_s"] == [
+            kv for kv in b.values if kv[0] != "link_jitter_s"
+        ]
+
+
 def test_sample_depends_only_on_spec_seed_and_index() -> None:
     spec = load_spec(DEFAULT_SPEC)
     a = draw_sample(spec, 7)
@@ -104,8 +126,10 @@ def test_apply_sample_changes_exactly_the_named_fields() -> None:
         "imbalance_torque_roll_nm": 0.01,
         "sensor_noise_scale": 2.0,
         "payload_mass_kg": 0.2,
+        "link_jitter_s": 0.0027,
     }
     cfg = sitl_config_for(plan, v, "tracked")
+    assert cfg.autopilot.link_jitter_s == 0.0027 and base.autopilot.link_jitter_s == 0.0
     assert cfg.airframe.inertia_kg_m2 == pytest.approx((0.026, 0.02, 0.04), rel=1e-12)
     assert cfg.airframe.motor_time_constant_s == pytest.approx(0.008, rel=1e-12)
     assert cfg.autopilot.actuator_delay_s == pytest.approx(plan.config.loop_period_s, rel=1e-12)

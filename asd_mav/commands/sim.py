@@ -16,13 +16,20 @@ from asd_mav.analysis import analyze_session
 from asd_mav.analysis.session import amplitude_text
 from asd_mav.commands.fly import EXIT_LOG_INCOMPLETE, add_companion_options, plan_from_args
 from asd_mav.companion.setup import Console, StopOnSignal, set_realtime_priority
-from asd_mav.companion.sim import SimOptions, SimResult, run_sim
+from asd_mav.companion.sim import SimOptions, SimResult, check_link_jitter, run_sim
 from asd_mav.errors import AsdMavError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_companion_options(p)
     p.add_argument("--payload-kg", type=float, help="SITL payload mass, kg (overrides the scenario)")
+    p.add_argument(
+        "--link-jitter-s",
+        type=float,
+        default=0.0,
+        help="a jittery link in the SITL: each setpoint takes effect a further U1 + U2 later, each uniform "
+        "in [0, this] s, from the seed (0.0027: p99 5 ms; default 0)",
+    )
     p.add_argument("--seed", type=int, default=0, help="SITL noise seed (0)")
     p.add_argument("--out", metavar="DIR", default="logs", help="folder for both logs (logs/)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -82,6 +89,7 @@ def _num(v: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     plan = plan_from_args(args)
+    check_link_jitter(args.link_jitter_s)
     console = Console("asd-mav sim")
 
     if args.rt_priority is not None:
@@ -99,12 +107,14 @@ def run(args: argparse.Namespace) -> int:
         console.say(
             f"{plan.controller_kind}/{plan.output.value}, design {design}, scenario {plan.scenario.name!r} "
             f"({plan.scenario.duration_s:g} s), SITL in lockstep, seed {args.seed}"
+            + (f", link jitter {args.link_jitter_s * 1e3:g} ms a leg" if args.link_jitter_s else "")
             + (", MAVLink 2 signing" if args.signing_key else "")
         )
     opts = SimOptions(
         Path(args.out),
         seed=args.seed,
         payload_kg=args.payload_kg,
+        link_jitter_s=args.link_jitter_s,
         max_wall_s=args.max_wall_s,
         signing_key=Path(args.signing_key) if args.signing_key else None,
     )

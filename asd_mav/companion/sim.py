@@ -56,6 +56,8 @@ class SimOptions:
     out_dir: Path
     seed: int = 0
     payload_kg: float | None = None  # overrides the scenario's [plant] payload
+    #: the SITL's link jitter in simulated time (s a leg, ``sitl-plant --link-jitter-s``; 0 = none)
+    link_jitter_s: float = 0.0
     lockstep: bool = True
     max_wall_s: float | None = None  # None: derived from the scenario's duration (wall_limit_s)
     stall_wall_s: float = 30.0  # lockstep: no simulated-time progress for this long (wall) = a stalled SITL
@@ -113,6 +115,12 @@ def check_can_hover(plan: CompanionPlan, payload_kg: float, option: str) -> None
         )
 
 
+def check_link_jitter(link_jitter_s: float) -> None:
+    """ConfigError naming ``--link-jitter-s`` unless it is in the SITL's range, [0, 0.05] s."""
+    if not (math.isfinite(link_jitter_s) and 0.0 <= link_jitter_s <= 0.05):
+        raise ConfigError("--link-jitter-s", f"must be in [0, 0.05] s, got {link_jitter_s}")
+
+
 def sitl_command(port: int, plan: CompanionPlan, opts: SimOptions, log: Path) -> list[str]:
     """The SITL command line for this plan."""
     plant = plan.scenario.plant
@@ -137,6 +145,8 @@ def sitl_command(port: int, plan: CompanionPlan, opts: SimOptions, log: Path) ->
         cmd += ["--lockstep", "--lockstep-timeout-ms", repr(LOCKSTEP_TIMEOUT_MS)]
     if payload:
         cmd += ["--payload-kg", repr(float(payload))]
+    if opts.link_jitter_s:
+        cmd += ["--link-jitter-s", repr(float(opts.link_jitter_s))]
     if plant.airframe:
         cmd += ["--airframe", str((plan.scenario_path.parent / plant.airframe).resolve())]
     if opts.signing_key is not None:
@@ -155,6 +165,7 @@ def run_sim(
     """Start the SITL, fly ``plan`` against it, stop it; both logs are closed on return."""
     if opts.payload_kg is not None and not 0.0 <= opts.payload_kg <= 1.0:
         raise ConfigError("--payload-kg", f"must be in [0, 1], got {opts.payload_kg}")
+    check_link_jitter(opts.link_jitter_s)
     if opts.max_wall_s is not None and not (math.isfinite(opts.max_wall_s) and opts.max_wall_s > 0):
         raise ConfigError("--max-wall-s", f"must be > 0, got {opts.max_wall_s}")
     payload = plan.scenario.plant.payload_kg if opts.payload_kg is None else opts.payload_kg
