@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +14,7 @@ import pytest
 from asd_mav.evaluate.metrics import measure
 from asd_mav.evaluate.runner import SKIP_S
 from asd_mav.mcaplog.reader import load_topics
-from asd_mav.sweep.flight import FlightTask, Mode, fly_task, plan_for, sitl_config_for
+from asd_mav.sweep.flight import FlightTask, Mode, fly_task, plan_for, sitl_config_for, write_replay
 from asd_mav.sweep.inprocess import fly_inprocess
 from asd_mav.sweep.sample import draw_sample
 from asd_mav.sweep.spec import DEFAULT_SPEC, load_spec
@@ -27,6 +29,7 @@ def test_a_flight_is_reproduced_and_keeps_its_logs_when_asked(tmp_path: Path) ->
     lean = fly_task(task)
     kept = fly_task(dataclasses.replace(task, keep_logs=True, log_dir=str(tmp_path)))
     assert lean["outcome"] == "completed" and lean["stable"], lean["problem"]
+    assert lean["seed"] == s.seed != 1  # the sample's noise seed, what a replay needs
     assert lean["lockstep_timeouts"] == 0.0
     assert 7.0 < lean["sim_time_s"] < 10.0  # 3 s scenario + take-off, settle, braking, landing, disarm
     for k, v in lean.items():  # the same flight, bit for bit, whether or not its logs are kept
@@ -96,3 +99,33 @@ def test_a_jittery_link_is_the_same_flight_in_process_and_over_udp(tmp_path: Pat
         assert tilt_u == pytest.approx(tilt_i, rel=0.005)
     else:
         assert tilt_u == pytest.approx(tilt_i, rel=0.02)
+
+
+def test_a_worst_sample_flies_again_from_its_replay_command(tmp_path: Path) -> None:
+    """The command a sweep's summary prints for a sample (``write_replay`` from the row) flies that sample
+    again: the SITL's truth is the in-process flight's, to the wire's float32 rounding (a UDP flight may
+    start one sample late on a loaded machine: then against the truth 2 ms later)."""
+    s = draw_sample(load_spec(DEFAULT_SPEC), 6)
+    task = FlightTask(
+        "vib_w500/pi/6", "pi", "vib_w500", 2.0, 6, s.seed, s.values, Mode.INPROCESS, True, str(tmp_path)
+    )
+    row = fly_task(task)
+    assert row["outcome"] == "completed", row["problem"]
+    from_row = dataclasses.replace(task, seed=int(row["seed"]), keep_logs=False)
+    cmd = write_replay(from_row, tmp_path / "replay").split()
+    assert cmd[:2] == ["asd-mav", "sim"]
+    out = tmp_path / "again"
+    done = subprocess.run(
+        [sys.executable, "-m", "asd_mav.cli", *cmd[1:], "--out", str(out), "--json"],
+        capture_output=True, text=True, timeout=240, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    want = load_topics(Path(str(row["logs"])) / "sitl.mcap", {"/sitl/truth": ["t_ns", "euler_rad"]})
+    got = load_topics(next(out.glob("*sitl.mcap")), {"/sitl/truth": ["t_ns", "euler_rad"]})
+    a, b = want.topic("/sitl/truth"), got.topic("/sitl/truth")
+    n = min(len(a["t_ns"]), len(b["t_ns"])) - 10
+    assert n > 5000
+    assert a["t_ns"][0] == b["t_ns"][0]
+    ea, eb = np.asarray(a["euler_rad"])[:n], np.asarray(b["euler_rad"])
+    worst = min(float(np.abs(ea - eb[k : k + n]).max()) for k in (0, 2))  # (truth at 1 kHz: 2 = one sample)
+    assert worst < 1e-5  # rad; another noise seed moves the attitude by ~1e-4

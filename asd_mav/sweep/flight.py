@@ -95,8 +95,11 @@ def write_replay(task: FlightTask, out: Path) -> str:
     cfg = sitl_config_for(plan, dict(task.values), task.controller)
     out.mkdir(parents=True, exist_ok=True)
     (out / "sitl.toml").write_text(toml_text(config_to_dict(cfg)))
+    design = plan.scenario.design
     sc = dataclasses.replace(
         plan.scenario,
+        # the design as an absolute path: relative to the bundled scenario it names nothing from here
+        design=str((plan.scenario_path.parent / design).resolve()) if design else "",
         plant=dataclasses.replace(plan.scenario.plant, airframe="sitl.toml", payload_kg=cfg.payload.mass_kg),
     )
     (out / "scenario.toml").write_text(toml_text({"": config_to_dict(sc)}))
@@ -167,7 +170,7 @@ def row_of(task: FlightTask, m: RunMetrics, wall_s: float, logs: str) -> dict[st
     }
     row.update(dict(task.values))
     for f in dataclasses.fields(RunMetrics):
-        if f.name in ("scenario", "controller", "envelope", "extra", "window_s", "wall_s"):
+        if f.name in ("scenario", "controller", "seed", "envelope", "extra", "window_s", "wall_s"):
             continue
         v = getattr(m, f.name)
         row[f.name] = v if v is not None or f.name != "problem" else ""
@@ -199,7 +202,7 @@ def fly_task(task: FlightTask) -> dict[str, Any]:
             r = fly_inprocess(plan, cfg, task.seed, out, keep_logs=task.keep_logs)
             m = measure(
                 task.scenario, task.controller, dur, r.companion.outcome.value, r.companion.phases,
-                out / "companion.mcap", out / "sitl.mcap", skip_s=SKIP_S, analyze_logs=False,
+                out / "companion.mcap", out / "sitl.mcap", skip_s=SKIP_S, analyze_logs=False, seed=task.seed,
                 columns=r.columns,
             )  # fmt: skip
             comp = r.companion
@@ -221,7 +224,7 @@ def fly_task(task: FlightTask) -> dict[str, Any]:
             res = run_sim(plan, opts)
             m = measure(
                 task.scenario, task.controller, dur, res.companion.outcome.value, res.companion.phases,
-                res.companion_log, res.sitl_log, skip_s=SKIP_S, analyze_logs=False,
+                res.companion_log, res.sitl_log, skip_s=SKIP_S, analyze_logs=False, seed=task.seed,
             )  # fmt: skip
             comp = res.companion
         if m.outcome != "completed":
