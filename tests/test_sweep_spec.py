@@ -12,7 +12,15 @@ import pytest
 from asd_mav.companion.config import load_companion_config, load_scenario
 from asd_mav.errors import ConfigError
 from asd_mav.sweep.flight import FlightTask, Mode, plan_for, sitl_config_for, toml_text, write_replay
-from asd_mav.sweep.report import line_bound_db_vs_pi, line_db_vs_pi, prcc, sensitivity, summarize, wilson
+from asd_mav.sweep.report import (
+    line_bound_db_vs_pi,
+    line_db_vs_pi,
+    prcc,
+    sensitivity,
+    summarize,
+    wilson,
+    write_summary,
+)
 from asd_mav.sweep.sample import apply_sample, column_names, draw_sample
 from asd_mav.sweep.spec import DEFAULT_SPEC, SWEEPS_DIR, Dist, DistKind, load_spec
 from asd_mav.sweep.table import ResultTable
@@ -257,3 +265,28 @@ def test_a_line_under_its_floor_counts_as_the_floor_in_what_the_flights_show() -
     (tr,) = summarize(rows, [])
     assert (tr.goal_met, tr.shown_met, tr.p_shown) == (2, 1, 0.5)
     assert tr.shown_ci == pytest.approx(wilson(1, 2))
+
+
+def test_the_summary_counts_tilt_beyond_pis_and_lists_the_worst_to_fly_again(tmp_path: Path) -> None:
+    spec = load_spec(SWEEPS_DIR / "jitter.toml")
+    base = draw_sample(spec, 0)
+
+    def row(ctrl: str, sample: int, tilt: float) -> dict[str, object]:
+        return {
+            "key": f"vib_w500/{ctrl}/{sample}", "controller": ctrl, "scenario": "vib_w500", "sample": sample,
+            "seed": 1000 + sample, "mode": "inprocess", "outcome": "completed", "stable": True, "problem": "",
+            "rms_tilt_error_deg": tilt, "vib_late_rad_s": 1e-3 if ctrl == "tracked" else 1e-2,
+            "vib_floor_rad_s": 1e-4, **dict(base.values),
+        }  # fmt: skip
+
+    tilts = [0.9, 1.0, 1.05, 1.2, 1.5]  # tracked ÷ pi on samples 0..4: two beyond 1.1×
+    rows = [row("pi", i, 0.1) for i in range(5)] + [row("tracked", i, 0.1 * t) for i, t in enumerate(tilts)]
+    rows.append(row("tracked", 5, 0.3))  # no pi flight on sample 5: not compared
+    (tr,) = summarize(rows, ["link_jitter_s"])
+    assert tr.tilt_vs_pi == pytest.approx(tilts, rel=1e-12) and tr.tilt_harm == 2
+    text = write_summary(spec, rows, tmp_path).read_text()
+    tilt = text.split("## Tilt against pi")[1].split("## Worst samples")[0]
+    assert "| tracked | 5 | 1.050 |" in tilt and "| 2 | 0.400 |" in tilt
+    first = tilt.split("\n- `")[1]  # the first entry, with its parameters and command
+    assert first.startswith("vib_w500/tracked/4`: 1.500× pi's RMS tilt") and "--seed 1004" in first
+    assert (tmp_path / "replay" / "vib_w500-tracked-4" / "companion.toml").is_file()

@@ -1,5 +1,6 @@
 """The sweep's summary: line attenuation against pi per controller (CDF, P(≥ 20 dB) with a Wilson interval),
-the worst samples with their parameters and an ``asd-mav sim`` command to fly them again, and the
+the RMS tilt against pi's on the same sample (the share beyond 1.1×: does the cancellation do harm?), the
+worst samples of each with their parameters and an ``asd-mav sim`` command to fly them again, and the
 sensitivity of the attenuation to each parameter (partial rank correlation). Markdown plus PNG plots."""
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from asd_mav.sweep.spec import SweepSpec
 GOAL_DB = 20.0
 #: worst samples listed per controller
 WORST = 5
+#: RMS tilt beyond this many times pi's on the same sample counts as harm
+TILT_HARM = 1.1
 #: two-sided 95 % normal quantile (Wilson interval)
 Z95 = 1.959963984540054
 
@@ -102,6 +105,8 @@ class ControllerSummary:
     under_floor: int = 0  # measured flights whose line fit is not above its own noise floor
     shown_met: int = 0  # flights whose line is ≥ GOAL_DB below pi's even when read as max(fit, floor)
     shown_ci: tuple[float, float] = (math.nan, math.nan)
+    tilt_vs_pi: tuple[float, ...] = ()  # RMS tilt ÷ pi's on the same sample, per flight with one, sorted
+    tilt_harm: int = 0  # of those, beyond TILT_HARM
 
     @property
     def p_goal(self) -> float:
@@ -130,9 +135,25 @@ def line_bound_db_vs_pi(rows: Sequence[dict[str, Any]]) -> list[float]:
     ]
 
 
+def tilt_vs_pi(rows: Sequence[dict[str, Any]]) -> list[float]:
+    """Each row's RMS tilt error ÷ pi's on the same scenario and sample (NaN without pi or an error row)."""
+    pi = {
+        (r["scenario"], r["sample"]): r["rms_tilt_error_deg"]
+        for r in rows
+        if r["controller"] == "pi" and r["outcome"] != "error"
+    }
+    out = []
+    for r in rows:
+        ref = pi.get((r["scenario"], r["sample"]), math.nan)
+        t = r["rms_tilt_error_deg"] if r["outcome"] != "error" else math.nan
+        out.append(t / ref if ref > 0 and math.isfinite(t) else math.nan)
+    return out
+
+
 def summarize(rows: Sequence[dict[str, Any]], varying: Sequence[str]) -> list[ControllerSummary]:
     """Per controller other than pi (pi too when it is alone)."""
     rel = line_db_vs_pi(rows)
+    tilt_rel = tilt_vs_pi(rows)
     shown = line_bound_db_vs_pi(rows)
     ctrls = sorted({r["controller"] for r in rows})
     out = []
@@ -144,6 +165,7 @@ def summarize(rows: Sequence[dict[str, Any]], varying: Sequence[str]) -> list[Co
         shown_met = sum(1 for i in ok if -shown[i] >= GOAL_DB)
         under = sum(1 for i in ok if not rows[i]["vib_late_rad_s"] > rows[i]["vib_floor_rad_s"])
         tilt = np.array([rows[i]["rms_tilt_error_deg"] for i in idx], float)
+        ratios = sorted(tilt_rel[i] for i in idx if math.isfinite(tilt_rel[i]))
         sens: tuple[tuple[str, float], ...] = ()
         partial = True
         if ok and varying:
@@ -170,6 +192,8 @@ def summarize(rows: Sequence[dict[str, Any]], varying: Sequence[str]) -> list[Co
                 under,
                 shown_met,
                 wilson(shown_met, len(ok)),
+                tuple(ratios),
+                sum(1 for x in ratios if x > TILT_HARM),
             )
         )
     return out
@@ -310,6 +334,37 @@ def write_summary(
             vals = [dict(s.sensitivity).get(name, math.nan) for s in sums if s.sensitivity]
             lines.append(f"| {name} | " + " | ".join(_f(v, "+.2f") for v in vals) + " |")
         lines.append("")
+    tilt_rel = tilt_vs_pi(rows)
+    if any(s.tilt_vs_pi for s in sums):
+        lines += [
+            "## Tilt against pi",
+            "",
+            f"RMS tilt error ÷ pi's on the same sample; beyond {TILT_HARM:g}× counts as harm (95 % Wilson "
+            "interval of its share). The worst, to fly again:",
+            "",
+            "| controller | flights with pi | median | 5–95 % | worst | "
+            f"beyond {TILT_HARM:g}× | share | 95 % CI |",
+            "| --- | ---: | ---: | --- | ---: | ---: | ---: | --- |",
+        ]
+        for s in sums:
+            t = np.asarray(s.tilt_vs_pi)
+            if not len(t):
+                continue
+            q = np.percentile(t, [5, 50, 95])
+            lo, hi = wilson(s.tilt_harm, len(t))
+            lines.append(
+                f"| {s.controller} | {len(t)} | {q[1]:.3f} | {q[0]:.3f} – {q[2]:.3f} | {t[-1]:.3f} | "
+                f"{s.tilt_harm} | {s.tilt_harm / len(t):.3f} | {lo:.3f} – {hi:.3f} |"
+            )
+        lines.append("")
+        for s in sums:
+            mine = (i for i, r in enumerate(rows) if r["controller"] == s.controller)
+            idx = [i for i in mine if math.isfinite(tilt_rel[i])]
+            idx.sort(key=lambda i: -tilt_rel[i])
+            lines += [f"### {s.controller}: the most tilt against pi", ""]
+            for i in idx[:WORST]:
+                lines += _replay_lines(spec, rows[i], out, varying, f"{tilt_rel[i]:.3f}× pi's RMS tilt")
+            lines.append("")
     lines += ["## Worst samples", ""]
     for s in sums:
         idx = [i for i, r in enumerate(rows) if r["controller"] == s.controller]
@@ -321,27 +376,33 @@ def write_summary(
         )
         lines += [f"### {s.controller}", ""]
         for i in idx[:WORST]:
-            r = rows[i]
-            task = FlightTask(
-                r["key"],
-                r["controller"],
-                r["scenario"],
-                spec.duration_s,
-                int(r["sample"]),
-                int(r["seed"]),
-                tuple((c, float(r[c])) for c in column_names(spec.params)),
-                Mode(r["mode"]),
-            )
-            cmd = write_replay(task, out / "replay" / r["key"].replace("/", "-"))
-            params = ", ".join(f"{c} = {r[c]:.4g}" for c in varying)
-            lines += [
-                f"- `{r['key']}`: {_f(-rel[i])} dB, outcome {r['outcome']}, stable {r['stable']}, RMS tilt "
-                f"{_f(r['rms_tilt_error_deg'], '.3f')}°"
-                + (f" ({r['problem'].strip()})" if r["problem"] else ""),
-                f"  - {params}",
-                f"  - `{cmd}`",
-            ]
+            lines += _replay_lines(spec, rows[i], out, varying, f"{_f(-rel[i])} dB")
         lines.append("")
     path = out / "summary.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _replay_lines(
+    spec: SweepSpec, r: dict[str, Any], out: Path, varying: Sequence[str], what: str
+) -> list[str]:
+    """A worst sample's entry: its key and ``what``, its varied parameters, the command that flies it again
+    (replay files in ``out/replay/``)."""
+    task = FlightTask(
+        r["key"],
+        r["controller"],
+        r["scenario"],
+        spec.duration_s,
+        int(r["sample"]),
+        int(r["seed"]),
+        tuple((c, float(r[c])) for c in column_names(spec.params)),
+        Mode(r["mode"]),
+    )
+    cmd = write_replay(task, out / "replay" / r["key"].replace("/", "-"))
+    params = ", ".join(f"{c} = {r[c]:.4g}" for c in varying)
+    return [
+        f"- `{r['key']}`: {what}, outcome {r['outcome']}, stable {r['stable']}, RMS tilt "
+        f"{_f(r['rms_tilt_error_deg'], '.3f')}°" + (f" ({r['problem'].strip()})" if r["problem"] else ""),
+        f"  - {params}",
+        f"  - `{cmd}`",
+    ]
