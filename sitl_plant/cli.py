@@ -18,6 +18,7 @@ from types import FrameType
 from asd_mav.errors import AsdMavError, ConfigError
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.signing import SigningGuard, load_signing_key
+from sitl_plant.autopilot.config import LINK_JITTER_MAX_S
 from sitl_plant.autopilot.profile import ProfileName
 from sitl_plant.config import SitlConfig, config_to_dict, load_sitl_config
 from sitl_plant.dynamics.config import RotorHarmonic
@@ -156,8 +157,8 @@ def apply_overrides(cfg: SitlConfig, args: argparse.Namespace) -> SitlConfig:
         cfg = dataclasses.replace(cfg, autopilot=dataclasses.replace(cfg.autopilot, actuator_delay_s=d))
     if args.link_jitter_s is not None:
         d = args.link_jitter_s
-        if not (math.isfinite(d) and 0.0 <= d <= 0.05):
-            raise ConfigError("--link-jitter-s", f"must be in [0, 0.05] s, got {d}")
+        if not (math.isfinite(d) and 0.0 <= d <= LINK_JITTER_MAX_S):
+            raise ConfigError("--link-jitter-s", f"must be in [0, {LINK_JITTER_MAX_S:g}] s, got {d}")
         cfg = dataclasses.replace(cfg, autopilot=dataclasses.replace(cfg.autopilot, link_jitter_s=d))
     ap = cfg.autopilot
     if args.autopilot is not None:

@@ -29,9 +29,9 @@ from asd_mav.errors import ConfigError
 from asd_mav.evaluate.grid import SCENARIOS_DIR
 from asd_mav.evaluate.variants import VARIANTS
 from asd_mav.paths import CONFIG_DIR
+from sitl_plant.autopilot.config import LINK_JITTER_MAX_S
 
 SWEEPS_DIR = CONFIG_DIR / "sweeps"
-LINK_JITTER_MAX_S = 0.05  #: the SITL's bound on ``[autopilot] link_jitter_s``
 DEFAULT_SPEC = SWEEPS_DIR / "default.toml"
 
 

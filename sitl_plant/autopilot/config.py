@@ -72,6 +72,10 @@ class InnerLoopTuning:
             raise ConfigError("integral_pole_rad_s", "must be >= 0")
 
 
+#: the largest ``link_jitter_s`` (s a leg): beyond it a link is broken, not jittery
+LINK_JITTER_MAX_S = 0.05
+
+
 @dataclass(frozen=True, slots=True)
 class AutopilotConfig:
     """The emulated autopilot: PX4 by default, ArduPilot Copter with ``profile = "ardupilot"``."""
@@ -136,8 +140,10 @@ class AutopilotConfig:
                 raise ConfigError(name, "must be >= 0")
         if not 0.0 <= self.actuator_delay_s <= 0.1:
             raise ConfigError("actuator_delay_s", f"must be in [0, 0.1] s, got {self.actuator_delay_s!r}")
-        if not 0.0 <= self.link_jitter_s <= 0.05:
-            raise ConfigError("link_jitter_s", f"must be in [0, 0.05] s, got {self.link_jitter_s!r}")
+        if not 0.0 <= self.link_jitter_s <= LINK_JITTER_MAX_S:
+            raise ConfigError(
+                "link_jitter_s", f"must be in [0, {LINK_JITTER_MAX_S:g}] s, got {self.link_jitter_s!r}"
+            )
         for i, (s, c) in enumerate(self.peers):
             if not (0 <= s <= 255 and 0 <= c <= 255):
                 raise ConfigError(f"peers[{i}]", "ids must be 0..255")
