@@ -18,7 +18,7 @@ from types import FrameType
 from asd_mav.errors import AsdMavError, ConfigError
 from asd_mav.mcaplog.writer import SessionLog
 from asd_mav.signing import SigningGuard, load_signing_key
-from sitl_plant.autopilot.config import LINK_JITTER_MAX_S
+from sitl_plant.autopilot.config import check_link_jitter
 from sitl_plant.autopilot.profile import ProfileName
 from sitl_plant.config import SitlConfig, config_to_dict, load_sitl_config
 from sitl_plant.dynamics.config import RotorHarmonic
@@ -156,10 +156,9 @@ def apply_overrides(cfg: SitlConfig, args: argparse.Namespace) -> SitlConfig:
             raise ConfigError("--actuator-delay-s", f"must be in [0, 0.1] s, got {d}")
         cfg = dataclasses.replace(cfg, autopilot=dataclasses.replace(cfg.autopilot, actuator_delay_s=d))
     if args.link_jitter_s is not None:
-        d = args.link_jitter_s
-        if not (math.isfinite(d) and 0.0 <= d <= LINK_JITTER_MAX_S):
-            raise ConfigError("--link-jitter-s", f"must be in [0, {LINK_JITTER_MAX_S:g}] s, got {d}")
-        cfg = dataclasses.replace(cfg, autopilot=dataclasses.replace(cfg.autopilot, link_jitter_s=d))
+        check_link_jitter(args.link_jitter_s, "--link-jitter-s")
+        ap = dataclasses.replace(cfg.autopilot, link_jitter_s=args.link_jitter_s)
+        cfg = dataclasses.replace(cfg, autopilot=ap)
     ap = cfg.autopilot
     if args.autopilot is not None:
         ap = dataclasses.replace(ap, profile=ProfileName(args.autopilot))

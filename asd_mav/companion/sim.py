@@ -116,11 +116,10 @@ def check_can_hover(plan: CompanionPlan, payload_kg: float, option: str) -> None
 
 
 def check_link_jitter(link_jitter_s: float) -> None:
-    """ConfigError naming ``--link-jitter-s`` unless it is in the SITL's range."""
-    from sitl_plant.autopilot.config import LINK_JITTER_MAX_S
+    """ConfigError naming ``--link-jitter-s`` unless it is in the SITL's range (checked before it starts)."""
+    from sitl_plant.autopilot.config import check_link_jitter as check  # the bundled SITL's own bound
 
-    if not (math.isfinite(link_jitter_s) and 0.0 <= link_jitter_s <= LINK_JITTER_MAX_S):
-        raise ConfigError("--link-jitter-s", f"must be in [0, {LINK_JITTER_MAX_S:g}] s, got {link_jitter_s}")
+    check(link_jitter_s, "--link-jitter-s")
 
 
 def sitl_command(port: int, plan: CompanionPlan, opts: SimOptions, log: Path) -> list[str]:

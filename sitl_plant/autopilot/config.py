@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 from asd_mav.errors import ConfigError
@@ -76,6 +77,12 @@ class InnerLoopTuning:
 LINK_JITTER_MAX_S = 0.05
 
 
+def check_link_jitter(link_jitter_s: float, name: str = "link_jitter_s") -> None:
+    """ConfigError naming ``name`` unless ``link_jitter_s`` (s a leg) is in [0, LINK_JITTER_MAX_S]."""
+    if not (math.isfinite(link_jitter_s) and 0.0 <= link_jitter_s <= LINK_JITTER_MAX_S):
+        raise ConfigError(name, f"must be in [0, {LINK_JITTER_MAX_S:g}] s, got {link_jitter_s!r}")
+
+
 @dataclass(frozen=True, slots=True)
 class AutopilotConfig:
     """The emulated autopilot: PX4 by default, ArduPilot Copter with ``profile = "ardupilot"``."""
@@ -140,10 +147,7 @@ class AutopilotConfig:
                 raise ConfigError(name, "must be >= 0")
         if not 0.0 <= self.actuator_delay_s <= 0.1:
             raise ConfigError("actuator_delay_s", f"must be in [0, 0.1] s, got {self.actuator_delay_s!r}")
-        if not 0.0 <= self.link_jitter_s <= LINK_JITTER_MAX_S:
-            raise ConfigError(
-                "link_jitter_s", f"must be in [0, {LINK_JITTER_MAX_S:g}] s, got {self.link_jitter_s!r}"
-            )
+        check_link_jitter(self.link_jitter_s)
         for i, (s, c) in enumerate(self.peers):
             if not (0 <= s <= 255 and 0 <= c <= 255):
                 raise ConfigError(f"peers[{i}]", "ids must be 0..255")
