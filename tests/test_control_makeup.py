@@ -245,14 +245,16 @@ def _tilt_rms(kind: str, omega: float, hold_periods: int, makeup: bool) -> float
 
 @pytest.mark.parametrize("omega", [350.0, 500.0, 650.0])
 def test_returning_a_holds_impulse_keeps_tracked_near_pi_through_stalls(omega: float) -> None:
-    """Without the return a hold of the cancelling tone makes tracked 4–18× pi's RMS tilt (measured); with it
-    ≤ 0.35× of that (0.09–0.32× measured), and below 0.7× pi's for one-period holds (0.37–0.64× measured).
-    pi is no worse for it."""
+    """Without the return a hold of the cancelling tone makes tracked 1.6–18× pi's RMS tilt (measured: 9.9–18×
+    for four-period holds; for one-period holds 3.7× at 350 rad/s and 1.6–2.4× at 500–650, where the
+    supervisor's sharp-band comparison finds the kicks and takes the branch out after a few seconds — 4.8–6.4×
+    without it); with it ≤ 0.35× of that (0.09–0.28× measured), and below 0.7× pi's for one-period holds
+    (0.32–0.58× measured). pi is no worse for it."""
     for hold in (1, 4):
         pi = _tilt_rms("pi", omega, hold, makeup=False)
         bare = _tilt_rms("tracked", omega, hold, makeup=False)
         back = _tilt_rms("tracked", omega, hold, makeup=True)
-        assert bare > 3.0 * pi, (hold, bare, pi)
+        assert bare > (1.4 if hold == 1 else 3.0) * pi, (hold, bare, pi)
         assert back < 0.35 * bare, (hold, back, bare)
         if hold == 1:
             assert back < 0.7 * pi, (back, pi)

@@ -40,6 +40,7 @@ from asd_mav.control.supervisor import (
     DelayEstimate,
     HarmonicSupervisor,
     LowBand,
+    ModelErrorBand,
 )
 from asd_mav.control.types import (
     AttitudeCommand,
@@ -331,6 +332,7 @@ class TrackedAttitudeController:
         self._delay = DelayEstimate()
         self._supervisor = HarmonicSupervisor()
         self._low = (LowBand(), LowBand())
+        self._band = (ModelErrorBand(self._period_s), ModelErrorBand(self._period_s))
         self._advance_s = 0.0
         self._left_var = 0.0  # the delay's deviation beyond DEVIATION_MAX_S, smoothed mean square (s²)
         self._last_cmd: AttitudeCommand | None = None  # the last command made with a measured delay
@@ -378,6 +380,8 @@ class TrackedAttitudeController:
         self._supervisor.restart()
         for lb in self._low:
             lb.reset()
+        for mb in self._band:
+            mb.reset()
         if self._tracker.reset():
             self._retune()
 
@@ -469,10 +473,13 @@ class TrackedAttitudeController:
         left = math.hypot(ax.tone_r, ay.tone_r)
         side = math.hypot(ax.tone_s, ay.tone_s)
         low = math.hypot(self._low[0].step(ax.dp, dt), self._low[1].step(ay.dp, dt))
+        band = math.hypot(self._band[0].step(ax.dp), self._band[1].step(ay.dp))
         sup = self._supervisor
+        w = self._tracker.centre_rad_s if ax.mon_d is not None else 0.0
         sup.update(
-            dt, dist, left, side, low, share, spread, max(abs(e0), abs(e1)), s0 or s1, sample.held_share
-        )
+            dt, dist, left, side, low, share, spread, max(abs(e0), abs(e1)), s0 or s1, sample.held_share,
+            band, w,
+        )  # fmt: skip
         est = self._delay.mean_s
         internals: dict[str, float] = {
             "omega0_rad_s": self._tracker.centre_rad_s,
