@@ -473,12 +473,12 @@ class TrackedAttitudeController:
         left = math.hypot(ax.tone_r, ay.tone_r)
         side = math.hypot(ax.tone_s, ay.tone_s)
         low = math.hypot(self._low[0].step(ax.dp, dt), self._low[1].step(ay.dp, dt))
-        band = math.hypot(self._band[0].step(ax.dp), self._band[1].step(ay.dp))
+        w = self._tracker.centre_rad_s if ax.mon_d is not None else 0.0  # 0: no tone, no sharp band
+        band = math.hypot(self._band[0].step(ax.dp), self._band[1].step(ay.dp)) if w else 0.0
         sup = self._supervisor
-        w = self._tracker.centre_rad_s if ax.mon_d is not None else 0.0
         sup.update(
             dt, dist, left, side, low, share, spread, max(abs(e0), abs(e1)), s0 or s1, sample.held_share,
-            band, w,
+            band=band, omega_rad_s=w,
         )  # fmt: skip
         est = self._delay.mean_s
         internals: dict[str, float] = {
