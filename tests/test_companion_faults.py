@@ -220,6 +220,29 @@ def test_a_heartbeat_the_link_delivered_after_newer_frames_does_not_end_the_flig
     assert sum("came after newer frames" in t for t in ev["text"].tolist()) == 1
 
 
+def test_heartbeats_that_all_come_late_keep_a_slow_autopilot_alive(rig: Rig) -> None:
+    """A lockstep SITL at 0.4× real time behind a jittery link, every HEARTBEAT overtaken by the frames sent
+    after it: more than ``heartbeat_loss_s`` of wall clock between two and, over 5 s of vehicle time, not one
+    on time. Each late one still says the autopilot is alive (as of now on its clock): the flight goes on."""
+    rig.until(lambda: rig.comp.phase is Phase.TAKEOFF)
+    loss_s = rig.comp.link.cfg.heartbeat_loss_s
+    held: list[bytes] = []
+    rig.fake.heartbeat = lambda: held.append(_held_heartbeat(rig.fake, armed=True))  # type: ignore[method-assign]
+    late = rig.comp.link.late_heartbeats
+    n = len(rig.setpoints())
+    for _ in range(2500):  # 5 s of vehicle time, 12.5 s of wall clock
+        rig.step()
+        rig.clock.advance_ns(3_000_000)
+        for buf in held:  # sent after the newer frames of this step
+            rig.fake.sock.sendto(buf, ("127.0.0.1", rig.fake.companion_port))
+        held.clear()
+        assert rig.comp.link.fault is None, rig.comp.result().text
+    rig.step()  # (reads the last one)
+    assert loss_s < 1 / 0.4  # (the wall clock alone would call the autopilot lost between two heartbeats)
+    assert rig.comp.link.late_heartbeats - late == 5
+    assert len(rig.setpoints()) >= n + 2490  # commanding all along
+
+
 def test_a_heartbeat_numbered_behind_after_a_silence_is_news(rig: Rig) -> None:
     """An autopilot that went silent and came back numbering behind its last frames (it restarted): past the
     reordering window its HEARTBEAT is taken, and "disarmed" ends the flight."""

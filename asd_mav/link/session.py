@@ -465,6 +465,9 @@ class LinkSession:
         """A HEARTBEAT that came after newer frames of the target (:mod:`asd_mav.link.order`): the autopilot
         is alive, but the state it shows is older than what is known."""
         self._last_hb_in_ns = mono_ns
+        # alive as of the vehicle time now, give or take the link's reordering (ms): on a jittery link every
+        # other HEARTBEAT can come late, and a lockstep SITL slower than real time is judged on this time
+        self._time_at_hb_us = self._last_time_us
         self.late_heartbeats += 1
         set_verdict(hb, LATE)
         armed = "armed" if hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED else "disarmed"
