@@ -290,3 +290,28 @@ def test_the_summary_counts_tilt_beyond_pis_and_lists_the_worst_to_fly_again(tmp
     first = tilt.split("\n- `")[1]  # the first entry, with its parameters and command
     assert first.startswith("vib_w500/tracked/4`: 1.500× pi's RMS tilt") and "--seed 1004" in first
     assert (tmp_path / "replay" / "vib_w500-tracked-4" / "companion.toml").is_file()
+
+
+def test_resuming_a_table_drawn_with_another_seed_is_refused(tmp_path: Path) -> None:
+    """``--seed`` draws another set of samples under the same keys: a resume into a table of the other seed
+    would mix two sweeps, so it is refused before anything is flown, naming the option."""
+    from asd_mav.errors import AsdMavError
+    from asd_mav.sweep.run import SweepOptions, run_sweep, tasks_for
+
+    spec = load_spec(write(tmp_path, ""))
+    opts = SweepOptions(tmp_path / "out", samples=1, resume=True, progress=False)
+    first = tasks_for(spec, opts)[0]
+    other = tasks_for(dataclasses.replace(spec, seed=spec.seed + 1), opts)[0]
+    assert first.key == other.key and first.seed != other.seed
+    ResultTable(opts.out_dir).add({"key": first.key, "sample": 0, "seed": other.seed, "outcome": "completed"})
+    with pytest.raises(AsdMavError, match=r"another spec or seed.*--seed") as err:
+        run_sweep(spec, opts)
+    assert first.key in str(err.value) and str(other.seed) in str(err.value)
+
+
+def test_the_seed_option_names_itself_when_bad(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from asd_mav.cli import main
+
+    rc = main(["sweep", str(write(tmp_path, "")), "--seed", "-1", "--out", str(tmp_path / "o")])
+    assert rc != 0 and "--seed: must be >= 0, got -1" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

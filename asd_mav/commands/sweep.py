@@ -4,11 +4,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 import signal
 import sys
 from pathlib import Path
 from types import FrameType
+
+from asd_mav.errors import AsdMavError
 
 #: signals that stop a sweep: the rows on disk stay, the cluster is closed, ``--resume`` finishes it
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -18,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", type=Path, help="sweep spec TOML (configs/sweeps/default.toml)")
     parser.add_argument("--out", type=Path, default=Path("sweep_out"), help="output folder (sweep_out/)")
     parser.add_argument("--samples", type=int, help="number of samples (overrides the spec's)")
+    parser.add_argument(
+        "--seed", type=int, help="the spec's seed (overrides it: another draw of the same distributions)"
+    )
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--scheduler", metavar="ADDRESS", help="a dask scheduler, e.g. tcp://host:8786")
     where.add_argument("--workers", type=int, default=2, help="local worker processes (2)")
@@ -56,6 +62,10 @@ def run(args: argparse.Namespace) -> int:
     from asd_mav.sweep.table import ResultTable
 
     spec = load_spec(args.spec)
+    if args.seed is not None:
+        if args.seed < 0:
+            raise AsdMavError(f"--seed: must be >= 0, got {args.seed}")
+        spec = dataclasses.replace(spec, seed=args.seed)
     opts = SweepOptions(
         out_dir=args.out,
         samples=args.samples,

@@ -137,11 +137,18 @@ def run_sweep(
 
     tasks = tasks_for(spec, opts)  # (bad options fail before anything is written)
     table = ResultTable(opts.out_dir)
-    done = table.keys()
+    done = table.seeds()
     if done and not opts.resume:
         raise AsdMavError(
             f"{table.path} already holds {len(done)} flights: --resume to finish that sweep, or another --out"
         )
+    for t in tasks:
+        if t.key in done and done[t.key] != t.seed:
+            raise AsdMavError(
+                f"{table.path}: flight {t.key} there was drawn from another spec or seed (its seed "
+                f"{done[t.key]}, this sweep's {t.seed}): resume with the spec and --seed it was started "
+                "with, or use another --out"
+            )
     todo = [t for t in tasks if t.key not in done]
     start = time.monotonic()
     show = sys.stderr.isatty() if opts.progress is None else opts.progress

@@ -81,6 +81,16 @@ class ResultTable:
         files = self._files()
         return {k for p in files for k in pq.read_table(p, columns=["key"]).column("key").to_pylist()}
 
+    def seeds(self) -> dict[str, int]:
+        """The flight seed of each finished flight, by key (what the sample drew: a table of another spec or
+        spec seed has other seeds under the same keys)."""
+        out: dict[str, int] = {}
+        for p in self._files():
+            cols = pq.read_table(p, columns=["key", "seed"]).to_pydict()
+            for k, v in zip(cols["key"], cols["seed"], strict=True):
+                out.setdefault(k, int(v))
+        return out
+
     def compact(self, extra: dict[str, Iterable[Any]] | None = None) -> pa.Table:
         """Rewrite the dataset as one file (with ``extra`` columns, in :meth:`read` order); the small files
         are removed only after the new one is in place."""
