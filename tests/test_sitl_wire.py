@@ -171,6 +171,49 @@ def test_offboard_failsafe_after_timeout_in_simulated_time(tmp_path: Path) -> No
     assert min(m["pos_ned_m"][2] for _, m in data["/sitl/truth"]) < -0.05
 
 
+def _answer_through_a_delay(c: SitlClient, delay_s: float, wall_s: float) -> list[int]:
+    """Answer every HIGHRES_IMU as a companion behind a link with ``delay_s`` of latency would: its setpoint
+    reaches the SITL ``delay_s`` after the sample came. Returns the stamps of the samples received (µs)."""
+    due: list[tuple[float, int]] = []
+    got: list[int] = []
+    end = time.monotonic() + wall_s
+    while (now := time.monotonic()) < end:
+        while due and due[0][0] <= now:
+            c.actuator_setpoint(due.pop(0)[1], [0.0, 0.0, 0.0, 0.0])
+        wait = min(0.001, due[0][0] - now) if due else 0.001
+        for m in c.recv(max(wait, 1e-4)):
+            if m.get_type() == "HIGHRES_IMU":
+                got.append(int(m.time_usec))
+                due.append((time.monotonic() + delay_s, int(m.time_usec)))
+    return got
+
+
+def test_lockstep_resumes_behind_a_link_slower_than_one_period(tmp_path: Path) -> None:
+    """Answers that come 15 ms after their sample (a slow link: 7.5 periods at 500 Hz) keep lockstep when
+    gated; after a silence long enough for a timeout the plant paces in real time, and the same answers, each
+    within the 50 ms timeout but never for the latest sample, gate it again at once: one 2 ms period per
+    round trip."""
+    log = tmp_path / "d.mcap"
+    delay_s = 0.015
+    with running_sitl("--lockstep", "--lockstep-timeout-ms", "50", log_path=log) as c:
+        r = Responder(c)
+        assert c.command(INTERVAL, 105, 2000, on_message=r).result == OK
+        c.actuator_setpoint(0, [0, 0, 0, 0])
+        r.until_imu(100_000)
+        gated = _answer_through_a_delay(c, delay_s, 0.5)
+        time.sleep(0.2)  # silent: the gate times out, the plant paces in real time
+        while c.recv(1e-4):  # what queued meanwhile is not answered (a burst of answers could catch up)
+            pass
+        again = _answer_through_a_delay(c, delay_s, 1.5)
+    for stamps, wall_s in ((np.array(gated), 0.5), (np.array(again), 1.5)):
+        assert set(np.diff(stamps)) == {2000}  # every sample, one at a time
+        # gated: 2 ms simulated per round trip of 15 ms and more (0.13×); paced, it would be 1×
+        sim_s = (stamps[-1] - stamps[0]) / 1e6
+        assert sim_s < 0.25 * wall_s, sim_s
+    stats = read_mcap(log, ["/sitl/stats"])["/sitl/stats"][-1][1]
+    assert stats["lockstep_timeouts"] >= 1 and stats["lockstep_resumes"] >= 1
+
+
 def last_sp_ns_before(data: dict[str, list[tuple[int, Any]]], t_ns: int) -> int:
     """Stamp (= simulated arrival time in lockstep) of the last setpoint before ``t_ns``."""
     return max(t for t, _ in data["/mavlink/in/SET_ACTUATOR_CONTROL_TARGET"] if t < t_ns)

@@ -17,8 +17,11 @@ Lockstep:
    after it (in the same datagram or in later ones already waiting) is held and processed at the next gate,
    so where a command lands in simulated time depends on the order the peer sent things in, not on how fast
    the two processes ran. The same holds for the setpoint that ends the frozen start.
-3. After a timeout the plant paces in real time until a setpoint stamped with the latest HIGHRES_IMU time
-   arrives; then gating resumes.
+3. After a timeout the plant paces in real time until the peer answers within the timeout again: a setpoint
+   stamped with a HIGHRES_IMU time at most the lockstep timeout older than the latest one (simulated time,
+   which runs at the wall clock's rate meanwhile). Then gating resumes from the next HIGHRES_IMU. (A peer
+   behind a link whose round trip exceeds one period never answers the latest sample while the plant paces;
+   it still keeps lockstep when gated.)
 
 Real time: physics is paced by the monotonic clock in batches of ``realtime_batch_us``, and woken early by
 input. A sample goes out at the end of the batch that measured it: with batches of two physics periods it
@@ -121,6 +124,8 @@ class Runner:
         self._last_imu_us: int | None = None
         self._imu_sent = False
         self._released = False
+        self._gated = True  # lockstep: False while pacing in real time after a timeout
+        self._resume_us = round(options.lockstep_timeout_s * 1e6)
         self._got_setpoint = False
         self._anchor_mono_ns = 0
         self._anchor_sim_us = 0
@@ -265,7 +270,12 @@ class Runner:
     def _on_setpoint(self, stamp: SetpointStamp, link: int) -> None:
         self._sp_link = link
         self._got_setpoint = True
-        if self._last_imu_us is not None and stamp.covers(self._last_imu_us):
+        last = self._last_imu_us
+        if last is None:
+            return
+        if stamp.covers(last) or (
+            not self._gated and last - self._resume_us < stamp.time_us + stamp.resolution_us <= last
+        ):
             self._released = True
 
     def _flush_events(self) -> None:
@@ -489,7 +499,7 @@ class Runner:
         does not open (within 1 s simulated). The last simulated instant then depends on what the peer sent
         before the signal, not on when the signal came or where the plant was between two gates."""
         self._frozen()
-        gated = True
+        gated = self._gated = True
         max_steps_without_imu = self.sim.cfg.sim.physics_hz  # 1 s simulated
         stop_gates_left = max_steps_without_imu
         while not self._duration_done():
@@ -505,11 +515,11 @@ class Runner:
                     if self._stop:
                         continue
                     self.stats.lockstep_timeouts += 1
-                    gated = False
+                    gated = self._gated = False
                     self._anchor()
                     continue
                 if MSG_HIGHRES_IMU not in self.sim.autopilot.stream_intervals_us(self._sp_link):
-                    gated = False  # the peer turned HIGHRES_IMU off: nothing to key on, real time
+                    gated = self._gated = False  # the peer turned HIGHRES_IMU off: nothing to key on
                     self._anchor()
                     continue
                 # released: step until the next HIGHRES_IMU goes out
@@ -519,12 +529,12 @@ class Runner:
                 while not self._imu_sent and not self._duration_done() and n < max_steps_without_imu:
                     n += self._advance(max_steps_without_imu - n)
                 if not self._imu_sent:
-                    gated = False  # nothing to key on: real time until an IMU sample is answered
+                    gated = self._gated = False  # nothing to key on: real time until a sample is answered
                     self._anchor()
                 # else: whatever is already waiting is read by the gate's wait, before any further step
             else:
                 self._released = False
                 self._paced_batch()
-                if self._released:  # the latest HIGHRES_IMU was answered: gate again from the next one
+                if self._released:  # answered within the timeout: gate again from the next HIGHRES_IMU
                     self.stats.lockstep_resumes += 1
-                    gated = True
+                    gated = self._gated = True
