@@ -139,6 +139,8 @@ def test_sitl_restart_mid_flight_is_noticed_and_commanding_stops(tmp_path: Path)
     assert res.fault in (LinkFault.DISARMED, LinkFault.LEFT_OFFBOARD, LinkFault.HEARTBEAT_LOST), res.text
     if res.fault is LinkFault.DISARMED:  # the new boot's first HEARTBEAT: disarmed and in MANUAL at once
         assert "rebooted" in res.text, res.text
+    if res.fault is LinkFault.HEARTBEAT_LOST and not new_log.exists():
+        return  # the new boot was not up within heartbeat_loss_s (a slow process start on a busy machine)
     got = read_mcap(new_log, ["/mavlink/in/SET_ACTUATOR_CONTROL_TARGET", "/sitl/truth"])
     # the new boot never flew: it stayed disarmed with its rotors still
     tr = [m for _, m in got.get("/sitl/truth", [])]

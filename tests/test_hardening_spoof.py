@@ -101,16 +101,21 @@ def test_one_future_stamped_sample_on_the_link_does_not_freeze_the_controller(tm
         rig.proxy.inject(Direction.A_TO_B, frame_from_sitl_ids())
 
         def watch() -> None:
-            s0 = rig.comp.steps
-            time.sleep(1.0)
+            # over 0.5 s of vehicle time (a lockstep SITL on a busy machine runs slower than the wall clock)
+            s0, t0 = rig.comp.steps, rig.comp.link.sim_time_us
+            deadline = time.monotonic() + 40.0
+            while rig.comp.link.sim_time_us < t0 + 500_000 and time.monotonic() < deadline:
+                time.sleep(0.01)
             steps.append(rig.comp.steps - s0)
             rig.comp.request_stop()
 
         threading.Thread(target=watch, daemon=True).start()
 
     on_phase(rig, "scenario", attack)
-    rig.run(max_wall_s=8)
-    assert steps and steps[0] > 100, steps  # the controller kept stepping on the real samples
+    rig.run(max_wall_s=60)
+    # the controller kept stepping on the real samples: 250 in 0.5 s at 500 Hz, a few conflated at most
+    print(f"steps over 0.5 s after the forged sample: {steps}")
+    assert steps and steps[0] > 200, steps
 
 
 def frame_from_sitl_ids() -> bytes:
