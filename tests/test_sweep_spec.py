@@ -304,7 +304,7 @@ def test_resuming_a_table_drawn_with_another_seed_is_refused(tmp_path: Path) -> 
     other = tasks_for(dataclasses.replace(spec, seed=spec.seed + 1), opts)[0]
     assert first.key == other.key and first.seed != other.seed
     ResultTable(opts.out_dir).add({"key": first.key, "sample": 0, "seed": other.seed, "outcome": "completed"})
-    with pytest.raises(AsdMavError, match=r"another spec or seed.*--seed") as err:
+    with pytest.raises(AsdMavError, match=r"another seed.*--seed") as err:
         run_sweep(spec, opts)
     assert first.key in str(err.value) and str(other.seed) in str(err.value)
 

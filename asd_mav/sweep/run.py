@@ -145,9 +145,9 @@ def run_sweep(
     for t in tasks:
         if t.key in done and done[t.key] != t.seed:
             raise AsdMavError(
-                f"{table.path}: flight {t.key} there was drawn from another spec or seed (its seed "
-                f"{done[t.key]}, this sweep's {t.seed}): resume with the spec and --seed it was started "
-                "with, or use another --out"
+                f"{table.path}: flight {t.key} there was drawn with another seed (its flight seed "
+                f"{done[t.key]}, this sweep's {t.seed}): resume with the --seed it was started with, or use "
+                "another --out"
             )
     todo = [t for t in tasks if t.key not in done]
     start = time.monotonic()

@@ -82,8 +82,8 @@ class ResultTable:
         return {k for p in files for k in pq.read_table(p, columns=["key"]).column("key").to_pylist()}
 
     def seeds(self) -> dict[str, int]:
-        """The flight seed of each finished flight, by key (what the sample drew: a table of another spec or
-        spec seed has other seeds under the same keys)."""
+        """The flight seed of each finished flight, by key (drawn with the sample: a table of another spec
+        seed has other flight seeds under the same keys)."""
         out: dict[str, int] = {}
         for p in self._files():
             cols = pq.read_table(p, columns=["key", "seed"]).to_pydict()
