@@ -499,13 +499,13 @@ class Runner:
         does not open (within 1 s simulated). The last simulated instant then depends on what the peer sent
         before the signal, not on when the signal came or where the plant was between two gates."""
         self._frozen()
-        gated = self._gated = True
+        self._gated = True
         max_steps_without_imu = self.sim.cfg.sim.physics_hz  # 1 s simulated
         stop_gates_left = max_steps_without_imu
         while not self._duration_done():
-            if self._stop and not gated:
+            if self._stop and not self._gated:
                 break
-            if gated:
+            if self._gated:
                 if self._last_imu_us is not None and not self._released and self._stop:
                     self._drain(hold=True)
                     stop_gates_left -= 1
@@ -515,11 +515,11 @@ class Runner:
                     if self._stop:
                         continue
                     self.stats.lockstep_timeouts += 1
-                    gated = self._gated = False
+                    self._gated = False
                     self._anchor()
                     continue
                 if MSG_HIGHRES_IMU not in self.sim.autopilot.stream_intervals_us(self._sp_link):
-                    gated = self._gated = False  # the peer turned HIGHRES_IMU off: nothing to key on
+                    self._gated = False  # the peer turned HIGHRES_IMU off: nothing to key on
                     self._anchor()
                     continue
                 # released: step until the next HIGHRES_IMU goes out
@@ -529,7 +529,7 @@ class Runner:
                 while not self._imu_sent and not self._duration_done() and n < max_steps_without_imu:
                     n += self._advance(max_steps_without_imu - n)
                 if not self._imu_sent:
-                    gated = self._gated = False  # nothing to key on: real time until a sample is answered
+                    self._gated = False  # nothing to key on: real time until a sample is answered
                     self._anchor()
                 # else: whatever is already waiting is read by the gate's wait, before any further step
             else:
@@ -537,4 +537,4 @@ class Runner:
                 self._paced_batch()
                 if self._released:  # answered within the timeout: gate again from the next HIGHRES_IMU
                     self.stats.lockstep_resumes += 1
-                    gated = self._gated = True
+                    self._gated = True
