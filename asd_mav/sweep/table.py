@@ -78,8 +78,7 @@ class ResultTable:
 
     def keys(self) -> set[str]:
         """Keys of the finished flights."""
-        files = self._files()
-        return {k for p in files for k in pq.read_table(p, columns=["key"]).column("key").to_pylist()}
+        return set(self.seeds())
 
     def seeds(self) -> dict[str, int]:
         """The flight seed of each finished flight, by key (drawn with the sample: a table of another spec
